@@ -1,0 +1,1 @@
+"""The three VLFly modules (instruction encoder, goal retriever, waypoint planner)."""

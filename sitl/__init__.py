@@ -1,0 +1,1 @@
+"""Software-in-the-loop world: MuJoCo scenes, kinematic multirotor, emulated autopilots, video."""
