@@ -8,7 +8,7 @@ class VlflyError(Exception):
 
 
 class ConfigError(VlflyError):
-    """A mission profile or setting is wrong; the message names the file, field and allowed values."""
+    """A mission profile or setting is wrong; the message names file, field and allowed values."""
 
 
 class LinkLostError(VlflyError):
@@ -29,7 +29,7 @@ class OperatorTookOver(VlflyError):
 
     def __init__(self, mode: str) -> None:
         self.mode = mode
-        super().__init__(f"operator took over: vehicle now in {mode}; the companion stopped streaming")
+        super().__init__(f"operator took over: vehicle now in {mode}; companion stopped streaming")
 
 
 class SafetyTrip(VlflyError):
