@@ -1,0 +1,173 @@
+"""Mission profiles: YAML files validated with pydantic before anything flies.
+
+A wrong field fails with a `ConfigError` naming the file, the field path and what is allowed,
+so an operator can fix the file without reading the code.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from companion.errors import ConfigError
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class MavlinkVehicleConfig(_Strict):
+    """A PX4 or ArduPilot autopilot reached over MAVLink."""
+
+    type: Literal["px4", "ardupilot"]
+    connection: str = Field(
+        description="pymavlink URL: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial "
+        "device such as /dev/ttyACM0"
+    )
+    baud: int = Field(default=57600, gt=0)
+    system_id: int = Field(default=1, ge=1, le=255, description="the vehicle's MAVLink system id")
+    component_id: int = Field(default=191, ge=1, le=255)
+    heartbeat_timeout_s: float = Field(default=5.0, gt=0, le=60)
+    connect_timeout_s: float = Field(default=30.0, gt=0)
+
+    @model_validator(mode="after")
+    def _check_url(self) -> MavlinkVehicleConfig:
+        url = self.connection
+        schemes = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "/dev/", "COM")
+        if not url.startswith(schemes):
+            raise ValueError(
+                f"connection {url!r} is not a pymavlink URL; use udpin:HOST:PORT, "
+                "udpout:HOST:PORT, tcp:HOST:PORT or a serial device path"
+            )
+        return self
+
+
+class LimitsConfig(_Strict):
+    """Hard limits the safety supervisor enforces on every command."""
+
+    max_forward_m_s: float = Field(default=1.0, gt=0, le=10)
+    max_lateral_m_s: float = Field(default=0.5, ge=0, le=10)
+    max_vertical_m_s: float = Field(default=0.5, ge=0, le=5)
+    max_yaw_rate_rad_s: float = Field(default=0.6, gt=0, le=3.5)
+    takeoff_altitude_m: float = Field(default=1.2, gt=0.2, le=50)
+    min_altitude_m: float = Field(default=0.4, ge=0, le=50)
+    max_altitude_m: float = Field(default=3.0, gt=0, le=120)
+
+    @model_validator(mode="after")
+    def _check_altitudes(self) -> LimitsConfig:
+        if not self.min_altitude_m < self.takeoff_altitude_m <= self.max_altitude_m:
+            raise ValueError(
+                "need min_altitude_m < takeoff_altitude_m <= max_altitude_m, got "
+                f"{self.min_altitude_m} / {self.takeoff_altitude_m} / {self.max_altitude_m}"
+            )
+        return self
+
+
+class RatesConfig(_Strict):
+    setpoint_hz: float = Field(default=20.0, ge=2.5, le=100, description="PX4 needs > 2 Hz")
+    control_hz: float = Field(default=10.0, gt=0, le=100)
+    stale_command_s: float = Field(default=0.5, gt=0, le=5)
+
+
+class RtpCameraConfig(_Strict):
+    """H.264 over RTP/UDP, described by an SDP file or just a port (PX4 convention 5600)."""
+
+    type: Literal["rtp"]
+    port: int = Field(default=5600, ge=1, le=65535)
+    sdp: Path | None = None
+    width: int = Field(default=160, gt=0)
+    height: int = Field(default=120, gt=0)
+
+
+class OpenCvCameraConfig(_Strict):
+    type: Literal["opencv"]
+    source: int | str = Field(description="device index (0) or a URL / file path")
+
+
+class NoCameraConfig(_Strict):
+    type: Literal["none"]
+
+
+CameraConfig = Annotated[
+    RtpCameraConfig | OpenCvCameraConfig | NoCameraConfig, Field(discriminator="type")
+]
+
+
+class WaypointNed(_Strict):
+    north_m: float
+    east_m: float
+
+
+class MissionConfig(_Strict):
+    """Where to fly. Until the VLFly planner lands, a goal position (local NED, metres)."""
+
+    goal: WaypointNed | None = None
+    waypoints: list[WaypointNed] = Field(default_factory=list)
+    success_radius_m: float = Field(default=0.5, gt=0, le=10)
+    timeout_s: float = Field(default=120.0, gt=0)
+    land_at_goal: bool = True
+
+
+class SitlConfig(_Strict):
+    """Which simulated world the SITL process builds (used by `vlfly sim` and `vlfly demo`)."""
+
+    scenario: Literal["box", "furniture", "barrier"] = "box"
+    seed: int = Field(default=3, ge=0)
+    camera_width: int = Field(default=160, gt=0, le=1920)
+    camera_height: int = Field(default=120, gt=0, le=1080)
+    camera_fov_deg: float = Field(default=82.6, gt=10, lt=170)
+    camera_fps: float = Field(default=15.0, gt=0, le=60)
+
+
+class MissionProfile(_Strict):
+    name: str
+    vehicle: MavlinkVehicleConfig
+    limits: LimitsConfig = LimitsConfig()
+    rates: RatesConfig = RatesConfig()
+    camera: CameraConfig = NoCameraConfig(type="none")
+    mission: MissionConfig = MissionConfig()
+    sitl: SitlConfig | None = None
+
+
+def _format_error(path: Path, error: ValidationError) -> str:
+    lines = [f"{path}: invalid mission profile ({error.error_count()} problem(s))"]
+    for item in error.errors():
+        field = ".".join(str(part) for part in item["loc"]) or "(top level)"
+        message = item["msg"]
+        if item["type"] == "extra_forbidden":
+            message = "unknown field (check the spelling; see mission_profiles/ for examples)"
+        elif item["type"] == "literal_error":
+            message = f"{message}, got {item.get('input')!r}"
+        elif item["type"] == "union_tag_invalid":
+            message = f"{message}"
+        elif "input" in item and not isinstance(item["input"], dict):
+            message = f"{message} (got {item['input']!r})"
+        lines.append(f"  field '{field}': {message}")
+    return "\n".join(lines)
+
+
+def parse_profile(data: object, source: Path) -> MissionProfile:
+    """Validate already-loaded YAML data; `source` names the file in error messages."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: a mission profile must be a YAML mapping, got {type(data)}")
+    try:
+        return MissionProfile.model_validate(data)
+    except ValidationError as error:
+        raise ConfigError(_format_error(source, error)) from None
+
+
+def load_profile(path: str | Path) -> MissionProfile:
+    """Read and validate a mission profile file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise ConfigError(f"{path}: cannot read mission profile: {error.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{path}: not valid YAML: {error}") from None
+    return parse_profile(data, path)

@@ -1,0 +1,27 @@
+# A real PX4 flight controller on the companion's serial port (TELEM2, MAV_1_CONFIG = TELEM 2,
+# MAV_1_MODE = Onboard, SER_TEL2_BAUD = 921600), camera on the companion's USB port.
+name: px4-real-serial
+vehicle:
+  type: px4
+  connection: /dev/ttyACM0
+  baud: 921600
+  system_id: 1
+limits:
+  max_forward_m_s: 0.5
+  max_lateral_m_s: 0.3
+  max_vertical_m_s: 0.3
+  max_yaw_rate_rad_s: 0.6
+  takeoff_altitude_m: 1.5
+  min_altitude_m: 0.8
+  max_altitude_m: 3.0
+rates:
+  setpoint_hz: 20
+  control_hz: 10
+  stale_command_s: 0.5
+camera:
+  type: opencv
+  source: 0
+mission:
+  goal: {north_m: 3.0, east_m: 0.0}
+  success_radius_m: 0.5
+  timeout_s: 60

@@ -1,0 +1,87 @@
+from pathlib import Path
+
+import pytest
+import yaml
+
+from companion.errors import ConfigError
+from companion.profile import load_profile
+
+PROFILES = sorted(Path(__file__).parent.parent.joinpath("mission_profiles").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", PROFILES, ids=lambda p: p.name)
+def test_shipped_profiles_validate(path):
+    profile = load_profile(path)
+    assert profile.vehicle.type in ("px4", "ardupilot")
+
+
+def write(tmp_path: Path, data) -> Path:
+    path = tmp_path / "mission.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def base() -> dict:
+    return yaml.safe_load(PROFILES[0].read_text())
+
+
+def error_for(tmp_path: Path, data) -> str:
+    path = write(tmp_path, data)
+    with pytest.raises(ConfigError) as info:
+        load_profile(path)
+    message = str(info.value)
+    assert str(path) in message  # always names the file
+    return message
+
+
+def test_unknown_vehicle_type_names_field_and_allowed_values(tmp_path):
+    data = base()
+    data["vehicle"]["type"] = "inav"
+    message = error_for(tmp_path, data)
+    assert "vehicle.type" in message and "'px4' or 'ardupilot'" in message and "inav" in message
+
+
+def test_misspelt_field_is_rejected_not_ignored(tmp_path):
+    data = base()
+    data["limits"]["max_forwrd_m_s"] = 2.0
+    message = error_for(tmp_path, data)
+    assert "limits.max_forwrd_m_s" in message and "unknown field" in message
+
+
+def test_out_of_range_value_says_the_bound(tmp_path):
+    data = base()
+    data["rates"]["setpoint_hz"] = 1
+    message = error_for(tmp_path, data)
+    assert "rates.setpoint_hz" in message and "2.5" in message
+
+
+def test_bad_connection_url(tmp_path):
+    data = base()
+    data["vehicle"]["connection"] = "http://drone"
+    message = error_for(tmp_path, data)
+    assert "vehicle" in message and "pymavlink URL" in message
+
+
+def test_inconsistent_altitudes(tmp_path):
+    data = base()
+    data["limits"]["takeoff_altitude_m"] = 5.0  # above max_altitude_m 3.0
+    assert "max_altitude_m" in error_for(tmp_path, data)
+
+
+def test_unknown_camera_type(tmp_path):
+    data = base()
+    data["camera"] = {"type": "gstreamer"}
+    message = error_for(tmp_path, data)
+    assert "camera" in message and "rtp" in message
+
+
+def test_not_a_mapping_and_bad_yaml_and_missing_file(tmp_path):
+    path = tmp_path / "list.yaml"
+    path.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="mapping"):
+        load_profile(path)
+    path.write_text("name: [unclosed\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_profile(path)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_profile(tmp_path / "missing.yaml")
