@@ -72,8 +72,11 @@ class GoalSeeker:
     def reached(self, position: PositionNed) -> bool:
         return self.distance_to_goal_m(position) <= self.success_radius_m
 
-    def command(self, telemetry: Telemetry, now_s: float) -> VelocityCommand:
-        """The velocity command for this tick; hover when position or attitude is unknown."""
+    def command(self, telemetry: Telemetry, now_s: float, frame: object = None) -> VelocityCommand:
+        """The velocity command for this tick; hover when position or attitude is unknown.
+
+        `frame` (the camera image) is unused: this navigator flies on telemetry alone.
+        """
         position, attitude = telemetry.position_ned, telemetry.attitude
         if position is None or attitude is None:
             return VelocityCommand.hover(now_s)
