@@ -1,0 +1,127 @@
+"""Mission reports: the JSON summary and a top-down trajectory plot.
+
+The plot reads the simulator's scene description as plain JSON (the companion never imports the
+simulator): obstacles as rotated rectangles, start, goal, the flown path and, when known, the
+ground-truth path and collision points from the simulator.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: the companion computer has no display
+import matplotlib.pyplot as plt
+from matplotlib.patches import Polygon, Rectangle
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, sort_keys=True, default=float) + "\n")
+
+
+def _footprint(ob: dict[str, Any]) -> list[tuple[float, float]]:
+    """Corners as (east, north) for plotting with east to the right and north up."""
+    c, s = math.cos(ob["yaw_rad"]), math.sin(ob["yaw_rad"])
+    corners = []
+    for x, y in ((1, 1), (1, -1), (-1, -1), (-1, 1)):
+        lx, ly = x * ob["half_x_m"], y * ob["half_y_m"]
+        corners.append((ob["east_m"] + s * lx + c * ly, ob["north_m"] + c * lx - s * ly))
+    return corners
+
+
+def plot_trajectory(
+    path: Path,
+    *,
+    title: str,
+    track_world_ne: Sequence[tuple[float, float]],
+    goal_world_ne: tuple[float, float],
+    start_world_ne: tuple[float, float],
+    scene: dict[str, Any] | None = None,
+    truth_world_ne: Sequence[tuple[float, float]] = (),
+    collisions_world_ne: Sequence[tuple[float, float]] = (),
+    success_radius_m: float = 0.5,
+) -> None:
+    """Top-down plot in world north/east metres (east right, north up)."""
+    fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
+    if scene is not None:
+        hn, he = scene["room_half_north_m"], scene["room_half_east_m"]
+        ax.add_patch(Rectangle((-he, -hn), 2 * he, 2 * hn, fill=False, lw=2, color="0.3"))
+        for ob in scene["obstacles"]:
+            ax.add_patch(Polygon(_footprint(ob), closed=True, color="0.55", alpha=0.8))
+        panel = scene.get("goal_panel")
+        if panel:
+            ax.add_patch(Polygon(_footprint(panel), closed=True, color="tab:purple", alpha=0.8))
+        ref = scene.get("reference_path_ned") or []
+        if ref:
+            ax.plot(
+                [p[1] for p in ref],
+                [p[0] for p in ref],
+                ":",
+                color="tab:gray",
+                label="planned reference",
+            )
+    if truth_world_ne:
+        ax.plot(
+            [p[1] for p in truth_world_ne],
+            [p[0] for p in truth_world_ne],
+            color="tab:orange",
+            lw=3,
+            alpha=0.5,
+            label="simulator ground truth",
+        )
+    if track_world_ne:
+        ax.plot(
+            [p[1] for p in track_world_ne],
+            [p[0] for p in track_world_ne],
+            color="tab:blue",
+            lw=1.5,
+            label="flown (companion telemetry)",
+        )
+    if collisions_world_ne:
+        ax.scatter(
+            [p[1] for p in collisions_world_ne],
+            [p[0] for p in collisions_world_ne],
+            marker="x",
+            s=80,
+            color="red",
+            zorder=5,
+            label="collision",
+        )
+    ax.scatter(
+        [start_world_ne[1]],
+        [start_world_ne[0]],
+        marker="^",
+        s=120,
+        color="tab:green",
+        zorder=6,
+        label="start",
+    )
+    ax.add_patch(
+        plt.Circle(
+            (goal_world_ne[1], goal_world_ne[0]), success_radius_m, color="tab:red", alpha=0.25
+        )
+    )
+    ax.scatter(
+        [goal_world_ne[1]],
+        [goal_world_ne[0]],
+        marker="*",
+        s=200,
+        color="tab:red",
+        zorder=6,
+        label="goal",
+    )
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
