@@ -1,0 +1,203 @@
+"""SetpointStreamer: sends the latest velocity command at a fixed rate, on its own timer.
+
+Why a separate timer: autopilots judge the companion alive by the setpoint stream (PX4 fails
+safe after COM_OF_LOSS_T = 1 s without one), while the planner runs at its own, irregular pace.
+So the planner only `set()`s its newest command; this task sends whatever is newest every
+period, and hover instead when the newest is older than `stale_after_s` (a stalled planner must
+stop the vehicle, not leave the last command applied, which is a gap in the paper's code).
+
+Timing: ticks are scheduled on absolute deadlines (`next += period`) so the rate does not drift
+with the send time; if the loop was blocked for more than a whole period, the missed ticks are
+skipped (counted), not sent in a burst.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Self
+
+from companion.errors import LinkLostError, OperatorTookOver
+from companion.types import VelocityCommand
+from companion.vehicle.base import Vehicle
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class StreamerStats:
+    """What the stream did; intervals are between consecutive sends, in the loop's clock."""
+
+    sent: int
+    stale_ticks: int  # ticks that sent hover because the latest command was too old
+    skipped_ticks: int  # deadlines missed by more than a period (loop blocked)
+    send_errors: int
+    achieved_rate_hz: float
+    interval_error_p50_s: float
+    interval_error_p99_s: float
+    interval_error_max_s: float
+    lateness_p99_s: float  # how far after its deadline a send happened
+
+
+def _percentile(sorted_values: list[float], q: float) -> float:
+    # Nearest-rank percentile on a short list; numpy is not needed for a few thousand floats.
+    if not sorted_values:
+        return math.nan
+    index = min(len(sorted_values) - 1, max(0, math.ceil(q / 100 * len(sorted_values)) - 1))
+    return sorted_values[index]
+
+
+def _wake(future: asyncio.Future[None]) -> None:
+    if not future.done():
+        future.set_result(None)
+
+
+async def _sleep_until(loop: asyncio.AbstractEventLoop, deadline: float) -> None:
+    """Sleep to an absolute loop time: `call_at` on the deadline itself, so the time spent
+    computing a relative delay never accumulates (what asyncio.sleep(delay) would do)."""
+    future = loop.create_future()
+    handle = loop.call_at(deadline, _wake, future)
+    try:
+        await future
+    finally:
+        handle.cancel()
+
+
+class SetpointStreamer:
+    """Async context manager; while open, one task streams setpoints to `vehicle`.
+
+    `clock` decides staleness and must be the clock `VelocityCommand.time_s` is stamped with.
+    Stops by itself (and sets `stopped`) when the vehicle reports an operator takeover; it never
+    sends after `__aexit__` returns.
+    """
+
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        rate_hz: float = 20.0,
+        stale_after_s: float = 0.5,
+        clock: Callable[[], float] = time.monotonic,
+        history: int = 4096,
+    ) -> None:
+        if rate_hz <= 0:
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        self._vehicle = vehicle
+        self.rate_hz = rate_hz
+        self.period_s = 1.0 / rate_hz
+        self.stale_after_s = stale_after_s
+        self._clock = clock
+        self._latest: VelocityCommand | None = None
+        self._task: asyncio.Task[None] | None = None
+        self.send_times_s: deque[float] = deque(maxlen=history)  # loop time of each send
+        self.lateness_s: deque[float] = deque(maxlen=history)
+        self.stopped = asyncio.Event()
+        self.stop_reason: str | None = None
+        self._sent = 0
+        self._stale = 0
+        self._skipped = 0
+        self._errors = 0
+
+    async def __aenter__(self) -> Self:
+        if self._task is not None:
+            raise RuntimeError("SetpointStreamer is not reentrant")
+        self.stopped.clear()
+        self.stop_reason = None
+        self._task = asyncio.create_task(self._run(), name="setpoint-streamer")
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        if self.stop_reason is None:
+            self._stop("closed")
+
+    def set(self, command: VelocityCommand) -> None:
+        """Make `command` the one to send from the next tick on."""
+        self._latest = command
+
+    @property
+    def latest(self) -> VelocityCommand | None:
+        return self._latest
+
+    @property
+    def running(self) -> bool:
+        return self._task is not None and not self._task.done()
+
+    def _stop(self, reason: str) -> None:
+        self.stop_reason = reason
+        self.stopped.set()
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        takeover = self._vehicle.operator_took_over
+        period = self.period_s
+        deadline = loop.time()
+        while True:
+            if takeover.is_set():
+                self._stop(f"operator took over ({self._vehicle.takeover_mode})")
+                return
+            now = loop.time()
+            self.lateness_s.append(max(0.0, now - deadline))
+            try:
+                await self._send_one()
+            except OperatorTookOver as exc:
+                self._stop(f"operator took over ({exc.mode})")
+                return
+            except (OSError, LinkLostError) as exc:
+                self._errors += 1  # keep streaming: the link may come back, PX4 wants the flow
+                log.debug("setpoint send failed: %s", exc)
+            except Exception as exc:
+                self._stop(f"error: {exc!r}")  # surfaces again from __aexit__
+                raise
+            else:
+                self._sent += 1
+                self.send_times_s.append(now)
+            deadline += period
+            now = loop.time()
+            if now - deadline > period:  # blocked for a whole period: skip, do not burst
+                missed = int((now - deadline) / period)
+                self._skipped += missed
+                deadline += missed * period
+            await _sleep_until(loop, deadline)  # takeover is checked again on waking
+
+    async def _send_one(self) -> None:
+        command = self._latest
+        if command is None or self._clock() - command.time_s > self.stale_after_s:
+            self._stale += 1
+            await self._vehicle.hover()
+        else:
+            await self._vehicle.send_velocity(command)
+
+    @property
+    def stats(self) -> StreamerStats:
+        times = list(self.send_times_s)
+        intervals = [b - a for a, b in itertools.pairwise(times)]
+        errors = sorted(abs(i - self.period_s) for i in intervals)
+        span = times[-1] - times[0] if len(times) > 1 else 0.0
+        return StreamerStats(
+            sent=self._sent,
+            stale_ticks=self._stale,
+            skipped_ticks=self._skipped,
+            send_errors=self._errors,
+            achieved_rate_hz=(len(times) - 1) / span if span > 0 else 0.0,
+            interval_error_p50_s=_percentile(errors, 50),
+            interval_error_p99_s=_percentile(errors, 99),
+            interval_error_max_s=errors[-1] if errors else math.nan,
+            lateness_p99_s=_percentile(sorted(self.lateness_s), 99),
+        )

@@ -1,0 +1,280 @@
+"""The `Vehicle` interface every backend (PX4/ArduPilot over MAVLink, Tello, ...) implements.
+
+Contract in one paragraph: a Vehicle is an async context manager (connect on enter, close on
+exit). Telemetry is read once by the backend and kept in a latest-value cache that any number
+of consumers subscribe to through bounded queues (a slow consumer loses old snapshots, never
+slows the reader). Commands either succeed or raise one of the errors in `companion.errors`.
+When someone other than the companion (pilot, GCS, an autopilot failsafe) moves the vehicle out
+of the companion's mode, `operator_took_over` is set and stays set; the companion then stops
+commanding motion and never takes control back by itself.
+
+This module has no MAVLink in it, so a Tello backend can reuse the fan-out machinery below.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from abc import ABC, abstractmethod
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, replace
+from types import TracebackType
+from typing import Self
+
+from companion.errors import LinkLostError, VehicleRejected
+from companion.types import Telemetry, VelocityCommand
+
+
+class CommandTimeout(VehicleRejected):
+    """No acknowledgement for a command after every retry (not in companion.errors yet).
+
+    A subclass of VehicleRejected so that "the command did not happen" is one except clause;
+    `result` is -1 because MAV_RESULT has no value for "no answer".
+    """
+
+    def __init__(self, command: int, attempts: int) -> None:
+        super().__init__(command, -1, f"no acknowledgement after {attempts} attempts")
+        self.attempts = attempts
+
+
+@dataclass(frozen=True)
+class ModeChange:
+    """A flight-mode change seen in telemetry; `by_companion` False means someone else did it."""
+
+    old_mode: str
+    new_mode: str
+    custom_mode: int
+    by_companion: bool
+    time_s: float
+
+
+@dataclass(frozen=True)
+class VehicleCounters:
+    """Link health and command bookkeeping, a snapshot (backends keep their own running copy)."""
+
+    messages_received: int = 0
+    bad_packets: int = 0  # undecodable bytes / bad CRC, dropped
+    read_errors: int = 0  # socket errors / failed reconnects in the reader
+    unknown_messages: int = 0  # valid frame, message id not in our dialect
+    heartbeats_sent: int = 0
+    setpoints_sent: int = 0
+    commands_sent: int = 0  # every transmission, retries included
+    commands_acked: int = 0  # accepted
+    commands_rejected: int = 0
+    command_timeouts: int = 0
+    link_losses: int = 0
+
+
+class TelemetryHub:
+    """Latest-value cache plus bounded fan-out and predicate waiters, fed by one reader."""
+
+    def __init__(self) -> None:
+        self._latest = Telemetry()
+        self._queues: set[asyncio.Queue[Telemetry]] = set()
+        self._waiters: list[tuple[Callable[[Telemetry], bool], asyncio.Future[Telemetry]]] = []
+        self.dropped = 0  # snapshots dropped from full subscriber queues, all subscribers
+
+    @property
+    def latest(self) -> Telemetry:
+        return self._latest
+
+    def publish(self, telemetry: Telemetry) -> None:
+        """Store and fan out; call from the event loop thread only."""
+        was_connected = self._latest.autopilot_connected
+        self._latest = telemetry
+        for queue in self._queues:
+            if queue.full():
+                queue.get_nowait()  # drop the oldest: consumers want the present
+                self.dropped += 1
+            queue.put_nowait(telemetry)
+        if was_connected and not telemetry.autopilot_connected:
+            self.fail_waiters(LinkLostError("autopilot heartbeat lost"))
+            return
+        still_waiting = []
+        for predicate, future in self._waiters:
+            if future.done():
+                continue
+            try:
+                matched = predicate(telemetry)
+            except Exception as exc:  # a broken predicate fails its own waiter only
+                future.set_exception(exc)
+                continue
+            if matched:
+                future.set_result(telemetry)
+            else:
+                still_waiting.append((predicate, future))
+        self._waiters = still_waiting
+
+    def update(self, **changes: object) -> Telemetry:
+        """Publish the latest snapshot with some fields replaced."""
+        telemetry = replace(self._latest, **changes)
+        self.publish(telemetry)
+        return telemetry
+
+    def fail_waiters(self, error: Exception) -> None:
+        for _, future in self._waiters:
+            if not future.done():
+                future.set_exception(error)
+        self._waiters = []
+
+    async def subscribe(self, maxsize: int = 16) -> AsyncIterator[Telemetry]:
+        """Yield the current snapshot, then every new one; oldest dropped when `maxsize` full."""
+        queue: asyncio.Queue[Telemetry] = asyncio.Queue(maxsize=max(1, maxsize))
+        queue.put_nowait(self._latest)
+        self._queues.add(queue)
+        try:
+            while True:
+                yield await queue.get()
+        finally:
+            self._queues.discard(queue)
+
+    async def wait_until(
+        self, predicate: Callable[[Telemetry], bool], timeout_s: float
+    ) -> Telemetry:
+        """First snapshot (current included) that satisfies `predicate`.
+
+        Raises TimeoutError after `timeout_s`, LinkLostError if the link is or goes down.
+        """
+        if not self._latest.autopilot_connected:
+            raise LinkLostError("not connected to the autopilot")
+        if predicate(self._latest):
+            return self._latest
+        future: asyncio.Future[Telemetry] = asyncio.get_running_loop().create_future()
+        self._waiters.append((predicate, future))
+        try:
+            return await asyncio.wait_for(future, timeout_s)
+        finally:
+            self._waiters = [(p, f) for p, f in self._waiters if f is not future]
+
+
+class Vehicle(ABC):
+    """A drone the companion can command. See the module docstring for the contract."""
+
+    def __init__(self) -> None:
+        self._hub = TelemetryHub()
+        self._operator_took_over = asyncio.Event()
+        self._takeover_mode: str | None = None
+        self._mode_callbacks: list[Callable[[ModeChange], None]] = []
+
+    # --- lifecycle -------------------------------------------------------------------------
+
+    async def __aenter__(self) -> Self:
+        await self.connect()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()
+
+    @abstractmethod
+    async def connect(self, timeout_s: float = 30) -> None:
+        """Open the link and return once the autopilot is heard (LinkLostError on timeout)."""
+
+    @abstractmethod
+    async def close(self) -> None:
+        """Stop background work and release the link. Idempotent."""
+
+    @property
+    @abstractmethod
+    def is_connected(self) -> bool:
+        """True while the autopilot's heartbeat is fresh."""
+
+    # --- telemetry -------------------------------------------------------------------------
+
+    @property
+    def telemetry(self) -> Telemetry:
+        """Latest snapshot (never blocks)."""
+        return self._hub.latest
+
+    def subscribe(self, maxsize: int = 16) -> AsyncIterator[Telemetry]:
+        """Async iterator of snapshots: the current one, then each update. Bounded, drop-oldest.
+
+        Use `contextlib.aclosing(vehicle.subscribe())` to unsubscribe deterministically.
+        """
+        return self._hub.subscribe(maxsize)
+
+    async def wait_until(
+        self, predicate: Callable[[Telemetry], bool], timeout_s: float
+    ) -> Telemetry:
+        return await self._hub.wait_until(predicate, timeout_s)
+
+    # --- commands --------------------------------------------------------------------------
+
+    @abstractmethod
+    async def arm(self) -> None:
+        """Arm the motors; VehicleRejected(command, result) if the autopilot refuses."""
+
+    @abstractmethod
+    async def takeoff(self, altitude_m: float) -> None:
+        """Climb to `altitude_m` above home; returns once there (within tolerance)."""
+
+    @abstractmethod
+    async def start_velocity_control(self) -> None:
+        """Enter the companion's mode (PX4 OFFBOARD after pre-streaming, ArduPilot GUIDED).
+
+        Clears a previous operator takeover: calling this is the explicit decision to command
+        again. Start streaming setpoints (SetpointStreamer) before or right after this call.
+        """
+
+    @abstractmethod
+    async def send_velocity(self, command: VelocityCommand) -> None:
+        """Send one body-frame velocity + yaw-rate setpoint (no waiting for anything)."""
+
+    @abstractmethod
+    async def hover(self) -> None:
+        """Send one "stop and hold here" setpoint (zero velocity)."""
+
+    @abstractmethod
+    async def land(self) -> None:
+        """Land; returns once landed (and disarmed, if the autopilot disarms by itself)."""
+
+    @abstractmethod
+    async def hand_back(self) -> None:
+        """Stop commanding and leave the vehicle in a safe hold mode (no-op after a takeover)."""
+
+    @property
+    @abstractmethod
+    def in_companion_mode(self) -> bool:
+        """True while the vehicle is in the companion's mode (OFFBOARD / GUIDED)."""
+
+    @property
+    @abstractmethod
+    def counters(self) -> VehicleCounters: ...
+
+    # --- operator takeover -----------------------------------------------------------------
+
+    @property
+    def operator_took_over(self) -> asyncio.Event:
+        """Set when someone else moved the vehicle out of the companion's mode; stays set."""
+        return self._operator_took_over
+
+    @property
+    def takeover_mode(self) -> str | None:
+        """The mode the vehicle was switched to at takeover (None if no takeover)."""
+        return self._takeover_mode
+
+    def on_mode_change(self, callback: Callable[[ModeChange], None]) -> Callable[[], None]:
+        """Call `callback` on every mode change; returns a function that unregisters it."""
+        self._mode_callbacks.append(callback)
+
+        def unregister() -> None:
+            with contextlib.suppress(ValueError):
+                self._mode_callbacks.remove(callback)
+
+        return unregister
+
+    def _notify_mode_change(self, change: ModeChange) -> None:
+        for callback in list(self._mode_callbacks):
+            callback(change)
+
+    def _flag_takeover(self, mode: str) -> None:
+        self._takeover_mode = mode
+        self._operator_took_over.set()
+
+    def _clear_takeover(self) -> None:
+        self._takeover_mode = None
+        self._operator_took_over.clear()

@@ -1,0 +1,157 @@
+"""What differs between PX4 and ArduCopter, as small strategy objects the backend consults.
+
+The backend (`mavlink_vehicle.py`) owns the sockets and the sequencing; everything that is a
+fact about one autopilot (mode numbers, which frame, how to land, what "hold" is) lives here so
+the two flavours can be compared side by side and tested without a socket.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from companion.errors import ConfigError
+from companion.vehicle import mavlink_codec as codec
+
+
+@dataclass(frozen=True)
+class CommandLong:
+    """A COMMAND_LONG to send: command id and its seven params."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+
+
+def _cmd(command: int, *params: float) -> CommandLong:
+    padded = (*params, *([0.0] * (7 - len(params))))
+    return CommandLong(command, tuple(padded))  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Flavour:
+    """Base of the per-autopilot strategies; subclasses fill in the facts."""
+
+    name: str
+    autopilot: int  # HEARTBEAT.autopilot this flavour expects
+    velocity_frame: int
+    tilt_compensate: bool  # frame rotated by full attitude -> pre-rotate by roll/pitch
+    needs_prestream: bool  # must setpoints flow before the companion mode is accepted?
+
+    def mode_name(self, custom_mode: int) -> str:
+        raise NotImplementedError
+
+    def companion_mode(self) -> int:
+        """custom_mode while the companion commands velocities (OFFBOARD / GUIDED)."""
+        raise NotImplementedError
+
+    def hold_mode(self) -> int:
+        raise NotImplementedError
+
+    def set_mode_command(self, custom_mode: int) -> CommandLong:
+        raise NotImplementedError
+
+    def takeoff_commands(self, altitude_m: float) -> tuple[tuple[str, float] | None, CommandLong]:
+        """(parameter to set first or None, the takeoff COMMAND_LONG)."""
+        raise NotImplementedError
+
+    def land_command(self) -> CommandLong:
+        raise NotImplementedError
+
+    def arm_command(self, arm: bool = True) -> CommandLong:
+        return _cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+
+    def is_companion_mode(self, custom_mode: int) -> bool:
+        return custom_mode == self.companion_mode()
+
+
+@dataclass(frozen=True)
+class Px4Flavour(Flavour):
+    name: str = "px4"
+    autopilot: int = mavlink.MAV_AUTOPILOT_PX4  # 12
+    velocity_frame: int = codec.MAV_FRAME_BODY_NED  # 8; PX4 accepts only frames 1 and 8
+    tilt_compensate: bool = True  # PX4 rotates BODY_NED by the full attitude quaternion
+    needs_prestream: bool = True  # OFFBOARD is refused until setpoints have streamed ~1 s
+
+    def mode_name(self, custom_mode: int) -> str:
+        return codec.px4_decode_custom_mode(custom_mode).name
+
+    def companion_mode(self) -> int:
+        return codec.PX4_OFFBOARD.custom_mode
+
+    def hold_mode(self) -> int:
+        return codec.PX4_LOITER.custom_mode
+
+    def set_mode_command(self, custom_mode: int) -> CommandLong:
+        # DO_SET_MODE: param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = main, param3 = sub.
+        mode = codec.px4_decode_custom_mode(custom_mode)
+        return _cmd(
+            mavlink.MAV_CMD_DO_SET_MODE,
+            float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+            float(mode.main),
+            float(mode.sub),
+        )
+
+    def takeoff_commands(self, altitude_m: float) -> tuple[tuple[str, float] | None, CommandLong]:
+        # Real PX4 reads param7 as AMSL altitude; like MAVSDK we set MIS_TAKEOFF_ALT (relative
+        # to home) and send NaN so PX4 uses it. Works on real PX4 and on our emulator.
+        nan = math.nan
+        return ("MIS_TAKEOFF_ALT", float(altitude_m)), _cmd(
+            mavlink.MAV_CMD_NAV_TAKEOFF, nan, 0.0, 0.0, nan, nan, nan, nan
+        )
+
+    def land_command(self) -> CommandLong:
+        nan = math.nan
+        return _cmd(mavlink.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, nan, nan, nan, nan)
+
+
+@dataclass(frozen=True)
+class ArduCopterFlavour(Flavour):
+    name: str = "ardupilot"
+    autopilot: int = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA  # 3
+    velocity_frame: int = codec.MAV_FRAME_BODY_OFFSET_NED  # 9; rotated by yaw only
+    tilt_compensate: bool = False
+    needs_prestream: bool = False  # GUIDED accepts the mode first, setpoints after
+    hold: str = "LOITER"  # or "BRAKE" (no GPS needed to stop, but it will not hold position)
+
+    def mode_name(self, custom_mode: int) -> str:
+        return codec.arducopter_mode_name(custom_mode)
+
+    def companion_mode(self) -> int:
+        return codec.ARDUCOPTER_MODES["GUIDED"]
+
+    def hold_mode(self) -> int:
+        return codec.arducopter_mode_number(self.hold)
+
+    def set_mode_command(self, custom_mode: int) -> CommandLong:
+        return _cmd(
+            mavlink.MAV_CMD_DO_SET_MODE,
+            float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+            float(custom_mode),
+        )
+
+    def takeoff_commands(self, altitude_m: float) -> tuple[tuple[str, float] | None, CommandLong]:
+        # ArduCopter's NAV_TAKEOFF param7 is the altitude above home, in GUIDED.
+        return None, _cmd(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float(altitude_m))
+
+    def land_command(self) -> CommandLong:
+        # LAND mode: the one landing path every ArduCopter version accepts from a companion.
+        return self.set_mode_command(codec.ARDUCOPTER_MODES["LAND"])
+
+
+def flavour_for(name: str, *, ardupilot_hold: str = "LOITER") -> Flavour:
+    """'px4' | 'ardupilot' -> its strategy; anything else is a ConfigError naming the choices."""
+    if name == "px4":
+        return Px4Flavour()
+    if name in ("ardupilot", "arducopter"):
+        if ardupilot_hold.upper() not in ("LOITER", "BRAKE"):
+            raise ConfigError(f"ardupilot hold mode {ardupilot_hold!r}: allowed LOITER, BRAKE")
+        return ArduCopterFlavour(hold=ardupilot_hold.upper())
+    raise ConfigError(f"vehicle flavour {name!r} is not known; allowed: 'px4', 'ardupilot'")
+
+
+AUTOPILOT_NAMES = {
+    mavlink.MAV_AUTOPILOT_PX4: "PX4 (MAV_AUTOPILOT_PX4 = 12)",
+    mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot (MAV_AUTOPILOT_ARDUPILOTMEGA = 3)",
+}
