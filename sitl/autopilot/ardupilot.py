@@ -1,0 +1,474 @@
+"""Emulated ArduCopter (4.5) as seen from a companion computer over MAVLink.
+
+What it honours (REFERENCE.md): mode numbers as HEARTBEAT.custom_mode; SET_POSITION_TARGET
+silently ignored unless in GUIDED (a GCS mode change pre-empts the companion); frames 1, 7, 8,
+9 with body frames rotated by yaw only, any other frame stops the vehicle; a velocity command
+is held for GUID_TIMEOUT then the vehicle decelerates to a stop; arm in GUIDED after the EKF is
+ready, takeoff (param7 = relative altitude) only in GUIDED and armed; LAND lands and disarms;
+GCS failsafe (FS_GCS_*) counting only MAV_GCS_SYSID heartbeats; a simple altitude/circle fence.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.autopilot.base import (
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    FORCE_ARM_MAGIC,
+    SEV_CRITICAL,
+    SEV_INFO,
+    SEV_WARNING,
+    EmulatedAutopilot,
+    GeoHome,
+    M,
+    Msg,
+    SetpointError,
+    VehicleLike,
+    decode_local_setpoint,
+    limit_velocity,
+)
+from sitl.autopilot.params import ParamEncoding, ParamStore, ardupilot_params
+from sitl.autopilot.transport import Link
+
+STABILIZE, ACRO, ALT_HOLD, AUTO, GUIDED, LOITER, RTL = 0, 1, 2, 3, 4, 5, 6
+LAND, POSHOLD, BRAKE, GUIDED_NOGPS = 9, 16, 17, 20
+MODE_NAMES = {
+    STABILIZE: "STABILIZE",
+    ACRO: "ACRO",
+    ALT_HOLD: "ALT_HOLD",
+    AUTO: "AUTO",
+    GUIDED: "GUIDED",
+    LOITER: "LOITER",
+    RTL: "RTL",
+    LAND: "LAND",
+    POSHOLD: "POSHOLD",
+    BRAKE: "BRAKE",
+    GUIDED_NOGPS: "GUIDED_NOGPS",
+}
+ARMABLE_MODES = {STABILIZE, ACRO, ALT_HOLD, GUIDED, LOITER, POSHOLD, GUIDED_NOGPS}
+GPS_MODES = {GUIDED, LOITER, RTL, POSHOLD, BRAKE, AUTO}
+FRAMES = {
+    M.MAV_FRAME_LOCAL_NED,
+    M.MAV_FRAME_LOCAL_OFFSET_NED,
+    M.MAV_FRAME_BODY_NED,
+    M.MAV_FRAME_BODY_OFFSET_NED,
+}
+BODY_FRAMES = {M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED}
+
+COPTER_VERSION = (4, 5, 7)
+LAND_DISARM_DELAY_S = 1.0  # land detector + disarm after touchdown
+
+
+@dataclass
+class _Guided:
+    """GUIDED sub-state: what the vehicle is doing for the companion right now."""
+
+    kind: str  # "hold" | "takeoff" | "velocity" | "position"
+    since_s: float
+    target_ned: np.ndarray  # hold / position / takeoff target (local NED)
+    velocity_ned: np.ndarray
+    yaw_rate_rad_s: float = 0.0
+    yaw_rad: float = math.nan
+    decel_from: np.ndarray | None = None  # velocity when the GUID_TIMEOUT stop began
+
+
+class ArduCopterAutopilot(EmulatedAutopilot):
+    autopilot_type = M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    default_profile = "ardupilot"
+
+    def __init__(
+        self,
+        vehicle: VehicleLike,
+        links: Sequence[Link],
+        *,
+        system_id: int = 1,
+        component_id: int = 1,
+        home: GeoHome | None = None,
+        ready_delay_s: float = 2.0,
+        boot_time_s: float | None = None,
+    ) -> None:
+        super().__init__(
+            vehicle,
+            links,
+            ParamStore(ardupilot_params(), ParamEncoding.C_CAST),
+            system_id=system_id,
+            component_id=component_id,
+            home=home,
+            ready_delay_s=ready_delay_s,
+            boot_time_s=boot_time_s,
+        )
+        self.mode = STABILIZE
+        self._guided = self._hold_state(0.0)
+        self._hold_target = self.local_position()
+        self._hold_yaw = float(vehicle.state.yaw_rad)
+        self._armed_at = 0.0
+        self._took_off = False
+        self._landed_since: float | None = None
+        self._rtl_phase = "climb"
+        self._gcs_failsafe = False
+        self._fence_breached = False
+        self._ekf_announced = False
+
+    # ------------------------------------------------------------------ identity
+    def custom_mode(self) -> int:
+        return self.mode
+
+    def base_mode(self) -> int:
+        mode = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.mode in (GUIDED, AUTO, RTL, GUIDED_NOGPS):
+            mode |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.mode in (STABILIZE, ACRO, ALT_HOLD, LOITER, POSHOLD):
+            mode |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if self.armed:
+            mode |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        return mode
+
+    def system_status(self) -> int:
+        if self._gcs_failsafe:
+            return M.MAV_STATE_CRITICAL
+        return super().system_status()
+
+    def landed_state(self) -> int:
+        if self.vehicle.state.on_ground:
+            return M.MAV_LANDED_STATE_ON_GROUND
+        if self.mode == GUIDED and self._guided.kind == "takeoff":
+            return M.MAV_LANDED_STATE_TAKEOFF
+        if self.mode == LAND or (self.mode == RTL and self._rtl_phase == "land"):
+            return M.MAV_LANDED_STATE_LANDING
+        return M.MAV_LANDED_STATE_IN_AIR
+
+    def autopilot_version(self) -> Msg:
+        caps = (
+            M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+            | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+        )
+        major, minor, patch = COPTER_VERSION
+        sw = (major << 24) | (minor << 16) | (patch << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+        return M.MAVLink_autopilot_version_message(
+            caps,
+            sw,
+            0,
+            0,
+            0,
+            list(b"vlflysim"),
+            [0] * 8,
+            [0] * 8,
+            0x1209,
+            0x5740,  # ArduPilot SITL board id range
+            0x4150_0000 + self.system_id,
+            [0] * 18,
+        )
+
+    # ------------------------------------------------------------------ input
+    def handle_setpoint(self, msg: Msg, link: Link, now_s: float) -> None:
+        if self.mode != GUIDED:
+            self.stats.ignored_setpoints += 1  # silently, like ArduCopter
+            return
+        frame = int(msg.coordinate_frame)
+        if frame not in FRAMES:
+            self._reject(link, f"setpoint frame {frame}: stopping")
+            self._guided = self._hold_state(now_s)
+            return
+        st = self.vehicle.state
+        try:
+            sp = decode_local_setpoint(
+                msg, now_s, self.local_position(), float(st.yaw_rad), BODY_FRAMES
+            )
+        except SetpointError as exc:
+            self._reject(link, f"setpoint: {exc}: stopping")
+            self._guided = self._hold_state(now_s)
+            return
+        if frame == M.MAV_FRAME_LOCAL_OFFSET_NED and sp.has_position:
+            # LOCAL_OFFSET_NED positions are offsets from the vehicle, not from the origin.
+            pos = self.local_position() + np.nan_to_num(sp.position_ned_m)
+            sp = type(sp)(now_s, pos, sp.velocity_ned_m_s, sp.yaw_rad, sp.yaw_rate_rad_s, frame)
+        yaw_rate = sp.yaw_rate_rad_s if math.isfinite(sp.yaw_rate_rad_s) else 0.0
+        if sp.has_position:
+            target = np.where(np.isfinite(sp.position_ned_m), sp.position_ned_m, 0.0)
+            current = self.local_position()
+            target = np.where(np.isfinite(sp.position_ned_m), target, current)
+            self._guided = _Guided(
+                "position",
+                now_s,
+                target,
+                np.nan_to_num(sp.velocity_ned_m_s),
+                yaw_rate,
+                sp.yaw_rad,
+            )
+        else:
+            self._guided = _Guided(
+                "velocity",
+                now_s,
+                self.local_position(),
+                np.nan_to_num(sp.velocity_ned_m_s),
+                yaw_rate,
+                sp.yaw_rad,
+            )
+
+    def handle_set_mode(self, msg: Msg, link: Link, now_s: float) -> None:
+        if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            result = DENIED
+        else:
+            result = self.request_mode(int(msg.custom_mode), now_s)
+        link.send(
+            M.MAVLink_command_ack_message(
+                M.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+
+    def handle_command(self, cmd: int, p: list[float], link: Link, now_s: float) -> int | None:
+        if cmd == M.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return DENIED
+            return self.request_mode(int(p[1]), now_s)
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] == 1.0:
+                return self.arm(now_s, force=p[1] == FORCE_ARM_MAGIC)
+            if p[0] == 0.0:
+                return self.disarm(now_s, force=p[1] == FORCE_ARM_MAGIC)
+            return DENIED
+        if cmd == M.MAV_CMD_NAV_TAKEOFF:
+            return self.takeoff(now_s, p[6])
+        if cmd == M.MAV_CMD_NAV_LAND:
+            return self.request_mode(LAND, now_s)
+        if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self.request_mode(RTL, now_s)
+        return None
+
+    # ------------------------------------------------------------------ actions
+    def request_mode(self, mode: int, now_s: float) -> int:
+        if mode not in MODE_NAMES:
+            return FAILED
+        if mode == AUTO:
+            self.send_statustext(SEV_WARNING, "Mode change failed: AUTO requires mission")
+            return FAILED
+        if mode in GPS_MODES and not self.is_ready(now_s):
+            self.send_statustext(SEV_WARNING, f"Mode change to {MODE_NAMES[mode]} failed: no GPS")
+            return FAILED
+        self._set_mode(mode, now_s)
+        return ACCEPTED
+
+    def _set_mode(self, mode: int, now_s: float) -> None:
+        changed = mode != self.mode
+        self.mode = mode
+        if changed or mode == GUIDED:
+            self._hold_target = self.stopping_point()
+            self._hold_yaw = float(self.vehicle.state.yaw_rad)
+            self._guided = self._hold_state(now_s)
+            self._rtl_phase = "climb"
+
+    def _hold_state(self, now_s: float) -> _Guided:
+        return _Guided("hold", now_s, self.stopping_point(), np.zeros(3))
+
+    def arm(self, now_s: float, force: bool = False) -> int:
+        if self.armed:
+            return ACCEPTED
+        if not force:
+            if not self.is_ready(now_s):
+                self.send_statustext(SEV_CRITICAL, "PreArm: EKF3 waiting for GPS config data")
+                return FAILED
+            if self.mode not in ARMABLE_MODES:
+                self.send_statustext(SEV_CRITICAL, "Arm: Mode not armable")
+                return FAILED
+            if not self.vehicle.state.on_ground:
+                return FAILED
+        self.armed = True
+        self._armed_at = now_s
+        self._took_off = False
+        self._landed_since = None
+        self._hold_target = self.local_position()
+        self._guided = self._hold_state(now_s)
+        return ACCEPTED
+
+    def disarm(self, now_s: float, force: bool = False, reason: str = "") -> int:
+        if not self.armed:
+            return ACCEPTED
+        if not force and not self.vehicle.state.on_ground:
+            return FAILED
+        self.armed = False
+        self.send_statustext(SEV_INFO, "Disarming motors" + (f" ({reason})" if reason else ""))
+        return ACCEPTED
+
+    def takeoff(self, now_s: float, alt_rel_m: float) -> int:
+        if self.mode != GUIDED or not self.armed:
+            return FAILED
+        if not self.vehicle.state.on_ground or not math.isfinite(alt_rel_m) or alt_rel_m <= 0:
+            return FAILED
+        target = self.local_position()
+        target[2] = -alt_rel_m
+        self._guided = _Guided("takeoff", now_s, target, np.zeros(3))
+        return ACCEPTED
+
+    # ------------------------------------------------------------------ mode machine
+    def _speeds(self) -> tuple[float, float, float]:
+        p = self.params
+        return (
+            p.get("WPNAV_SPEED") / 100.0,
+            p.get("WPNAV_SPEED_UP") / 100.0,
+            p.get("WPNAV_SPEED_DN") / 100.0,
+        )
+
+    def control(self, now_s: float) -> tuple[np.ndarray, float]:
+        st = self.vehicle.state
+        if self.is_ready(now_s) and not self._ekf_announced:
+            self._ekf_announced = True
+            self.send_statustext(SEV_INFO, "EKF3 IMU0 is using GPS")
+        self._gcs_failsafe_check(now_s)
+        self._fence_check(now_s)
+        self._auto_disarm(now_s)
+        if not self.armed:
+            if st.on_ground:
+                return np.zeros(3), 0.0
+            return np.array([0.0, 0.0, 5.0]), 0.0
+        if not st.on_ground:
+            self._took_off = True
+        max_xy, max_up, max_dn = self._speeds()
+        if self.mode == GUIDED:
+            return self._guided_control(now_s, max_xy, max_up, max_dn)
+        if self.mode == LAND:
+            return self._land_velocity(self._hold_target), self.yaw_rate_towards(self._hold_yaw)
+        if self.mode == RTL:
+            return self._rtl_control(max_xy, max_up, max_dn)
+        # LOITER, BRAKE, POSHOLD, ALT_HOLD, STABILIZE, GUIDED_NOGPS: hold (no pilot input).
+        return (
+            self.hold_velocity(self._hold_target, max_xy, max_up, max_dn),
+            self.yaw_rate_towards(self._hold_yaw),
+        )
+
+    def _guided_control(
+        self, now_s: float, max_xy: float, max_up: float, max_dn: float
+    ) -> tuple[np.ndarray, float]:
+        g = self._guided
+        if g.kind == "takeoff":
+            vel = self.hold_velocity(g.target_ned, max_xy, max_up, max_dn)
+            if abs(float(self.local_position()[2] - g.target_ned[2])) < 0.1:
+                self._guided = _Guided("hold", now_s, g.target_ned.copy(), np.zeros(3))
+            return vel, 0.0
+        if g.kind == "velocity":
+            age = now_s - g.since_s
+            timeout = self.params.get("GUID_TIMEOUT")
+            if age <= timeout:
+                vel = limit_velocity(g.velocity_ned, max_xy, max_up, max_dn)
+                return vel, self._guided_yaw_rate(g)
+            # Timed out: decelerate at WPNAV_ACCEL to a stop, then hold where it stopped.
+            if g.decel_from is None:
+                g.decel_from = limit_velocity(g.velocity_ned, max_xy, max_up, max_dn)
+            accel = self.params.get("WPNAV_ACCEL") / 100.0
+            speed0 = float(np.linalg.norm(g.decel_from))
+            remaining = speed0 - accel * (age - timeout)
+            if remaining <= 0.0 or speed0 == 0.0:
+                self._guided = self._hold_state(now_s)
+                return np.zeros(3), 0.0
+            return g.decel_from * (remaining / speed0), 0.0
+        if g.kind == "position":
+            vel = self.hold_velocity(g.target_ned, max_xy, max_up, max_dn)
+            return vel, self._guided_yaw_rate(g)
+        return self.hold_velocity(g.target_ned, max_xy, max_up, max_dn), 0.0
+
+    def _guided_yaw_rate(self, g: _Guided) -> float:
+        if math.isfinite(g.yaw_rad):
+            return self.yaw_rate_towards(g.yaw_rad, 1.5)
+        return g.yaw_rate_rad_s
+
+    def _land_velocity(self, target: np.ndarray) -> np.ndarray:
+        vel = self.hold_velocity(target, self._speeds()[0], 0.0, 0.0)
+        alt = float(-self.local_position()[2])
+        vel[2] = self.params.get("LAND_SPEED") / 100.0 if alt < 10.0 else self._speeds()[2]
+        return vel
+
+    def _rtl_control(self, max_xy: float, max_up: float, max_dn: float) -> tuple[np.ndarray, float]:
+        pos = self.local_position()
+        alt = float(-pos[2])
+        rtl_alt = self.params.get("RTL_ALT") / 100.0
+        if self._rtl_phase == "climb":
+            if alt >= rtl_alt - 0.2:
+                self._rtl_phase = "return"
+            target = np.array([pos[0], pos[1], -max(alt, rtl_alt)])
+            return self.hold_velocity(target, max_xy, max_up, max_dn), 0.0
+        if self._rtl_phase == "return":
+            if float(np.hypot(pos[0], pos[1])) < 0.3:
+                self._rtl_phase = "land"
+            target = np.array([0.0, 0.0, -max(alt, rtl_alt)])
+            return self.hold_velocity(target, max_xy, max_up, max_dn), 0.0
+        return self._land_velocity(np.array([0.0, 0.0, pos[2]])), 0.0
+
+    def _gcs_failsafe_check(self, now_s: float) -> None:
+        action = self.params.get_int("FS_GCS_ENABLE")
+        gcs_id = self.params.get_int("MAV_GCS_SYSID")
+        seen = [t for (sysid, _), t in self.peer_heartbeats.items() if sysid == gcs_id]
+        if not seen:
+            return  # no GCS ever seen: no GCS failsafe (ArduPilot's rule)
+        lost = now_s - max(seen) > self.params.get("FS_GCS_TIMEOUT")
+        if not lost:
+            if self._gcs_failsafe:
+                self._gcs_failsafe = False
+                self.send_statustext(SEV_INFO, "GCS Failsafe Cleared")
+            return
+        if self._gcs_failsafe or action == 0 or not self.armed:
+            return
+        self._gcs_failsafe = True
+        if self.vehicle.state.on_ground:
+            self.disarm(now_s, force=True, reason="GCS failsafe")
+            return
+        target = LAND if action in (4, 5) else RTL
+        self.send_statustext(SEV_CRITICAL, f"GCS Failsafe: {MODE_NAMES[target]}")
+        self._set_mode(target, now_s)
+
+    def _fence_check(self, now_s: float) -> None:
+        if not self.params.get_int("FENCE_ENABLE") or not self.armed:
+            return
+        if self.vehicle.state.on_ground:
+            return
+        pos = self.local_position()
+        ftype = self.params.get_int("FENCE_TYPE")
+        breach = (ftype & 1 and -pos[2] > self.params.get("FENCE_ALT_MAX")) or (
+            ftype & 2 and float(np.hypot(pos[0], pos[1])) > self.params.get("FENCE_RADIUS")
+        )
+        if not breach:
+            self._fence_breached = False
+            return
+        if self._fence_breached:
+            return
+        self._fence_breached = True
+        self.send_statustext(SEV_CRITICAL, "Fence Breach")
+        action = self.params.get_int("FENCE_ACTION")
+        if action == 0:
+            return
+        target = LAND if action == 2 else RTL
+        if target == RTL and self.mode == RTL:
+            return
+        self._set_mode(target, now_s)
+
+    def _auto_disarm(self, now_s: float) -> None:
+        if not self.armed:
+            return
+        st = self.vehicle.state
+        if not st.on_ground:
+            self._landed_since = None
+            return
+        if self._landed_since is None:
+            self._landed_since = now_s
+        if self.mode in (LAND, RTL):
+            if now_s - self._landed_since >= LAND_DISARM_DELAY_S:
+                self.disarm(now_s, reason="landed")
+        elif not (self.mode == GUIDED and self._guided.kind == "takeoff"):
+            delay = self.params.get_int("DISARM_DELAY")
+            since = max(self._armed_at, self._landed_since)
+            if delay > 0 and now_s - since >= delay:
+                self.disarm(now_s, reason="auto disarm")

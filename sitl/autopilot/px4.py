@@ -1,0 +1,529 @@
+"""Emulated PX4 (v1.15 multicopter) as seen from a companion computer over MAVLink.
+
+What it honours (REFERENCE.md): custom_mode = main<<16 | sub<<24; OFFBOARD only after
+setpoints have streamed (> 2 Hz for about 1 s); every valid SET_POSITION_TARGET_LOCAL_NED is
+proof of life, in any mode; frames LOCAL_NED (1) and BODY_NED (8) only, others dropped with a
+critical STATUSTEXT; offboard loss for COM_OF_LOSS_T -> hold for COM_FAIL_ACT_T -> the
+COM_OBL_RC_ACT action; takeoff to MIS_TAKEOFF_ALT (param7 is AMSL, as in PX4); land and
+auto-disarm; sticks (MANUAL_CONTROL) take over only where COM_RC_OVERRIDE allows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.autopilot.base import (
+    ACCEPTED,
+    DENIED,
+    FORCE_ARM_MAGIC,
+    SEV_CRITICAL,
+    SEV_INFO,
+    SEV_WARNING,
+    TEMPORARILY_REJECTED,
+    EmulatedAutopilot,
+    GeoHome,
+    M,
+    Msg,
+    PositionSetpoint,
+    SetpointError,
+    VehicleLike,
+    decode_local_setpoint,
+    limit_velocity,
+)
+from sitl.autopilot.params import ParamEncoding, ParamStore, px4_params
+from sitl.autopilot.transport import Link
+
+# PX4 main modes (px4_custom_mode.h) and AUTO sub modes.
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO = 1, 2, 3, 4
+MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 5, 6, 7
+SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
+
+MANUAL_MODES = {MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_ACRO, MAIN_STABILIZED}
+FRAMES = {M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED}
+
+# Setpoints at > 2 Hz: a gap longer than this ends a stream.
+STREAM_MAX_GAP_S = 0.5
+# How long the stream must have run before OFFBOARD is accepted ("about 1 s").
+OFFBOARD_PRESTREAM_S = 0.9
+
+
+@dataclass(frozen=True)
+class Px4Mode:
+    main: int
+    sub: int = 0
+
+    @property
+    def custom_mode(self) -> int:
+        return (self.main << 16) | (self.sub << 24)
+
+    @property
+    def name(self) -> str:
+        names = {
+            (MAIN_MANUAL, 0): "MANUAL",
+            (MAIN_ALTCTL, 0): "ALTCTL",
+            (MAIN_POSCTL, 0): "POSCTL",
+            (MAIN_ACRO, 0): "ACRO",
+            (MAIN_OFFBOARD, 0): "OFFBOARD",
+            (MAIN_STABILIZED, 0): "STABILIZED",
+            (MAIN_AUTO, SUB_TAKEOFF): "AUTO.TAKEOFF",
+            (MAIN_AUTO, SUB_LOITER): "AUTO.LOITER",
+            (MAIN_AUTO, SUB_MISSION): "AUTO.MISSION",
+            (MAIN_AUTO, SUB_RTL): "AUTO.RTL",
+            (MAIN_AUTO, SUB_LAND): "AUTO.LAND",
+        }
+        return names.get((self.main, self.sub), f"{self.main}.{self.sub}")
+
+    @classmethod
+    def from_custom_mode(cls, custom_mode: int) -> Px4Mode:
+        return cls((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+
+
+POSCTL = Px4Mode(MAIN_POSCTL)
+ALTCTL = Px4Mode(MAIN_ALTCTL)
+OFFBOARD = Px4Mode(MAIN_OFFBOARD)
+TAKEOFF = Px4Mode(MAIN_AUTO, SUB_TAKEOFF)
+LOITER = Px4Mode(MAIN_AUTO, SUB_LOITER)
+LAND = Px4Mode(MAIN_AUTO, SUB_LAND)
+RTL = Px4Mode(MAIN_AUTO, SUB_RTL)
+MISSION = Px4Mode(MAIN_AUTO, SUB_MISSION)
+SUPPORTED_MODES = {
+    Px4Mode(MAIN_MANUAL),
+    ALTCTL,
+    POSCTL,
+    Px4Mode(MAIN_ACRO),
+    OFFBOARD,
+    Px4Mode(MAIN_STABILIZED),
+    TAKEOFF,
+    LOITER,
+    MISSION,
+    RTL,
+    LAND,
+}
+
+# COM_OBL_RC_ACT values -> mode after the hold delay (None: disarm).
+_OBL_ACTIONS = {0: POSCTL, 1: ALTCTL, 2: Px4Mode(MAIN_MANUAL), 3: RTL, 4: LAND, 5: LOITER}
+
+PX4_VERSION = (1, 15, 4)
+
+
+class Px4Autopilot(EmulatedAutopilot):
+    autopilot_type = M.MAV_AUTOPILOT_PX4
+    default_profile = "normal"
+
+    def __init__(
+        self,
+        vehicle: VehicleLike,
+        links: Sequence[Link],
+        *,
+        system_id: int = 1,
+        component_id: int = 1,
+        home: GeoHome | None = None,
+        ready_delay_s: float = 1.0,
+        boot_time_s: float | None = None,
+    ) -> None:
+        super().__init__(
+            vehicle,
+            links,
+            ParamStore(px4_params(), ParamEncoding.BYTEWISE),
+            system_id=system_id,
+            component_id=component_id,
+            home=home,
+            ready_delay_s=ready_delay_s,
+            boot_time_s=boot_time_s,
+        )
+        self.mode = LOITER  # PX4 SITL without RC boots in Hold
+        self.setpoint: PositionSetpoint | None = None
+        self._sp_stream_start: float | None = None
+        self._sp_last: float | None = None
+        self._failsafe_since: float | None = None  # offboard lost, in the hold delay
+        self._hold_target = self.local_position()
+        self._hold_yaw = float(vehicle.state.yaw_rad)
+        self._takeoff_alt_m = 0.0
+        self._armed_at = 0.0
+        self._took_off = False
+        self._landed_since: float | None = None
+        self._rtl_phase = "climb"
+
+    # ------------------------------------------------------------------ identity
+    def custom_mode(self) -> int:
+        return self.mode.custom_mode
+
+    def base_mode(self) -> int:
+        mode = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.mode.main in (MAIN_AUTO, MAIN_OFFBOARD):
+            mode |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.mode.main == MAIN_AUTO:
+            mode |= M.MAV_MODE_FLAG_AUTO_ENABLED
+        if self.mode.main in MANUAL_MODES:
+            mode |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if self.armed:
+            mode |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        return mode
+
+    def system_status(self) -> int:
+        if self._failsafe_since is not None:
+            return M.MAV_STATE_CRITICAL
+        return super().system_status()
+
+    def landed_state(self) -> int:
+        if self.vehicle.state.on_ground:
+            return M.MAV_LANDED_STATE_ON_GROUND
+        if self.mode == TAKEOFF:
+            return M.MAV_LANDED_STATE_TAKEOFF
+        if self.mode == LAND or (self.mode == RTL and self._rtl_phase == "land"):
+            return M.MAV_LANDED_STATE_LANDING
+        return M.MAV_LANDED_STATE_IN_AIR
+
+    def autopilot_version(self) -> Msg:
+        caps = (
+            M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+        )
+        major, minor, patch = PX4_VERSION
+        sw = (major << 24) | (minor << 16) | (patch << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+        return M.MAVLink_autopilot_version_message(
+            caps,
+            sw,
+            sw,
+            0,
+            0,
+            list(b"vlflysim"),
+            [0] * 8,
+            [0] * 8,
+            0x26AC,  # 3D Robotics vendor id, like px4_sitl_default
+            0x0010,
+            0x5354_4C00 + self.system_id,
+            [0] * 18,
+        )
+
+    # ------------------------------------------------------------------ input
+    def handle_setpoint(self, msg: Msg, link: Link, now_s: float) -> None:
+        frame = int(msg.coordinate_frame)
+        if frame not in FRAMES:
+            self._reject(link, f"setpoint frame {frame}")
+            self.send_statustext(
+                SEV_CRITICAL,
+                f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {frame} unsupported",
+                throttle_key="frame",
+                now_s=now_s,
+            )
+            return
+        st = self.vehicle.state
+        try:
+            sp = decode_local_setpoint(
+                msg, now_s, self.local_position(), float(st.yaw_rad), {M.MAV_FRAME_BODY_NED}
+            )
+        except SetpointError as exc:
+            self._reject(link, f"setpoint: {exc}")
+            return
+        self.setpoint = sp
+        if self._sp_last is None or now_s - self._sp_last > STREAM_MAX_GAP_S:
+            self._sp_stream_start = now_s
+        self._sp_last = now_s
+
+    def handle_set_mode(self, msg: Msg, link: Link, now_s: float) -> None:
+        if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            result = DENIED
+        else:
+            result = self.request_mode(Px4Mode.from_custom_mode(int(msg.custom_mode)), now_s)
+        # PX4 turns SET_MODE into a DO_SET_MODE vehicle command and acks that.
+        link.send(
+            M.MAVLink_command_ack_message(
+                M.MAV_CMD_DO_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+
+    def handle_command(self, cmd: int, p: list[float], link: Link, now_s: float) -> int | None:
+        if cmd == M.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return DENIED
+            sub = int(p[2]) if math.isfinite(p[2]) else 0
+            return self.request_mode(Px4Mode(int(p[1]), sub), now_s)
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] == 1.0:
+                return self.arm(now_s, force=p[1] == FORCE_ARM_MAGIC)
+            if p[0] == 0.0:
+                return self.disarm(now_s, force=p[1] == FORCE_ARM_MAGIC)
+            return DENIED
+        if cmd == M.MAV_CMD_NAV_TAKEOFF:
+            return self.takeoff(now_s, p[6])
+        if cmd == M.MAV_CMD_NAV_LAND:
+            return self.request_mode(LAND, now_s)
+        if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self.request_mode(RTL, now_s)
+        if cmd == M.MAV_CMD_DO_REPOSITION or cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
+            return self.request_mode(LOITER, now_s)
+        return None
+
+    # ------------------------------------------------------------------ actions
+    def offboard_signal_ok(self, now_s: float) -> bool:
+        return self._sp_last is not None and now_s - self._sp_last <= self.params.get(
+            "COM_OF_LOSS_T"
+        )
+
+    def offboard_available(self, now_s: float) -> bool:
+        """Setpoints are streaming now and have been for about a second."""
+        return (
+            self._sp_last is not None
+            and self._sp_stream_start is not None
+            and now_s - self._sp_last <= min(STREAM_MAX_GAP_S, self.params.get("COM_OF_LOSS_T"))
+            and self._sp_last - self._sp_stream_start >= OFFBOARD_PRESTREAM_S
+        )
+
+    def request_mode(self, mode: Px4Mode, now_s: float) -> int:
+        if mode not in SUPPORTED_MODES:
+            return DENIED
+        if mode == OFFBOARD and not self.offboard_available(now_s):
+            self.send_statustext(SEV_CRITICAL, "Switching to Offboard is currently not possible")
+            return TEMPORARILY_REJECTED
+        if mode.main in MANUAL_MODES and self.manual_input(now_s) is None:
+            self.send_statustext(
+                SEV_CRITICAL, f"Switching to {mode.name} is not possible: no manual control"
+            )
+            return TEMPORARILY_REJECTED
+        if mode == MISSION:
+            self.send_statustext(SEV_CRITICAL, "Mission mode not possible: no valid mission")
+            return TEMPORARILY_REJECTED
+        if mode == TAKEOFF:
+            return self.takeoff(now_s, math.nan)
+        if not self.is_ready(now_s) and mode.main != MAIN_AUTO:
+            return TEMPORARILY_REJECTED
+        self._set_mode(mode, now_s)
+        return ACCEPTED
+
+    def _set_mode(self, mode: Px4Mode, now_s: float) -> None:
+        self._failsafe_since = None  # any deliberate mode change ends the offboard failsafe
+        if mode != self.mode:
+            self.mode = mode
+            self._enter_mode(now_s)
+
+    def _enter_mode(self, now_s: float) -> None:
+        self._hold_target = self.stopping_point()
+        self._hold_yaw = float(self.vehicle.state.yaw_rad)
+        if self.mode == RTL:
+            self._rtl_phase = "climb"
+
+    def arm(self, now_s: float, force: bool = False) -> int:
+        if self.armed:
+            return ACCEPTED
+        if not force:
+            if not self.is_ready(now_s):
+                self.send_statustext(SEV_CRITICAL, "Arming denied: system not ready")
+                return TEMPORARILY_REJECTED
+            if not self.vehicle.state.on_ground:
+                self.send_statustext(SEV_CRITICAL, "Arming denied: vehicle not landed")
+                return TEMPORARILY_REJECTED
+            if self.mode == OFFBOARD and not self.offboard_signal_ok(now_s):
+                self.send_statustext(SEV_CRITICAL, "Arming denied: no offboard signal")
+                return TEMPORARILY_REJECTED
+            if self.mode.main in MANUAL_MODES and self.manual_input(now_s) is None:
+                self.send_statustext(SEV_CRITICAL, "Arming denied: no manual control")
+                return TEMPORARILY_REJECTED
+        self.armed = True
+        self._armed_at = now_s
+        self._took_off = False
+        self._landed_since = None
+        self._hold_target = self.local_position()
+        self.send_statustext(SEV_INFO, "Armed by external command")
+        return ACCEPTED
+
+    def disarm(self, now_s: float, force: bool = False, reason: str = "external command") -> int:
+        if not self.armed:
+            return ACCEPTED
+        if not force and not self.vehicle.state.on_ground:
+            self.send_statustext(SEV_CRITICAL, "Disarming denied: not landed")
+            return DENIED
+        self.armed = False
+        self._failsafe_since = None
+        self.send_statustext(SEV_INFO, f"Disarmed by {reason}")
+        return ACCEPTED
+
+    def takeoff(self, now_s: float, alt_amsl_m: float) -> int:
+        if not self.armed:
+            self.send_statustext(SEV_CRITICAL, "Takeoff denied: disarmed")
+            return TEMPORARILY_REJECTED
+        current_rel = float(-self.local_position()[2])
+        min_rel = current_rel + self.params.get("MIS_TAKEOFF_ALT")
+        if math.isfinite(alt_amsl_m):
+            rel = alt_amsl_m - self.geo_home.alt_amsl_m
+            if rel < min_rel - 0.1:
+                self.send_statustext(
+                    SEV_CRITICAL, f"Using minimum takeoff altitude: {min_rel:.2f} m"
+                )
+            rel = max(rel, min_rel)
+        else:
+            rel = min_rel
+        self._takeoff_alt_m = rel
+        self._set_mode(TAKEOFF, now_s)
+        self._hold_target = self.local_position()
+        self._hold_target[2] = -rel
+        return ACCEPTED
+
+    # ------------------------------------------------------------------ mode machine
+    def _limits(self) -> tuple[float, float, float]:
+        p = self.params
+        return p.get("MPC_XY_VEL_MAX"), p.get("MPC_Z_VEL_MAX_UP"), p.get("MPC_Z_VEL_MAX_DN")
+
+    def control(self, now_s: float) -> tuple[np.ndarray, float]:
+        st = self.vehicle.state
+        self._failsafes(now_s)
+        self._stick_override(now_s)
+        self._auto_disarm(now_s)
+        if not self.armed:
+            if st.on_ground:
+                return np.zeros(3), 0.0
+            return np.array([0.0, 0.0, 5.0]), 0.0  # motors off in the air: it falls
+        if not st.on_ground:
+            self._took_off = True
+        max_xy, max_up, max_dn = self._limits()
+        cruise = self.params.get("MPC_XY_CRUISE")
+        mode = self.mode
+        if mode == OFFBOARD and self.setpoint is not None:
+            return self._offboard_control(self.setpoint, max_xy, max_up, max_dn)
+        if mode == TAKEOFF:
+            speed = self.params.get("MPC_TKO_SPEED")
+            vel = self.hold_velocity(self._hold_target, cruise, speed, max_dn)
+            if abs(float(-self.local_position()[2]) - self._takeoff_alt_m) < 0.1:
+                self._set_mode(LOITER, now_s)
+                self._hold_target[2] = -self._takeoff_alt_m
+            return vel, self.yaw_rate_towards(self._hold_yaw)
+        if mode == LAND:
+            return self._land_velocity(self._hold_target, cruise), self.yaw_rate_towards(
+                self._hold_yaw
+            )
+        if mode == RTL:
+            return self._rtl_control(cruise, max_up, max_dn)
+        if mode.main in (MAIN_POSCTL, MAIN_ALTCTL):
+            sticks = self.manual_input(now_s)
+            if sticks is not None:
+                return self._stick_control(sticks, now_s)
+        return (
+            self.hold_velocity(self._hold_target, cruise, max_up, max_dn),
+            self.yaw_rate_towards(self._hold_yaw),
+        )
+
+    def _offboard_control(
+        self, sp: PositionSetpoint, max_xy: float, max_up: float, max_dn: float
+    ) -> tuple[np.ndarray, float]:
+        vel = np.nan_to_num(sp.velocity_ned_m_s)
+        if sp.has_position:
+            err = np.nan_to_num(sp.position_ned_m - self.local_position())
+            vel = vel + 1.0 * err
+        vel = limit_velocity(vel, max_xy, max_up, max_dn)
+        if math.isfinite(sp.yaw_rate_rad_s):
+            yaw_rate = sp.yaw_rate_rad_s
+        elif math.isfinite(sp.yaw_rad):
+            yaw_rate = self.yaw_rate_towards(sp.yaw_rad, 1.5)
+        else:
+            yaw_rate = 0.0
+        return vel, yaw_rate
+
+    def _land_velocity(self, target: np.ndarray, max_xy: float) -> np.ndarray:
+        vel = self.hold_velocity(target, max_xy, 0.0, 0.0)
+        vel[2] = self.params.get("MPC_LAND_SPEED")
+        return vel
+
+    def _rtl_control(self, cruise: float, max_up: float, max_dn: float) -> tuple[np.ndarray, float]:
+        pos = self.local_position()
+        alt = float(-pos[2])
+        return_alt = self.params.get("RTL_RETURN_ALT")
+        if self._rtl_phase == "climb":
+            if alt >= return_alt - 0.2:
+                self._rtl_phase = "return"
+            target = np.array([pos[0], pos[1], -max(alt, return_alt)])
+            return self.hold_velocity(target, cruise, max_up, max_dn), 0.0
+        if self._rtl_phase == "return":
+            target = np.array([0.0, 0.0, -max(alt, return_alt)])
+            if float(np.hypot(pos[0], pos[1])) < 0.3:
+                self._rtl_phase = "land"
+            return self.hold_velocity(target, cruise, max_up, max_dn), 0.0
+        return self._land_velocity(np.array([0.0, 0.0, pos[2]]), cruise), 0.0
+
+    def _stick_control(self, sticks: tuple[float, ...], now_s: float) -> tuple[np.ndarray, float]:
+        """POSCTL-like: pitch/roll sticks -> body velocity, throttle -> climb, yaw -> rate."""
+        x, y, z, r = sticks
+        speed = self.params.get("MPC_XY_VEL_MAN")
+        yaw = float(self.vehicle.state.yaw_rad)
+        c, s = math.cos(yaw), math.sin(yaw)
+        north = speed * (c * x - s * y)
+        east = speed * (s * x + c * y)
+        up = (z - 0.5) * 2.0 * self.params.get("MPC_Z_VEL_MAX_UP")
+        self._hold_target = self.stopping_point()
+        self._hold_yaw = yaw
+        return np.array([north, east, -up]), r * math.radians(150.0)
+
+    def _failsafes(self, now_s: float) -> None:
+        if self.mode == OFFBOARD and self.armed and not self.offboard_signal_ok(now_s):
+            self._failsafe_since = now_s
+            self.mode = LOITER
+            self._enter_mode(now_s)
+            self.send_statustext(SEV_CRITICAL, "Failsafe activated: offboard signal lost, Hold")
+            return
+        if self._failsafe_since is None:
+            return
+        if self.offboard_signal_ok(now_s) and self.offboard_available(now_s):
+            self._failsafe_since = None
+            self.mode = OFFBOARD
+            self.send_statustext(SEV_INFO, "Failsafe cleared: offboard signal regained")
+            return
+        if now_s - self._failsafe_since >= self.params.get("COM_FAIL_ACT_T"):
+            self._failsafe_since = None
+            action = self.params.get_int("COM_OBL_RC_ACT")
+            target = _OBL_ACTIONS.get(action)
+            if target is not None and target.main in MANUAL_MODES:
+                if self.manual_input(now_s) is None:
+                    target = LOITER  # PX4 falls back to Hold without manual control
+            if target is None:  # 6 terminate, 7 disarm
+                self.send_statustext(SEV_CRITICAL, "Failsafe: offboard lost, disarming")
+                self.disarm(now_s, force=True, reason="failsafe")
+                return
+            self.mode = target
+            self._enter_mode(now_s)
+            self.send_statustext(SEV_CRITICAL, f"Failsafe: offboard lost, {target.name}")
+
+    def _stick_override(self, now_s: float) -> None:
+        sticks = self.manual_input(now_s)
+        if sticks is None or not self.armed:
+            return
+        x, y, z, r = sticks
+        deflection = max(abs(x), abs(y), abs(r), abs(z - 0.5) * 2.0) * 100.0
+        if deflection < self.params.get("COM_RC_STICK_OV"):
+            return
+        allow = self.params.get_int("COM_RC_OVERRIDE")
+        in_auto = self.mode.main == MAIN_AUTO and self.mode != LAND
+        in_offboard = self.mode == OFFBOARD
+        if (in_auto and allow & 1) or (in_offboard and allow & 2):
+            self._set_mode(POSCTL, now_s)
+            self.send_statustext(SEV_WARNING, "Pilot took over using sticks")
+
+    def _auto_disarm(self, now_s: float) -> None:
+        if not self.armed:
+            return
+        st = self.vehicle.state
+        if not st.on_ground:
+            self._landed_since = None
+            return
+        if self._landed_since is None:
+            self._landed_since = now_s
+        if self._took_off:
+            delay = self.params.get("COM_DISARM_LAND")
+            if delay >= 0 and now_s - self._landed_since >= delay:
+                self.send_statustext(SEV_INFO, "Landing detected")
+                self.disarm(now_s, reason="auto disarm")
+        elif self.mode != TAKEOFF:
+            delay = self.params.get("COM_DISARM_PRFLT")
+            if delay >= 0 and now_s - self._armed_at >= delay:
+                self.disarm(now_s, reason="auto preflight disarming")

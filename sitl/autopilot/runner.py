@@ -1,0 +1,134 @@
+"""Real-time loop and factories: build an emulated autopilot on real sockets and run it.
+
+The loop is synchronous on purpose: the autopilot core is synchronous and the sockets are
+non-blocking, so a fixed-rate loop (physics every tick of `physics_rate_hz`, autopilot every
+tick of `autopilot_rate_hz`) is all the shell needs, and it matches what the MuJoCo runner does.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+from sitl.autopilot.ardupilot import ArduCopterAutopilot
+from sitl.autopilot.base import EmulatedAutopilot, GeoHome, VehicleLike
+from sitl.autopilot.px4 import Px4Autopilot
+from sitl.autopilot.transport import LinkSpec, open_link
+
+log = logging.getLogger(__name__)
+
+VEHICLES = ("px4", "ardupilot")
+
+
+def px4_default_links(
+    host: str = "127.0.0.1",
+    offboard_port: int = 14540,
+    offboard_listen: int = 14580,
+    gcs_port: int = 14550,
+    gcs_listen: int = 18570,
+    gcs: bool = True,
+) -> list[LinkSpec]:
+    """PX4 SITL's links: onboard/offboard API (14580 -> 14540) and GCS (18570 -> 14550)."""
+    links = [
+        LinkSpec("udp", offboard_listen, host, offboard_port, profile="onboard", name="offboard")
+    ]
+    if gcs:
+        links.append(LinkSpec("udp", gcs_listen, host, gcs_port, profile="normal", name="gcs"))
+    return links
+
+
+def ardupilot_default_links(
+    host: str = "127.0.0.1",
+    tcp_port: int = 5760,
+    gcs_port: int = 14550,
+    gcs_listen: int = 0,
+    gcs: bool = True,
+) -> list[LinkSpec]:
+    """ArduCopter SITL's links: SERIAL0 TCP server on 5760 and a UDP output to 14550."""
+    links = [LinkSpec("tcp", tcp_port, profile="ardupilot", name="serial0")]
+    if gcs:
+        links.append(LinkSpec("udp", gcs_listen, host, gcs_port, profile="ardupilot", name="gcs"))
+    return links
+
+
+def build_autopilot(
+    kind: str,
+    vehicle: VehicleLike,
+    link_specs: Sequence[LinkSpec] | None = None,
+    *,
+    system_id: int = 1,
+    home: GeoHome | None = None,
+    ready_delay_s: float | None = None,
+    params: dict[str, float] | None = None,
+) -> EmulatedAutopilot:
+    """Open the links and make a `Px4Autopilot` or `ArduCopterAutopilot` for `vehicle`."""
+    if kind not in VEHICLES:
+        raise ValueError(f"vehicle must be one of {VEHICLES}, got {kind!r}")
+    if link_specs is None:
+        link_specs = px4_default_links() if kind == "px4" else ardupilot_default_links()
+    links = []
+    try:
+        for spec in link_specs:
+            links.append(open_link(spec, system_id, 1))
+    except OSError:
+        for link in links:
+            link.close()
+        raise
+    cls = Px4Autopilot if kind == "px4" else ArduCopterAutopilot
+    kwargs = {} if ready_delay_s is None else {"ready_delay_s": ready_delay_s}
+    autopilot = cls(vehicle, links, system_id=system_id, home=home, **kwargs)
+    for name, value in (params or {}).items():
+        if name not in autopilot.params:
+            autopilot.close()
+            raise ValueError(f"unknown {kind} parameter {name!r}")
+        autopilot.params.set(name, value)
+    return autopilot
+
+
+def run_forever(
+    autopilot: EmulatedAutopilot,
+    vehicle,
+    *,
+    autopilot_rate_hz: float = 100.0,
+    physics_rate_hz: float = 200.0,
+    duration_s: float | None = None,
+    stop: threading.Event | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    on_tick: Callable[[float], None] | None = None,
+) -> None:
+    """Step `vehicle` (needs `.step(dt)`) and run `autopilot` in real time until stopped."""
+    stop = stop or threading.Event()
+    physics_dt = 1.0 / physics_rate_hz
+    ap_dt = 1.0 / autopilot_rate_hz
+    start = clock()
+    next_physics = start
+    next_ap = start
+    overruns = 0
+    while not stop.is_set():
+        now = clock()
+        if duration_s is not None and now - start >= duration_s:
+            break
+        steps = 0
+        while next_physics <= now and steps < 50:  # bounded catch-up after a stall
+            vehicle.step(physics_dt)
+            next_physics += physics_dt
+            steps += 1
+        if next_physics <= now:  # still behind: drop the backlog rather than spiral
+            overruns += 1
+            next_physics = now + physics_dt
+        if next_ap <= now:
+            autopilot.poll_links(now)
+            autopilot.update(now)
+            autopilot.send_due(now)
+            if on_tick is not None:
+                on_tick(now)
+            next_ap += ap_dt
+            if next_ap <= now:
+                next_ap = now + ap_dt
+        sleep = min(next_physics, next_ap) - clock()
+        if sleep > 0:
+            time.sleep(sleep)
+    if overruns:
+        log.warning("physics fell behind real time %d times", overruns)

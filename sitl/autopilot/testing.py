@@ -1,0 +1,202 @@
+"""Test helpers: run an emulated autopilot as a separate process and talk to it with pymavlink.
+
+`EmulatorProcess` starts `python -m sitl.autopilot`, waits for its READY line and always kills
+it on exit; `MavPeer` is a raw pymavlink client (a companion or GCS stand-in) with the few
+waits the tests need. Kept in the package so integration tests elsewhere can reuse them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import selectors
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+
+# mavutil picks MAVLink 1 or 2 from this variable at import; the autopilots speak MAVLink 2.
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+MAV_MSG = mavutil.mavlink
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class EmulatorProcess:
+    """`python -m sitl.autopilot ARGS` as a child process (context manager)."""
+
+    def __init__(self, args: Sequence[str], startup_timeout_s: float = 30.0) -> None:
+        self.args = [sys.executable, "-m", "sitl.autopilot", *args]
+        self.startup_timeout_s = startup_timeout_s
+        self.proc: subprocess.Popen[str] | None = None
+        self.ready: dict = {}
+        self.stats: dict | None = None
+        self.output = ""
+
+    def __enter__(self) -> EmulatorProcess:
+        self.proc = subprocess.Popen(
+            self.args,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+        )
+        try:
+            self.ready = self._wait_ready()
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def _wait_ready(self) -> dict:
+        assert self.proc is not None and self.proc.stdout is not None
+        sel = selectors.DefaultSelector()
+        sel.register(self.proc.stdout, selectors.EVENT_READ)
+        deadline = time.monotonic() + self.startup_timeout_s
+        while time.monotonic() < deadline:
+            if not sel.select(timeout=0.2):
+                if self.proc.poll() is not None:
+                    break
+                continue
+            line = self.proc.stdout.readline()
+            if not line:
+                break
+            self.output += line
+            if line.startswith("READY "):
+                return json.loads(line[len("READY ") :])
+        raise RuntimeError(f"emulator did not start: {self.output}")
+
+    def port(self, index: int = 0) -> int:
+        return int(self.ready["links"][index]["port"])
+
+    def stop(self) -> dict | None:
+        """Terminate (SIGTERM, then kill) and return the STATS printed on exit."""
+        if self.proc is None:
+            return self.stats
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        try:
+            out, _ = self.proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        self.output += out or ""
+        for line in self.output.splitlines():
+            if line.startswith("STATS "):
+                self.stats = json.loads(line[len("STATS ") :])
+        self.proc = None
+        return self.stats
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class MavPeer:
+    """A raw pymavlink peer. `udpin` listens (like MAVSDK udpin://); `tcp` connects."""
+
+    def __init__(self, url: str, source_system: int = 245, source_component: int = 191) -> None:
+        self.conn = mavutil.mavlink_connection(
+            url, source_system=source_system, source_component=source_component, autoreconnect=True
+        )
+        self.mav = self.conn.mav
+        self.latest: dict[str, object] = {}  # last message of each type seen
+        self.statustexts: list[tuple[float, int, str]] = []  # (monotonic time, severity, text)
+
+    @classmethod
+    def udp_listener(cls, **kw) -> MavPeer:
+        return cls("udpin:127.0.0.1:0", **kw)
+
+    @property
+    def local_port(self) -> int:
+        return self.conn.port.getsockname()[1]
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> MavPeer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def recv(self, types: str | Sequence[str] | None = None, timeout_s: float = 5.0, cond=None):
+        """Next message of `types` (and satisfying `cond`) within timeout_s, else None."""
+        deadline = time.monotonic() + timeout_s
+        if isinstance(types, str):
+            types = [types]
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            msg = self._recv_one(min(left, 0.2))
+            if msg is None or (types is not None and msg.get_type() not in types):
+                continue
+            if cond is None or cond(msg):
+                return msg
+
+    def _recv_one(self, timeout_s: float):
+        msg = self.conn.recv_match(blocking=timeout_s > 0, timeout=max(timeout_s, 0.0))
+        if msg is None or msg.get_type() == "BAD_DATA":
+            return None
+        self.latest[msg.get_type()] = msg
+        if msg.get_type() == "STATUSTEXT":
+            self.statustexts.append((time.monotonic(), msg.severity, msg.text))
+        return msg
+
+    def pump(self, seconds: float) -> None:
+        """Receive (and record) everything for `seconds`."""
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            self._recv_one(min(left, 0.1))
+
+    def stream_velocity(
+        self,
+        seconds: float,
+        vn: float = 0.0,
+        ve: float = 0.0,
+        vd: float = 0.0,
+        yaw_rate: float = 0.0,
+        frame: int = 1,
+        rate_hz: float = 20.0,
+    ) -> float:
+        """Stream a velocity setpoint for `seconds` while receiving; returns the last send time."""
+        end = time.monotonic() + seconds
+        next_send = time.monotonic()
+        last = next_send
+        while (now := time.monotonic()) < end:
+            if now >= next_send:
+                self.velocity_ned(vn, ve, vd, yaw_rate, frame)
+                last = now
+                next_send += 1.0 / rate_hz
+            self._recv_one(max(0.0, min(next_send, end) - time.monotonic()))
+        return last
+
+    def wait_heartbeat(self, timeout_s: float = 10.0, cond=None):
+        return self.recv("HEARTBEAT", timeout_s, cond=cond)
+
+    def heartbeat(self) -> None:
+        self.mav.heartbeat_send(
+            MAV_MSG.MAV_TYPE_ONBOARD_CONTROLLER, MAV_MSG.MAV_AUTOPILOT_INVALID, 0, 0, 0
+        )
+
+    def command(
+        self, command: int, *params: float, timeout_s: float = 5.0, target_system: int = 1
+    ) -> int | None:
+        """COMMAND_LONG and wait for its COMMAND_ACK; returns the MAV_RESULT (None on timeout)."""
+        p = [*params, *([0.0] * (7 - len(params)))]
+        self.mav.command_long_send(target_system, 1, command, 0, *p)
+        ack = self.recv("COMMAND_ACK", timeout_s, cond=lambda m: m.command == command)
+        return None if ack is None else ack.result
+
+    def velocity_ned(self, vn: float, ve: float, vd: float, yaw_rate: float = 0.0, frame=1):
+        """Velocity + yaw-rate setpoint (type_mask 1479) in `frame`."""
+        self.mav.set_position_target_local_ned_send(
+            0, 1, 1, frame, 1479, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, yaw_rate
+        )
