@@ -142,7 +142,7 @@ class MissionRunner:
         period = 1.0 / self.profile.rates.control_hz
         deadline = self.clock()
         while True:
-            if self.vehicle.operator_took_over:
+            if self.vehicle.operator_took_over.is_set():
                 raise OperatorTookOver(self.vehicle.telemetry.mode)
             if not self.vehicle.is_connected:
                 raise LinkLostError("autopilot heartbeat lost during the mission")

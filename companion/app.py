@@ -1,0 +1,145 @@
+"""Wiring: build the vehicle, camera and navigator a mission profile asks for, and fly it.
+
+Backends are imported lazily here so a user pays only for the one the profile names.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import statistics
+from collections.abc import Sequence
+from contextlib import AsyncExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from companion.camera.base import Frame, FrameSource
+from companion.control.goal_seeker import GoalSeeker, SeekerLimits
+from companion.errors import ConfigError
+from companion.mission import MissionResult, MissionRunner
+from companion.profile import MissionProfile
+from companion.vehicle.base import Vehicle
+
+log = logging.getLogger(__name__)
+
+
+def build_vehicle(profile: MissionProfile) -> Vehicle:
+    config = profile.vehicle
+    from companion.vehicle.mavlink_vehicle import MavlinkVehicle
+
+    return MavlinkVehicle(
+        config.connection,
+        flavour=config.type,
+        system_id=config.system_id,
+        component_id=config.component_id,
+        baud=config.baud,
+        link_timeout_s=config.heartbeat_timeout_s,
+    )
+
+
+def build_camera(profile: MissionProfile, sdp_path: Path | None = None) -> FrameSource | None:
+    camera = profile.camera
+    if camera.type == "none":
+        return None
+    if camera.type == "rtp":
+        from companion.camera.rtp import RtpH264Source
+
+        sdp = sdp_path or camera.sdp
+        return RtpH264Source(sdp_path=sdp) if sdp else RtpH264Source(camera.port)
+    from companion.camera.opencv_source import OpenCvSource
+
+    return OpenCvSource(camera.source)
+
+
+def build_goal_seeker(
+    profile: MissionProfile, waypoints: Sequence[tuple[float, float]] | None = None
+) -> GoalSeeker:
+    """The telemetry navigator for the profile's goal (or the given local-NED waypoints)."""
+    mission = profile.mission
+    if waypoints is None:
+        points = [(w.north_m, w.east_m) for w in mission.waypoints]
+        if mission.goal is not None:
+            points.append((mission.goal.north_m, mission.goal.east_m))
+        waypoints = points
+    if not waypoints:
+        raise ConfigError(f"profile {profile.name!r}: mission.goal or mission.waypoints is needed")
+    lim = profile.limits
+    return GoalSeeker(
+        waypoints,
+        altitude_m=lim.takeoff_altitude_m,
+        limits=SeekerLimits(
+            lim.max_forward_m_s, lim.max_lateral_m_s, lim.max_vertical_m_s, lim.max_yaw_rate_rad_s
+        ),
+        success_radius_m=mission.success_radius_m,
+    )
+
+
+@dataclass
+class CameraLog:
+    """What the camera delivered during a mission (frame ages, a few sample frames)."""
+
+    frames: int = 0
+    ages_s: list[float] = field(default_factory=list)
+    samples: list[Frame] = field(default_factory=list)
+    decode_errors: int = 0
+    packets_invalid: int = 0
+
+    def summary(self) -> dict[str, float | int | None]:
+        ages = sorted(self.ages_s)
+
+        def pct(q: float) -> float | None:
+            return round(1000 * ages[min(len(ages) - 1, int(q * len(ages)))], 1) if ages else None
+
+        return {
+            "frames": self.frames,
+            "frame_age_p50_ms": round(1000 * statistics.median(ages), 1) if ages else None,
+            "frame_age_p99_ms": pct(0.99),
+            "decode_errors": self.decode_errors,
+            "packets_invalid": self.packets_invalid,
+        }
+
+
+async def _watch_camera(source: FrameSource, log_: CameraLog, sample_every: int = 30) -> None:
+    async for frame in source.frames():
+        log_.frames += 1
+        log_.ages_s.append(frame.age_s)
+        if log_.frames % sample_every == 1 and len(log_.samples) < 8:
+            log_.samples.append(frame)
+
+
+async def fly_mission(
+    profile: MissionProfile,
+    navigator: GoalSeeker,
+    *,
+    sdp_path: Path | None = None,
+    camera_wait_s: float = 10.0,
+) -> tuple[MissionResult, CameraLog | None]:
+    """Connect, fly the mission and close everything, whatever happens."""
+    camera = build_camera(profile, sdp_path)
+    camera_log = CameraLog() if camera else None
+    async with AsyncExitStack() as stack:
+        watcher = None
+        if camera is not None:
+            await stack.enter_async_context(camera)
+            first = await camera.wait_first_frame(timeout_s=camera_wait_s)
+            log.info(
+                "camera: first frame %dx%d", first.image_rgb.shape[1], first.image_rgb.shape[0]
+            )
+            watcher = asyncio.create_task(_watch_camera(camera, camera_log), name="camera-log")
+        vehicle = await stack.enter_async_context(build_vehicle(profile))
+        log.info(
+            "connected to %s autopilot at %s", profile.vehicle.type, profile.vehicle.connection
+        )
+        runner = MissionRunner(
+            profile, vehicle, navigator, frame_provider=camera.latest if camera else None
+        )
+        try:
+            result = await runner.run()
+        finally:
+            if watcher is not None:
+                watcher.cancel()
+        if camera is not None:
+            stats = camera.stats
+            camera_log.decode_errors = stats.decode_errors
+            camera_log.packets_invalid = stats.packets_invalid
+    return result, camera_log

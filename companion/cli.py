@@ -1,0 +1,109 @@
+"""`vlfly`: the command line (demo, sim, fly, check)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import sys
+from pathlib import Path
+
+from companion.errors import ConfigError, VlflyError
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from companion.profile import load_profile
+
+    profile = load_profile(args.profile)
+    print(f"{args.profile}: ok ({profile.name}: {profile.vehicle.type} at "
+          f"{profile.vehicle.connection})")  # fmt: skip
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from companion.demo import format_report, run_demo
+
+    report = run_demo(args.profile, args.out, args.json, args.scenario, args.seed, args.gcs_port)
+    print("mission finished:\n" + format_report(report, args.out))
+    return 0 if report["reached_goal"] and report["collisions"] == 0 else 1
+
+
+def _cmd_fly(args: argparse.Namespace) -> int:
+    from companion.app import build_goal_seeker, fly_mission
+    from companion.profile import load_profile
+    from companion.report import write_json
+
+    profile = load_profile(args.profile)
+    navigator = build_goal_seeker(profile)
+    result, camera_log = asyncio.run(fly_mission(profile, navigator))
+    report = {**result.summary(), "camera": camera_log.summary() if camera_log else None}
+    print(json.dumps(report, indent=2, default=float))
+    if args.json:
+        write_json(args.json, report)
+    return 0 if result.reached_goal else 1
+
+
+def _cmd_sim(argv: list[str]) -> int:
+    # The simulator is a developer tool shipped beside the app; the companion core never
+    # imports it, only this sub-command does, lazily.
+    from sitl.realtime import main as sim_main
+
+    return sim_main(argv)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vlfly", description="VLFly companion computer app")
+    parser.add_argument("-v", "--verbose", action="count", default=0)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", help="fly a SITL mission end to end (simulator + companion)")
+    demo.add_argument("--profile", type=Path, default=Path("mission_profiles/px4_sitl.yaml"))
+    demo.add_argument("--out", type=Path, default=Path("out/demo"), help="plots and reports")
+    demo.add_argument("--json", type=Path, default=None, help="also write the report here")
+    demo.add_argument("--scenario", choices=("box", "furniture", "barrier"), default=None)
+    demo.add_argument("--seed", type=int, default=None)
+    demo.add_argument("--gcs-port", type=int, default=14550, help="where the sim's GCS link sends")
+    demo.set_defaults(handler=_cmd_demo)
+
+    fly = sub.add_parser("fly", help="fly the profile's mission on a real or SITL vehicle")
+    fly.add_argument("--profile", type=Path, required=True)
+    fly.add_argument("--json", type=Path, default=None)
+    fly.set_defaults(handler=_cmd_fly)
+
+    check = sub.add_parser("check", help="validate a mission profile")
+    check.add_argument("profile", type=Path)
+    check.set_defaults(handler=_cmd_check)
+
+    sub.add_parser("sim", help="run the simulator in real time (see vlfly sim --help)",
+                   add_help=False)  # fmt: skip
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "sim":
+        return _cmd_sim(argv[1:])
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * args.verbose,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    # A planner that holds the GIL (pure Python) would otherwise delay the setpoint timer by up
+    # to the default 5 ms switch interval (bench/bench_setpoint_stream.py measures this).
+    sys.setswitchinterval(0.001)
+    try:
+        return args.handler(args)
+    except ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except VlflyError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,203 @@
+"""`vlfly demo`: fly a SITL mission end to end over real sockets and report it.
+
+Two processes, as on a real aircraft: the simulator (`python -m sitl.realtime`, the emulated
+autopilot + world + camera stream) and this companion process, which talks to it only through
+MAVLink and RTP. The simulator tells us the scene through a JSON file it writes (the layout and
+the planned reference path, which the companion flies as waypoints until the VLFly planner
+lands) and its ground truth (collisions) through a summary file on exit.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from companion.app import CameraLog, build_goal_seeker, fly_mission
+from companion.errors import ConfigError, VlflyError
+from companion.profile import MissionProfile, SitlConfig, load_profile
+from companion.report import plot_trajectory, write_json
+
+log = logging.getLogger(__name__)
+
+
+def _port_of(url: str) -> int:
+    try:
+        return int(url.rsplit(":", 1)[1])
+    except (IndexError, ValueError):
+        raise ConfigError(f"vehicle.connection {url!r}: the demo needs a UDP or TCP port") from None
+
+
+def sim_link_args(profile: MissionProfile, gcs_port: int = 14550) -> list[str]:
+    """The simulator's MAVLink links that match the profile's connection URL."""
+    url, port = profile.vehicle.connection, _port_of(profile.vehicle.connection)
+    if profile.vehicle.type == "px4":
+        if not url.startswith("udpin:"):
+            raise ConfigError(f"vehicle.connection {url!r}: PX4 SITL needs udpin:0.0.0.0:PORT")
+        links = [f"udp:0:127.0.0.1:{port}@onboard", f"udp:0:127.0.0.1:{gcs_port}@normal"]
+    else:
+        if not url.startswith("tcp:"):
+            raise ConfigError(f"vehicle.connection {url!r}: ArduPilot SITL needs tcp:HOST:PORT")
+        links = [f"tcp:{port}@ardupilot", f"udp:0:127.0.0.1:{gcs_port}@ardupilot"]
+    return [arg for link in links for arg in ("--link", link)]
+
+
+class SimulatorProcess:
+    """Owns the simulator child process: start, wait for its scene file, stop cleanly."""
+
+    def __init__(self, args: list[str], log_path: Path) -> None:
+        self.args = args
+        self.log_path = log_path
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def __enter__(self) -> SimulatorProcess:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = self.log_path.open("wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sitl.realtime", *self.args],
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )
+        return self
+
+    def log_tail(self, lines: int = 15) -> str:
+        text = self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+        return "\n".join(text.splitlines()[-lines:])
+
+    def wait_for_file(self, path: Path, timeout_s: float) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if path.exists():
+                return json.loads(path.read_text())
+            if self.proc is not None and self.proc.poll() is not None:
+                raise VlflyError(
+                    f"the simulator exited with code {self.proc.returncode}:\n{self.log_tail()}"
+                )
+            time.sleep(0.05)
+        raise VlflyError(
+            f"the simulator did not start within {timeout_s:.0f} s:\n{self.log_tail()}"
+        )
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+
+
+def _save_camera_samples(camera_log: CameraLog, path: Path) -> None:
+    if not camera_log.samples:
+        return
+    import numpy as np
+    from PIL import Image
+
+    strip = np.concatenate([f.image_rgb for f in camera_log.samples], axis=1)
+    Image.fromarray(strip).save(path)
+
+
+def run_demo(
+    profile_path: Path,
+    out_dir: Path,
+    json_path: Path | None = None,
+    scenario: str | None = None,
+    seed: int | None = None,
+    gcs_port: int = 14550,
+) -> dict[str, Any]:
+    """Start the simulator, fly the mission, write the report; returns the report dict."""
+    profile = load_profile(profile_path)
+    sitl = profile.sitl or SitlConfig()
+    scenario, seed = scenario or sitl.scenario, sitl.seed if seed is None else seed
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for stale in ("scene.json", "sim_summary.json", "camera.sdp"):
+        (out_dir / stale).unlink(missing_ok=True)
+    scene_path, summary_path = out_dir / "scene.json", out_dir / "sim_summary.json"
+    sdp_path = out_dir / "camera.sdp"
+    args = [
+        "--vehicle", profile.vehicle.type, "--scenario", scenario, "--seed", str(seed),
+        "--scene-json", str(scene_path), "--summary-json", str(summary_path),
+        "--camera-width", str(sitl.camera_width), "--camera-height", str(sitl.camera_height),
+        "--camera-fov", str(sitl.camera_fov_deg), "--camera-fps", str(sitl.camera_fps),
+        *sim_link_args(profile, gcs_port),
+    ]  # fmt: skip
+    if profile.camera.type == "rtp":
+        args += ["--video-port", str(profile.camera.port), "--sdp", str(sdp_path)]
+    else:
+        args += ["--video-port", "0"]
+    started = time.monotonic()
+    with SimulatorProcess(args, out_dir / "sim.log") as sim:
+        scene = sim.wait_for_file(scene_path, timeout_s=60)
+        waypoints = [tuple(p) for p in scene["reference_path_local_ne"][1:]]
+        waypoints = waypoints or [tuple(scene["goal_local_ne"])]
+        navigator = build_goal_seeker(profile, waypoints)
+        print(
+            f"simulator up: {profile.vehicle.type} {scenario} seed {seed}, goal "
+            f"'{scene['layout']['goal_item']}' {math.hypot(*scene['goal_local_ne']):.1f} m "
+            f"away; flying {len(waypoints)} waypoint(s)",
+            flush=True,
+        )
+        result, camera_log = asyncio.run(
+            fly_mission(profile, navigator, sdp_path=sdp_path if scene.get("video") else None)
+        )
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    layout, home = scene["layout"], scene["home_world_ned"]
+    report: dict[str, Any] = {
+        **result.summary(),
+        "collisions": summary.get("collisions"),
+        "scenario": scenario,
+        "seed": seed,
+        "vehicle": profile.vehicle.type,
+        "goal_item": layout["goal_item"],
+        "shortest_path_m": layout["shortest_path_m"],
+        "wall_time_s": time.monotonic() - started,
+        "camera": camera_log.summary() if camera_log else None,
+        "simulator": {k: summary.get(k) for k in ("sim_time_s", "autopilot_stats", "video")},
+    }
+    track_world = [(p.north_m + home[0], p.east_m + home[1]) for p in result.track]
+    plot_trajectory(
+        out_dir / "trajectory.png",
+        title=f"{profile.vehicle.type} SITL, {scenario} seed {seed}: {result.outcome}, "
+        f"{report['collisions']} collision(s)",
+        track_world_ne=track_world,
+        goal_world_ne=(layout["goal_north_m"], layout["goal_east_m"]),
+        start_world_ne=(layout["start_north_m"], layout["start_east_m"]),
+        scene=layout,
+        truth_world_ne=[(p[1], p[2]) for p in summary.get("track_world", [])],
+        collisions_world_ne=summary.get("collision_points_world_ne", []),
+        success_radius_m=profile.mission.success_radius_m,
+    )
+    if camera_log:
+        _save_camera_samples(camera_log, out_dir / "camera.png")
+    write_json(out_dir / "report.json", report)
+    if json_path is not None:
+        write_json(json_path, report)
+    return report
+
+
+def format_report(report: dict[str, Any], out_dir: Path) -> str:
+    camera = report.get("camera") or {}
+    rows = [
+        ("outcome", report["outcome"]),
+        ("reached goal", report["reached_goal"]),
+        ("final distance", f"{report['final_distance_m']:.2f} m"),
+        ("path length", f"{report['path_length_m']:.2f} m"),
+        ("shortest path", f"{report['shortest_path_m']:.2f} m"),
+        ("collisions", report["collisions"]),
+        ("setpoint rate", f"{report['setpoint_rate_hz']:.1f} Hz"),
+        ("mission time", f"{report['duration_s']:.1f} s"),
+        ("camera frames", f"{camera.get('frames')} (age p50 {camera.get('frame_age_p50_ms')} ms)"),
+        ("plot", out_dir / "trajectory.png"),
+        ("report", out_dir / "report.json"),
+    ]  # fmt: skip
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)

@@ -1,0 +1,247 @@
+"""`vlfly sim`: the MuJoCo world, an emulated autopilot and the camera stream, in real time.
+
+One process, one thread for the world (MuJoCo's GL context belongs to the thread that made
+it): physics at 200 Hz, the autopilot at 100 Hz, the camera rendered at its frame rate and
+handed to the H.264/RTP encoder thread. Towards the companion it looks like the real SITL of
+that autopilot (ports and behaviour in sitl/autopilot/), plus video on UDP 5600.
+
+Writes, when asked, the scene description (JSON) once the sockets are open, and a summary with
+the simulator's ground truth (collisions, track) on exit (SIGINT/SIGTERM or --duration).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from sitl.autopilot.runner import VEHICLES, build_autopilot, run_forever
+from sitl.autopilot.transport import LinkSpec
+from sitl.world import SCENARIOS, CameraConfig, World
+
+log = logging.getLogger("sitl.realtime")
+
+SEVERITY_WARNING = 4
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    """Atomically, so a reader polling for the file never sees half of it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)
+
+
+class GroundTruthRecorder:
+    """Samples the simulator's own pose and collision events for the run summary."""
+
+    def __init__(self, world: World, period_s: float = 0.1) -> None:
+        self.world = world
+        self.period_s = period_s
+        self.track: list[tuple[float, float, float, float]] = []
+        self.collision_points: list[tuple[float, float]] = []
+        self._next_s = 0.0
+
+    def sample(self, now_s: float, result_collided: bool) -> None:
+        st = self.world.state
+        if result_collided:
+            self.collision_points.append((float(st.position_ned[0]), float(st.position_ned[1])))
+        if now_s >= self._next_s:
+            self._next_s = now_s + self.period_s
+            north, east, down = (float(v) for v in st.position_ned)
+            self.track.append((round(st.time_s, 3), north, east, down))
+
+
+class SimulatedVehicle:
+    """Adapts `World` for the runner: steps physics and reports new collisions."""
+
+    def __init__(self, world: World, on_collision) -> None:
+        self.world = world
+        self.on_collision = on_collision
+
+    @property
+    def state(self):
+        return self.world.state
+
+    def set_velocity_target_ned(self, north, east, down, yaw_rate) -> None:
+        self.world.set_velocity_target_ned(north, east, down, yaw_rate)
+
+    def step(self, dt_s: float) -> None:
+        result = self.world.step(dt_s)
+        if result.new_collision:
+            self.on_collision(result)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="vlfly sim", description=__doc__.splitlines()[0])
+    ap.add_argument("--vehicle", choices=VEHICLES, default="px4")
+    ap.add_argument("--scenario", choices=SCENARIOS, default="box")
+    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument(
+        "--link",
+        action="append",
+        type=LinkSpec.parse,
+        help="replace the default MAVLink links: udp:LISTEN[:HOST:PORT][@profile] "
+        "or tcp:PORT[@profile]; repeatable (see python -m sitl.autopilot --help)",
+    )
+    ap.add_argument("--system-id", type=int, default=1)
+    ap.add_argument("--param", action="append", default=[], help="autopilot NAME=VALUE")
+    ap.add_argument("--camera-width", type=int, default=160)
+    ap.add_argument("--camera-height", type=int, default=120)
+    ap.add_argument("--camera-fov", type=float, default=82.6, help="horizontal, degrees")
+    ap.add_argument("--camera-fps", type=float, default=15.0)
+    ap.add_argument("--video-host", default="127.0.0.1")
+    ap.add_argument("--video-port", type=int, default=5600, help="0 disables video")
+    ap.add_argument("--sdp", type=Path, default=None, help="write the stream's SDP here")
+    ap.add_argument(
+        "--scene-json",
+        type=Path,
+        default=None,
+        help="write the scene (layout, home) here once the sockets are open",
+    )
+    ap.add_argument(
+        "--summary-json",
+        type=Path,
+        default=None,
+        help="write ground truth (collisions, track) here on exit",
+    )
+    ap.add_argument("--duration", type=float, default=None, help="exit after this many s")
+    ap.add_argument("--log-level", default="WARNING")
+    return ap.parse_args(argv)
+
+
+def _params(pairs: list[str]) -> dict[str, float]:
+    params = {}
+    for text in pairs:
+        name, sep, value = text.partition("=")
+        if not sep:
+            raise SystemExit(f"error: --param expects NAME=VALUE, got {text!r}")
+        params[name.strip()] = float(value)
+    return params
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level.upper(),
+        stream=sys.stderr,
+        format="%(asctime)s sim %(levelname)s %(message)s",
+    )
+    camera = CameraConfig(args.camera_width, args.camera_height, args.camera_fov)
+    world = World(args.scenario, args.seed, camera=camera if args.video_port else None)
+    layout = world.layout
+    # Start on the floor at the layout's start pose, facing its start yaw.
+    recorder = GroundTruthRecorder(world)
+    autopilot = None
+
+    def on_collision(result) -> None:
+        st = world.state
+        recorder.sample(st.time_s, True)
+        north, east = st.position_ned[0], st.position_ned[1]
+        text = f"SIM: collision {result.collisions} at N{north:.1f} E{east:.1f}"
+        log.warning(text)
+        if autopilot is not None:
+            autopilot.send_statustext(SEVERITY_WARNING, text)
+
+    vehicle = SimulatedVehicle(world, on_collision)
+    try:
+        autopilot = build_autopilot(
+            args.vehicle, vehicle, args.link, system_id=args.system_id, params=_params(args.param)
+        )
+    except (OSError, ValueError) as error:
+        print(f"error: cannot start the {args.vehicle} autopilot: {error}", file=sys.stderr)
+        world.close()
+        return 2
+
+    streamer = None
+    if args.video_port:
+        from sitl.video import RtpH264Streamer  # PyAV loads only when video is on
+
+        streamer = RtpH264Streamer(
+            args.video_host,
+            args.video_port,
+            camera.width,
+            camera.height,
+            args.camera_fps,
+            sdp_path=args.sdp,
+        )
+    if args.scene_json:
+        home = [float(v) for v in world.state.position_ned]
+        _write_json(
+            args.scene_json,
+            {
+                "vehicle": args.vehicle,
+                "layout": layout.to_dict(),
+                "home_world_ned": home,
+                "goal_local_ne": [layout.goal_north_m - home[0], layout.goal_east_m - home[1]],
+                "reference_path_local_ne": [
+                    [n - home[0], e - home[1]] for n, e in layout.reference_path_ned
+                ],
+                "video": None
+                if streamer is None
+                else {
+                    "host": args.video_host,
+                    "port": args.video_port,
+                    "sdp": str(args.sdp) if args.sdp else None,
+                },
+            },
+        )
+    print(
+        f"READY {args.vehicle} scenario={args.scenario} seed={args.seed} "
+        f"goal={layout.goal_item!r} at N{layout.goal_north_m:.1f} E{layout.goal_east_m:.1f}",
+        flush=True,
+    )
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    frame_period = 1.0 / args.camera_fps
+    next_frame = [time.monotonic()]
+
+    def on_tick(now_s: float) -> None:
+        recorder.sample(world.state.time_s, False)
+        if streamer is not None and now_s >= next_frame[0]:
+            next_frame[0] = max(next_frame[0] + frame_period, now_s - frame_period)
+            streamer.send(world.render(), time.time())
+
+    started = time.monotonic()
+    try:
+        run_forever(autopilot, vehicle, duration_s=args.duration, stop=stop, on_tick=on_tick)
+    finally:
+        stats = autopilot.stats
+        summary = {
+            "scenario": args.scenario,
+            "seed": args.seed,
+            "vehicle": args.vehicle,
+            "wall_time_s": time.monotonic() - started,
+            "sim_time_s": world.state.time_s,
+            "collisions": world.collisions,
+            "collision_points_world_ne": recorder.collision_points,
+            "track_world": recorder.track,
+            "final_world_ned": [float(v) for v in world.state.position_ned],
+            "autopilot_stats": stats.as_dict() if hasattr(stats, "as_dict") else vars(stats),
+            "video": None
+            if streamer is None
+            else {"frames_sent": streamer.frames_sent, "frames_dropped": streamer.frames_dropped},
+        }
+        if streamer is not None:
+            streamer.close()
+        autopilot.close()
+        world.close()
+        if args.summary_json:
+            _write_json(args.summary_json, summary)
+        print(
+            "SUMMARY " + json.dumps({k: summary[k] for k in ("collisions", "sim_time_s")}),
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
