@@ -16,7 +16,7 @@ import contextlib
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import asdict, replace
 from typing import Any
 
@@ -524,9 +524,39 @@ class MavlinkVehicle(Vehicle):
 
     # --- Vehicle commands ------------------------------------------------------------------
 
-    async def arm(self) -> None:
+    async def _retry_while_not_ready(
+        self, attempt: Callable[[], Awaitable[object]], deadline_s: float
+    ) -> None:
+        """Retry a command the autopilot refuses as FAILED / TEMPORARILY_REJECTED (not ready)."""
+        while True:
+            try:
+                await attempt()
+                return
+            except CommandTimeout:
+                raise
+            except VehicleRejected as error:
+                retryable = error.result in (
+                    mavlink2.MAV_RESULT_FAILED,
+                    mavlink2.MAV_RESULT_TEMPORARILY_REJECTED,
+                )
+                if not retryable or self._clock() >= deadline_s:
+                    reason = "; ".join(self.telemetry.status_texts[-2:])
+                    raise VehicleRejected(error.command, error.result, reason) from None
+                await asyncio.sleep(0.5)
+
+    async def arm(self, ready_timeout_s: float = 20.0) -> None:
+        """Arm, retrying while the autopilot says it is not ready yet (EKF / GPS warm-up).
+
+        ArduCopter is put in GUIDED first (its documented companion sequence); a refusal that
+        outlasts `ready_timeout_s` raises `VehicleRejected` with the autopilot's last reason.
+        """
+        deadline = self._clock() + ready_timeout_s
+        if self.flavour.name == "ardupilot":
+            guided = self.flavour.companion_mode()
+            await self._retry_while_not_ready(lambda: self.set_mode(guided), deadline)
+            self._has_control = True
         cmd = self.flavour.arm_command(True)
-        await self.command(cmd)
+        await self._retry_while_not_ready(lambda: self.command(cmd), deadline)
         try:
             await self.wait_until(lambda t: t.armed, 5.0)
         except TimeoutError:

@@ -79,7 +79,16 @@ class LinkStats:
         return self.bad_packets + self.unknown_packets
 
 
+def _reset_parser(parser: mavlink2.MAVLink) -> None:
+    """Drop a pymavlink parser's partial frame (its documented state: buf, buf_index)."""
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False
+
+
 class Link:
+    datagrams = False  # True for UDP: each datagram holds whole frames
     """Base link: a pymavlink encoder/parser plus a byte transport implemented by subclasses."""
 
     def __init__(self, spec: LinkSpec, system_id: int, component_id: int) -> None:
@@ -126,9 +135,14 @@ class Link:
                 msgs = parser.parse_buffer(chunk) or []
             except Exception as exc:  # pymavlink raises on some pathological input
                 self._count_bad(f"parser error: {type(exc).__name__}")
-                parser.buf = bytearray()
-                parser.buf_index = 0
+                _reset_parser(parser)
                 continue
+            if self.datagrams and len(parser.buf) > parser.buf_index:
+                # A MAVLink frame never spans UDP datagrams: leftover bytes are a truncated
+                # frame. Keeping them would let one bad datagram swallow the next sender's
+                # good frames (a 0xFD byte claims up to 280 bytes of whatever follows).
+                self._count_bad("truncated frame in datagram")
+                _reset_parser(parser)
             for msg in msgs:
                 mtype = msg.get_type()
                 if mtype == "BAD_DATA":
@@ -149,6 +163,8 @@ class Link:
 
 
 class UdpLink(Link):
+    datagrams = True
+
     def __init__(self, spec: LinkSpec, system_id: int, component_id: int) -> None:
         super().__init__(spec, system_id, component_id)
         # No SO_REUSEADDR: on Linux it would let two emulators share a UDP port silently.
