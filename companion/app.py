@@ -126,7 +126,9 @@ async def fly_mission(
                 "camera: first frame %dx%d", first.image_rgb.shape[1], first.image_rgb.shape[0]
             )
             watcher = asyncio.create_task(_watch_camera(camera, camera_log), name="camera-log")
-        vehicle = await stack.enter_async_context(build_vehicle(profile))
+        vehicle = build_vehicle(profile)
+        stack.push_async_callback(vehicle.close)
+        await vehicle.connect(timeout_s=profile.vehicle.connect_timeout_s)
         log.info(
             "connected to %s autopilot at %s", profile.vehicle.type, profile.vehicle.connection
         )

@@ -425,9 +425,10 @@ async def test_px4_hand_back_loiters_then_lands(px4_peer: ScriptedAutopilot) -> 
 async def test_ardupilot_guided_flight(apm_peer: ScriptedAutopilot) -> None:
     async with make_vehicle(apm_peer, "ardupilot") as vehicle:
         assert vehicle.telemetry.mode == "LOITER"
-        await vehicle.arm()
-        await vehicle.takeoff(1.2)  # GUIDED first, then NAV_TAKEOFF with param7 = altitude
+        await vehicle.arm()  # GUIDED first, then arm
         assert apm_peer.commands_of(176)[0][2][:2] == (1.0, 4.0)
+        assert apm_peer.commands_of(400)
+        await vehicle.takeoff(1.2)  # NAV_TAKEOFF with param7 = altitude
         assert apm_peer.commands_of(22)[-1][2][6] == pytest.approx(1.2)
         await vehicle.start_velocity_control()
         assert vehicle.in_companion_mode and vehicle.telemetry.mode == "GUIDED"
@@ -446,8 +447,8 @@ async def test_tcp_url_connects_like_arducopter_sitl() -> None:
     with ScriptedAutopilot("ardupilot", transport="tcp") as peer:
         async with make_vehicle(peer, "ardupilot") as vehicle:
             assert vehicle.target == (PEER_SYSID, 1)
-            await vehicle.arm()
-            assert vehicle.telemetry.armed and vehicle.telemetry.mode == "LOITER"
+            await vehicle.arm()  # ArduCopter: GUIDED first, then arm (its companion sequence)
+            assert vehicle.telemetry.armed and vehicle.telemetry.mode == "GUIDED"
             await eventually(lambda: len(peer.companion_heartbeats) >= 1)
             assert peer.companion_heartbeats[-1].get_srcComponent() == 191
 

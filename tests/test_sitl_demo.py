@@ -1,0 +1,101 @@
+"""`vlfly demo` end to end, as a user runs it: simulator process (MuJoCo world, emulated
+autopilot, H.264/RTP camera) + companion process, over real sockets, on free ports."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from sitl.autopilot.testing import free_udp_port
+
+pytestmark = [pytest.mark.sitl, pytest.mark.render]
+REPO = Path(__file__).resolve().parent.parent
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def profile_on_free_ports(tmp_path: Path, name: str) -> Path:
+    data = yaml.safe_load((REPO / "mission_profiles" / name).read_text())
+    if data["vehicle"]["type"] == "px4":
+        data["vehicle"]["connection"] = f"udpin:127.0.0.1:{free_udp_port()}"
+    else:
+        data["vehicle"]["connection"] = f"tcp:127.0.0.1:{free_tcp_port()}"
+    data["camera"]["port"] = free_udp_port()
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def vlfly(*args: str, timeout_s: float = 240) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "companion.cli", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
+
+
+@pytest.mark.parametrize(
+    ("profile", "scenario", "seed"),
+    [("px4_sitl.yaml", "box", 3), ("ardupilot_sitl.yaml", "furniture", 5)],
+)
+def test_demo_takes_off_flies_to_the_goal_lands_and_reports(tmp_path, profile, scenario, seed):
+    out = tmp_path / "out"
+    report_path = tmp_path / "report.json"
+    args = ["demo", "--profile", str(profile_on_free_ports(tmp_path, profile)), "--out", str(out)]
+    args += ["--json", str(report_path), "--scenario", scenario, "--seed", str(seed)]
+    args += ["--gcs-port", str(free_udp_port())]
+    done = vlfly(*args)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "reached goal    True" in done.stdout
+    report = json.loads(report_path.read_text())
+    for key in ("reached_goal", "final_distance_m", "path_length_m", "collisions",
+                "setpoint_rate_hz", "duration_s"):  # fmt: skip
+        assert key in report
+    assert report["reached_goal"] is True and report["final_distance_m"] <= 0.5
+    assert report["collisions"] == 0
+    assert report["setpoint_rate_hz"] == pytest.approx(20, rel=0.1)
+    assert report["path_length_m"] >= 0.8 * report["shortest_path_m"]
+    assert report["duration_s"] < 180
+    assert report["camera"]["frames"] > 30  # real video reached the companion
+    assert report["camera"]["frame_age_p50_ms"] < 500
+    assert report["scenario"] == scenario and report["seed"] == seed
+    png = (out / "trajectory.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 20_000
+    summary = json.loads((out / "sim_summary.json").read_text())
+    assert summary["collisions"] == 0 and len(summary["track_world"]) > 50
+
+
+def test_wrong_profile_fails_before_anything_flies(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    data = yaml.safe_load((REPO / "mission_profiles" / "px4_sitl.yaml").read_text())
+    data["limits"]["max_forward_m_s"] = 50
+    bad.write_text(yaml.safe_dump(data))
+    done = vlfly("demo", "--profile", str(bad), "--out", str(tmp_path / "out"))
+    assert done.returncode == 2
+    assert str(bad) in done.stderr and "limits.max_forward_m_s" in done.stderr
+    assert not (tmp_path / "out" / "sim.log").exists()  # nothing was started
+
+
+def test_dead_link_is_reported_clearly(tmp_path):
+    data = yaml.safe_load((REPO / "mission_profiles" / "px4_sitl.yaml").read_text())
+    data["vehicle"]["connection"] = f"udpin:127.0.0.1:{free_udp_port()}"  # nobody sends here
+    data["vehicle"]["connect_timeout_s"] = 2
+    data["camera"] = {"type": "none"}
+    data["mission"]["goal"] = {"north_m": 1.0, "east_m": 0.0}
+    path = tmp_path / "dead.yaml"
+    path.write_text(yaml.safe_dump(data))
+    done = vlfly("fly", "--profile", str(path), timeout_s=60)
+    assert done.returncode == 1
+    assert "error:" in done.stderr and "heartbeat" in done.stderr.lower()
