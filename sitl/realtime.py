@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sitl.autopilot.runner import VEHICLES, build_autopilot, run_forever
+from sitl.autopilot.runner import VEHICLES, build_autopilot, parse_param, run_forever
 from sitl.autopilot.transport import LinkSpec
 from sitl.world import SCENARIOS, CameraConfig, World
 
@@ -91,7 +91,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "or tcp:PORT[@profile]; repeatable (see python -m sitl.autopilot --help)",
     )
     ap.add_argument("--system-id", type=int, default=1)
-    ap.add_argument("--param", action="append", default=[], help="autopilot NAME=VALUE")
+    ap.add_argument(
+        "--param", action="append", type=parse_param, default=[], help="autopilot NAME=VALUE"
+    )
     ap.add_argument("--camera-width", type=int, default=160)
     ap.add_argument("--camera-height", type=int, default=120)
     ap.add_argument("--camera-fov", type=float, default=82.6, help="horizontal, degrees")
@@ -114,16 +116,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--duration", type=float, default=None, help="exit after this many s")
     ap.add_argument("--log-level", default="WARNING")
     return ap.parse_args(argv)
-
-
-def _params(pairs: list[str]) -> dict[str, float]:
-    params = {}
-    for text in pairs:
-        name, sep, value = text.partition("=")
-        if not sep:
-            raise SystemExit(f"error: --param expects NAME=VALUE, got {text!r}")
-        params[name.strip()] = float(value)
-    return params
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -152,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     vehicle = SimulatedVehicle(world, on_collision)
     try:
         autopilot = build_autopilot(
-            args.vehicle, vehicle, args.link, system_id=args.system_id, params=_params(args.param)
+            args.vehicle, vehicle, args.link, system_id=args.system_id, params=dict(args.param)
         )
     except (OSError, ValueError) as error:
         print(f"error: cannot start the {args.vehicle} autopilot: {error}", file=sys.stderr)

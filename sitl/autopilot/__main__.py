@@ -19,18 +19,12 @@ from sitl.autopilot.runner import (
     VEHICLES,
     ardupilot_default_links,
     build_autopilot,
+    parse_param,
     px4_default_links,
     run_forever,
 )
 from sitl.autopilot.transport import LinkSpec
 from sitl.dynamics import Multirotor
-
-
-def _param(text: str) -> tuple[str, float]:
-    name, sep, value = text.partition("=")
-    if not sep:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    return name.strip(), float(value)
 
 
 def _triple(text: str) -> tuple[float, float, float]:
@@ -63,7 +57,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--rate", type=float, default=100.0, help="autopilot loop rate, Hz")
     ap.add_argument("--physics-rate", type=float, default=200.0, help="vehicle step rate, Hz")
     ap.add_argument("--ready-delay", type=float, default=None, help="seconds until EKF/GPS ok")
-    ap.add_argument("--param", action="append", type=_param, default=[], help="NAME=VALUE")
+    ap.add_argument("--param", action="append", type=parse_param, default=[], help="NAME=VALUE")
     ap.add_argument("--start", type=_triple, default=(0.0, 0.0, 0.0), help="start N,E,D (m)")
     ap.add_argument("--yaw", type=float, default=0.0, help="start yaw, rad")
     ap.add_argument("--home", type=_triple, default=None, help="fake GPS home lat,lon,alt")

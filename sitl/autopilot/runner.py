@@ -7,6 +7,7 @@ tick of `autopilot_rate_hz`) is all the shell needs, and it matches what the MuJ
 
 from __future__ import annotations
 
+import argparse
 import logging
 import threading
 import time
@@ -51,6 +52,17 @@ def ardupilot_default_links(
     if gcs:
         links.append(LinkSpec("udp", gcs_listen, host, gcs_port, profile="ardupilot", name="gcs"))
     return links
+
+
+def parse_param(text: str) -> tuple[str, float]:
+    """`NAME=VALUE` from the command line (argparse type for --param)."""
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name.strip()}: {value!r} is not a number") from None
 
 
 def build_autopilot(

@@ -174,7 +174,9 @@ def build_mjcf(layout: Layout, camera: CameraConfig | None = None) -> str:
         body.append(_photo_plane(f"poster_{k}", f"mat_poster_{k}", pos, xyaxes, half_w, half_h))
 
     # The drone: a free body whose pose the kinematic model sets; its hull is hidden from its
-    # own camera (geom group) and is the only geom that collides with the scene.
+    # own camera (geom group) and is the only geom that collides with the scene. The body
+    # origin is the vehicle's reported position, at its feet (on the floor when landed): the
+    # hull and the camera sit one hull radius above it, so a landed camera sees the room.
     sx, sy, sz = ned_to_mj(*layout.start_ned)
     top_h = 1.15 * max(hn, he) / math.tan(math.radians(30))
     size = max(camera.width, camera.height, 640)
@@ -199,8 +201,10 @@ def build_mjcf(layout: Layout, camera: CameraConfig | None = None) -> str:
     <body name="drone" pos="{_f(sx, sy, sz)}" quat="{_f(*yaw_quat_mj(layout.start_yaw_rad))}">
       <freejoint name="drone_free"/>
       <geom name="drone_hull" type="sphere" size="{DRONE_RADIUS_M}" rgba="0.9 0.1 0.1 1"
-            group="{GROUP_DRONE}" contype="1" conaffinity="1" margin="{HULL_MARGIN_M}"/>
-      <camera name="fpv" pos="0.05 0 0" xyaxes="0 -1 0 0 0 1" fovy="{camera.fovy_deg:.4f}"/>
+            pos="0 0 {DRONE_RADIUS_M}" group="{GROUP_DRONE}" contype="1" conaffinity="1"
+            margin="{HULL_MARGIN_M}"/>
+      <camera name="fpv" pos="0.05 0 {DRONE_RADIUS_M}" xyaxes="0 -1 0 0 0 1"
+              fovy="{camera.fovy_deg:.4f}"/>
     </body>
   </worldbody>
 </mujoco>
