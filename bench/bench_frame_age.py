@@ -5,6 +5,8 @@ each frame with its capture wall-clock time (SEI), encodes it with libx264 (ultr
 zerolatency) and sends RTP over UDP; `RtpH264Source` depacketizes and decodes it. Frame age =
 receive_time_s - capture_time_s, so it covers encode, send, receive, decode and RGB conversion.
 Each resolution runs with each decoder threading mode to show what frame threading costs.
+A last row streams from the real simulator (`python -m sitl.realtime`: MuJoCo render at
+160x120, 15 fps, stamped at render start) to measure render -> decoded frame in the companion.
 
     python bench/bench_frame_age.py [--seconds 10] [--fps 30] [--json out.json]
 """
@@ -30,12 +32,31 @@ MODES: list[DecoderThreading] = ["slice", "single", "frame"]
 GOAL_P50_MS = 60.0
 
 
-async def measure(width: int, height: int, fps: float, mode: DecoderThreading, seconds: float):
+def pattern_sender(port: int, width: int, height: int, fps: float, seconds: float) -> list[str]:
+    cmd = [sys.executable, "-m", "sitl.video", "--port", str(port)]
+    cmd += ["--width", str(width), "--height", str(height), "--fps", str(fps)]
+    return [*cmd, "--seconds", str(seconds + 3)]
+
+
+def simulator_sender(port: int, width: int, height: int, fps: float, seconds: float) -> list[str]:
+    # MAVLink on an ephemeral port to nowhere: only the camera matters here.
+    cmd = [sys.executable, "-m", "sitl.realtime", "--vehicle", "px4", "--video-port", str(port)]
+    cmd += ["--link", "udp:0:127.0.0.1:9@onboard", "--camera-width", str(width)]
+    cmd += ["--camera-height", str(height), "--camera-fps", str(fps)]
+    return [*cmd, "--duration", str(seconds + 8)]
+
+
+async def measure(
+    width: int,
+    height: int,
+    fps: float,
+    mode: DecoderThreading,
+    seconds: float,
+    sender=pattern_sender,
+):
     ages_ms: list[float] = []
     async with RtpH264Source(port=0, bind_host="127.0.0.1", decoder_threading=mode) as source:
-        cmd = [sys.executable, "-m", "sitl.video", "--port", str(source.port)]
-        cmd += ["--width", str(width), "--height", str(height), "--fps", str(fps)]
-        cmd += ["--seconds", str(seconds + 3)]
+        cmd = sender(source.port, width, height, fps, seconds)
         env = {**os.environ, "PYTHONPATH": str(REPO)}
         proc = await asyncio.create_subprocess_exec(
             *cmd, cwd=REPO, env=env, stderr=asyncio.subprocess.PIPE
@@ -56,6 +77,7 @@ async def measure(width: int, height: int, fps: float, mode: DecoderThreading, s
         stats = source.stats
     ages = np.array(ages_ms)
     return {
+        "source": "simulator" if sender is simulator_sender else "pattern",
         "resolution": f"{width}x{height}",
         "decoder_threading": mode,
         "fps_target": fps,
@@ -89,15 +111,21 @@ def main() -> int:
                 flush=True,
             )
 
+    row = asyncio.run(measure(160, 120, 15.0, "slice", args.seconds, simulator_sender))
+    rows.append(row)
+    print(
+        f"simulator 160x120 slice: p50 {row['age_p50_ms']:6.1f} ms  p99 {row['age_p99_ms']:6.1f} ms"
+    )
+
     print()
     goal = f"p50 < {GOAL_P50_MS:g} ms"
-    print(f"| resolution | decoder | fps | frame age p50 (ms) | p99 (ms) | {goal} |")
-    print("|---|---|---|---|---|---|")
+    print(f"| source | resolution | decoder | fps | frame age p50 (ms) | p99 (ms) | {goal} |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         ok = "yes" if r["age_p50_ms"] < GOAL_P50_MS else "no"
         print(
-            f"| {r['resolution']} | {r['decoder_threading']} | {r['fps_received']} | "
-            f"{r['age_p50_ms']} | {r['age_p99_ms']} | {ok} |"
+            f"| {r['source']} | {r['resolution']} | {r['decoder_threading']} | "
+            f"{r['fps_received']} | {r['age_p50_ms']} | {r['age_p99_ms']} | {ok} |"
         )
     if args.json is not None:
         report = {

@@ -200,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         recorder.sample(world.state.time_s, False)
         if streamer is not None and now_s >= next_frame[0]:
             next_frame[0] = max(next_frame[0] + frame_period, now_s - frame_period)
-            streamer.send(world.render(), time.time())
+            exposure_time_s = time.time()  # a camera stamps the exposure, not the readout
+            streamer.send(world.render(), exposure_time_s)
 
     started = time.monotonic()
     try:
