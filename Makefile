@@ -7,6 +7,9 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out/demo
+# llama-cpp-python compiles from source: a native (-march=native) build crashed on these CPUs,
+# a portable AVX2 build works. Built wheels are cached by pip, so this costs minutes once.
+export CMAKE_ARGS ?= -DGGML_NATIVE=OFF -DGGML_AVX=ON -DGGML_AVX2=ON -DGGML_FMA=ON -DGGML_F16C=ON
 
 .PHONY: demo test bench lint format setup clean
 
