@@ -1,5 +1,16 @@
-"""Shared test set-up: pick the offscreen GL backend before anything imports mujoco."""
+"""Shared test set-up, run before any test module is imported.
 
-from sitl.world import configure_offscreen_gl
+1. Hide triton. The render tests bring up Mesa's EGL, which loads Mesa's own LLVM; if triton
+   (pulled in by torch via transformers / torchvision) later loads its LLVM into the same
+   process, the process segfaults. CPU inference never needs triton, and torch treats a
+   missing triton as "no triton". (Processes that only fly or only render are unaffected.)
+2. Pick the offscreen GL backend (EGL, else OSMesa) before anything imports mujoco.
+"""
+
+import sys
+
+sys.modules.setdefault("triton", None)  # type: ignore[assignment]
+
+from sitl.world import configure_offscreen_gl  # noqa: E402
 
 configure_offscreen_gl()
