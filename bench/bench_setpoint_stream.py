@@ -211,13 +211,13 @@ def main() -> None:
     parser.add_argument(
         "--switch-interval-ms",
         type=float,
-        default=None,
-        help="sys.setswitchinterval for this run (CPython default 5 ms)",
+        default=1.0,
+        help="sys.setswitchinterval for this run; default 1 ms, what `vlfly` sets at start-up "
+        "(CPython's own default is 5 ms)",
     )
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
-    if args.switch_interval_ms is not None:
-        sys.setswitchinterval(args.switch_interval_ms / 1e3)
+    sys.setswitchinterval(args.switch_interval_ms / 1e3)
     CALIBRATED["numpy"] = calibrate(numpy_work, PLANNER_CALL_S)
     CALIBRATED["python"] = calibrate(python_work, PLANNER_CALL_S)
 

@@ -7,7 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-BENCHES = ("bench_setpoint_stream.py", "bench_lockstep.py", "bench_frame_age.py")
+BENCHES = (
+    "bench_setpoint_stream.py",
+    "bench_lockstep.py",
+    "bench_frame_age.py",
+    "bench_instruction.py",
+    "bench_retrieval.py",
+)
 
 
 def main() -> int:

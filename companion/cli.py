@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from companion.errors import ConfigError, VlflyError
+from companion.grounding import AmbiguousGoal
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -21,10 +22,29 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ground_for_flight(profile, instruction: str | None):
+    """Ground the mission's instruction (CLI flag or profile) before anything flies."""
+    from companion.grounding import Grounder, format_outcome
+    from companion.profile import GroundingConfig
+
+    config = profile.grounding or GroundingConfig()
+    instruction = instruction or config.instruction
+    if not instruction:
+        return None
+    outcome = resolve_ambiguity(Grounder(config).ground(instruction), config.on_ambiguous,
+                                config.top_k)  # fmt: skip
+    print(format_outcome(outcome, config.top_k), flush=True)
+    return outcome
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from companion.demo import format_report, run_demo
+    from companion.profile import load_profile
 
-    report = run_demo(args.profile, args.out, args.json, args.scenario, args.seed, args.gcs_port)
+    grounding = _ground_for_flight(load_profile(args.profile), args.instruction)
+    report = run_demo(
+        args.profile, args.out, args.json, args.scenario, args.seed, args.gcs_port, grounding
+    )
     print("mission finished:\n" + format_report(report, args.out))
     return 0 if report["reached_goal"] and report["collisions"] == 0 else 1
 
@@ -42,6 +62,51 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, report)
     return 0 if result.reached_goal else 1
+
+
+def _load_grounder(profile_path: Path | None):
+    from companion.grounding import Grounder
+    from companion.profile import GroundingConfig, load_profile
+
+    config = GroundingConfig()
+    if profile_path is not None:
+        config = load_profile(profile_path).grounding or config
+    return Grounder(config)
+
+
+def resolve_ambiguity(outcome, on_ambiguous: str, top_k: int):
+    """Ask the operator to pick a goal (only on a terminal), or refuse. Returns the outcome
+    with the chosen entry first, or raises AmbiguousGoal."""
+    from dataclasses import replace
+
+    from companion.grounding import format_outcome
+
+    if not outcome.ambiguous:
+        return outcome
+    if on_ambiguous != "ask" or not sys.stdin.isatty():
+        raise AmbiguousGoal(outcome)
+    print(format_outcome(outcome, top_k))
+    answer = input(f"ambiguous goal: pick 1-{top_k} or press Enter to abort: ").strip()
+    if not answer.isdigit() or not 1 <= int(answer) <= min(top_k, len(outcome.ranking.entries)):
+        raise AmbiguousGoal(outcome)
+    entries = list(outcome.ranking.entries)
+    chosen = entries.pop(int(answer) - 1)
+    ranking = replace(outcome.ranking, entries=[chosen, *entries], ambiguous=False,
+                      reason=f"operator chose {chosen.path.name}")  # fmt: skip
+    return replace(outcome, ranking=ranking)
+
+
+def _cmd_ground(args: argparse.Namespace) -> int:
+    from companion.grounding import format_outcome
+    from companion.report import write_json
+
+    grounder = _load_grounder(args.profile)
+    outcome = grounder.ground(args.instruction)
+    top_k = args.top_k or grounder.config.top_k
+    print(format_outcome(outcome, top_k))
+    if args.json:
+        write_json(args.json, {**outcome.to_dict(top_k), "setup_ms": grounder.setup_ms})
+    return 3 if outcome.ambiguous else 0
 
 
 def _cmd_sim(argv: list[str]) -> int:
@@ -64,12 +129,22 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenario", choices=("box", "furniture", "barrier"), default=None)
     demo.add_argument("--seed", type=int, default=None)
     demo.add_argument("--gcs-port", type=int, default=14550, help="where the sim's GCS link sends")
+    demo.add_argument("--instruction", default=None,
+                      help="ground this sentence first; refuse if it is ambiguous or names "
+                      "something other than the scenario's goal")  # fmt: skip
     demo.set_defaults(handler=_cmd_demo)
 
     fly = sub.add_parser("fly", help="fly the profile's mission on a real or SITL vehicle")
     fly.add_argument("--profile", type=Path, required=True)
     fly.add_argument("--json", type=Path, default=None)
     fly.set_defaults(handler=_cmd_fly)
+
+    ground = sub.add_parser("ground", help="instruction -> item -> ranked goal images")
+    ground.add_argument("instruction")
+    ground.add_argument("--profile", type=Path, default=None, help="its grounding: section")
+    ground.add_argument("--json", type=Path, default=None)
+    ground.add_argument("--top-k", type=int, default=None)
+    ground.set_defaults(handler=_cmd_ground)
 
     check = sub.add_parser("check", help="validate a mission profile")
     check.add_argument("profile", type=Path)
@@ -97,6 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except AmbiguousGoal as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 3
     except VlflyError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1

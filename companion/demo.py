@@ -22,6 +22,7 @@ from typing import Any
 
 from companion.app import CameraLog, build_goal_seeker, fly_mission
 from companion.errors import ConfigError, VlflyError
+from companion.grounding import GroundingOutcome
 from companion.profile import MissionProfile, SitlConfig, load_profile
 from companion.report import plot_trajectory, write_json
 
@@ -113,6 +114,7 @@ def run_demo(
     scenario: str | None = None,
     seed: int | None = None,
     gcs_port: int = 14550,
+    grounding: GroundingOutcome | None = None,
 ) -> dict[str, Any]:
     """Start the simulator, fly the mission, write the report; returns the report dict."""
     profile = load_profile(profile_path)
@@ -137,6 +139,13 @@ def run_demo(
     started = time.monotonic()
     with SimulatorProcess(args, out_dir / "sim.log") as sim:
         scene = sim.wait_for_file(scene_path, timeout_s=60)
+        goal_item = scene["layout"]["goal_item"]
+        if grounding is not None and grounding.item != goal_item:
+            raise VlflyError(
+                f"the instruction {grounding.instruction!r} grounds to {grounding.item!r}, but "
+                f"this scenario's goal shows {goal_item!r}: not flying (choose another --seed "
+                "or instruction)"
+            )
         waypoints = [tuple(p) for p in scene["reference_path_local_ne"][1:]]
         waypoints = waypoints or [tuple(scene["goal_local_ne"])]
         navigator = build_goal_seeker(profile, waypoints)
@@ -161,6 +170,7 @@ def run_demo(
         "shortest_path_m": layout["shortest_path_m"],
         "wall_time_s": time.monotonic() - started,
         "camera": camera_log.summary() if camera_log else None,
+        "grounding": grounding.to_dict(top_k=5) if grounding else None,
         "simulator": {k: summary.get(k) for k in ("sim_time_s", "autopilot_stats", "video")},
     }
     track_world = [(p.north_m + home[0], p.east_m + home[1]) for p in result.track]

@@ -13,6 +13,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from companion.errors import ConfigError
+from models.instruction import EmbeddingEncoderConfig, EncoderConfig
+from models.retrieval import OfflineRetrieverConfig, RetrieverConfig
 
 
 class _Strict(BaseModel):
@@ -122,6 +124,33 @@ class SitlConfig(_Strict):
     camera_fps: float = Field(default=15.0, gt=0, le=60)
 
 
+class GroundingItem(_Strict):
+    name: str = Field(min_length=1)
+    description: str = ""
+
+
+class GroundingConfig(_Strict):
+    """Language grounding: instruction -> item (encoder) -> goal image (retriever over a pool).
+
+    `encoder` and `retriever` are the typed backend configs of `models.instruction` and
+    `models.retrieval` (chosen by their `type:` key). When the ranking is ambiguous (top-1
+    probability below `min_top1_p` or top-1/top-2 margin below `min_margin`) the companion asks
+    the operator (`on_ambiguous: ask`) or refuses to fly (`refuse`), never guesses.
+    """
+
+    instruction: str | None = None
+    items: list[GroundingItem] | None = None  # None = the bundled items (models.instruction)
+    encoder: EncoderConfig = Field(default_factory=EmbeddingEncoderConfig)
+    retriever: RetrieverConfig = Field(default_factory=OfflineRetrieverConfig)
+    pool: Path | None = None  # None = the bundled goal pool (models/data/goal_pool)
+    pool_layout: Literal["auto", "images", "routes"] = "auto"
+    cache_dir: Path | None = None
+    min_top1_p: float = Field(default=0.5, ge=0, le=1)
+    min_margin: float = Field(default=0.2, ge=0, le=1)
+    top_k: int = Field(default=5, ge=1)
+    on_ambiguous: Literal["ask", "refuse"] = "refuse"
+
+
 class MissionProfile(_Strict):
     name: str
     vehicle: MavlinkVehicleConfig
@@ -130,6 +159,7 @@ class MissionProfile(_Strict):
     camera: CameraConfig = NoCameraConfig(type="none")
     mission: MissionConfig = MissionConfig()
     sitl: SitlConfig | None = None
+    grounding: GroundingConfig | None = None
 
 
 def _format_error(path: Path, error: ValidationError) -> str:

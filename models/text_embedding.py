@@ -36,6 +36,9 @@ class SentenceEmbedder:
     def __init__(self, model_path: str | Path | None = None, device: str = "cpu") -> None:
         os.environ.setdefault("HF_HUB_OFFLINE", "1")  # never reach for the hub at run time
         from sentence_transformers import SentenceTransformer
+        from transformers.utils import logging as hf_logging
+
+        hf_logging.disable_progress_bar()  # no weight-loading bars in a flight log
 
         self.model_path = Path(model_path) if model_path else packaged_minilm_path()
         if not self.model_path.is_dir():

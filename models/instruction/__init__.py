@@ -56,6 +56,9 @@ class LlamaCppEncoderConfig(_Strict):
     few_shot: bool = Field(default=True, description="worked examples in the completion prompt")
     mode: Literal["auto", "chat", "completion"] = "auto"
     max_tokens: int = Field(default=16, ge=1, le=256)
+    constrain: bool = Field(
+        default=False, description="GBNF grammar: the reply can only name a listed item"
+    )
 
 
 class OpenAiEncoderConfig(_Strict):
@@ -114,6 +117,7 @@ def build_encoder(config: EncoderConfig, *, fallback: bool = True) -> Instructio
             few_shot=config.few_shot,
             mode=config.mode,
             max_tokens=config.max_tokens,
+            constrain=config.constrain,
         )
     elif isinstance(config, OpenAiEncoderConfig):
         from models.instruction.openai_backend import OpenAiEncoder

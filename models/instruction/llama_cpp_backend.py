@@ -5,6 +5,9 @@ With no `model_path` it runs the packaged Gemma 3 270M (base, Q4_K_M). Decoding 
 chat template gets the chat prompt, unless `mode="completion"`; a base model gets the plain
 few-shot completion ending in "Goal Image: a photo of", stopped at the newline. The packaged
 Gemma is a base model, so `mode="auto"` only uses its template when `chat_ok` says so.
+`constrain=True` adds a GBNF grammar that only admits "Goal Image: a photo of <option>", so
+every reply names exactly one listed item (a departure from the paper's free reply, off by
+default; see bench/bench_instruction.py for what it does to accuracy).
 """
 
 from __future__ import annotations
@@ -64,6 +67,7 @@ class LlamaCppEncoder(LlmEncoder):
         mode: Literal["auto", "chat", "completion"] = "auto",
         max_tokens: int = 16,
         chat_ok: bool | None = None,
+        constrain: bool = False,
     ) -> None:
         try:
             from llama_cpp import Llama
@@ -95,8 +99,31 @@ class LlamaCppEncoder(LlmEncoder):
         if mode == "chat" and not has_template:
             raise ModelUnavailable(f"{path.name} has no chat template; use mode='completion'")
         self.mode = mode
+        self.constrain = constrain
+        self._grammars: dict[tuple[str, ...], object] = {}
+
+    def _grammar(self, items: list[Item]) -> object | None:
+        """A GBNF grammar admitting only the listed names (after the prefix in chat mode)."""
+        if not self.constrain:
+            return None
+        key = tuple(item.name for item in items)
+        grammar = self._grammars.get(key)
+        if grammar is None:
+            from llama_cpp import LlamaGrammar
+
+            options = " | ".join(_gbnf_literal(name) for name in key)
+            head = _gbnf_literal(REPLY_PREFIX + " ") if self.mode == "chat" else '" "'
+            # An optional article: without it a model that wants to say "a ..." is forced into
+            # the only option starting with "a" (measured: nearly everything became "astronaut").
+            article = '("a " | "an " | "the ")?'
+            grammar = LlamaGrammar.from_string(
+                f"root ::= {head} {article} ({options})", verbose=False
+            )
+            self._grammars[key] = grammar
+        return grammar
 
     def _reply(self, instruction: str, items: list[Item], previous_reply: str | None) -> str:
+        grammar = self._grammar(items)
         with self._lock:
             if self.mode == "chat":
                 out = self._llm.create_chat_completion(
@@ -104,6 +131,7 @@ class LlamaCppEncoder(LlmEncoder):
                     temperature=0.0,
                     max_tokens=self.max_tokens,
                     seed=0,
+                    grammar=grammar,
                 )
                 return str(out["choices"][0]["message"]["content"] or "").strip()  # type: ignore[index]
             prompt = build_completion_prompt(
@@ -115,6 +143,7 @@ class LlamaCppEncoder(LlmEncoder):
                 max_tokens=self.max_tokens,
                 stop=["\n"],
                 seed=0,
+                grammar=grammar,
             )
             completion = str(out["choices"][0]["text"])  # type: ignore[index]
             return f"{REPLY_PREFIX} {completion.strip()}"
@@ -123,3 +152,7 @@ class LlamaCppEncoder(LlmEncoder):
         llm, self._llm = getattr(self, "_llm", None), None
         if llm is not None:
             llm.close()
+
+
+def _gbnf_literal(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'

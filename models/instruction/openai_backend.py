@@ -84,5 +84,5 @@ def _content(response: object) -> str:
         text = getattr(response, "text", "")[:200]
         raise LlmReplyError(f"malformed chat completion ({error!r}): {text!r}") from error
     if not isinstance(content, str):
-        raise LlmReplyError(f"chat completion content is not text: {content!r}")
+        raise LlmReplyError(f"malformed chat completion: content is {content!r}, not text")
     return content.strip()

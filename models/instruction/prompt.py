@@ -104,20 +104,26 @@ _WRAPPERS = (
 )
 
 
-def _singular(word: str) -> str:
-    """Crude English singular, applied to reply and item names alike so both sides agree."""
+def _forms(word: str) -> frozenset[str]:
+    """The word and its possible singulars ("horses" -> horse, "boxes" -> box, "berries" ->
+    berry); two words match when their forms meet, so a plural never has to be undone exactly."""
+    forms = {word}
+    if len(word) > 2 and word.endswith("s") and not word.endswith("ss"):
+        forms.add(word[:-1])
+    if len(word) > 3 and word.endswith("es"):
+        forms.add(word[:-2])
     if len(word) > 4 and word.endswith("ies"):
-        return word[:-3] + "y"
-    if len(word) > 3 and word.endswith(("ses", "xes", "zes", "ches", "shes")):
-        return word[:-2]
-    if len(word) > 2 and word.endswith("s") and not word.endswith(("ss", "us", "is")):
-        return word[:-1]
-    return word
+        forms.add(word[:-3] + "y")
+    return frozenset(forms)
+
+
+def _same(a: tuple[str, ...], b: tuple[str, ...]) -> bool:
+    return len(a) == len(b) and all(_forms(x) & _forms(y) for x, y in zip(a, b, strict=True))
 
 
 def normalise(text: str) -> tuple[str, ...]:
     """Lower case, punctuation to spaces, wrappers ("Goal Image:", "a photo of") and articles
-    dropped, plurals singularised: the token sequence that matching compares."""
+    dropped: the token sequence that matching compares (plurals are handled by `_same`)."""
     words = re.sub(r"[^a-z0-9]+", " ", text.lower()).split()
     out: list[str] = []
     i = 0
@@ -127,7 +133,7 @@ def normalise(text: str) -> tuple[str, ...]:
             i += 2
             continue
         if words[i] not in _ARTICLES:
-            out.append(_singular(words[i]))
+            out.append(words[i])
         i += 1
     return tuple(out)
 
@@ -150,7 +156,7 @@ class Match:
 
 def _occurrences(tokens: tuple[str, ...], needle: tuple[str, ...]) -> list[tuple[int, int]]:
     n = len(needle)
-    return [(i, i + n) for i in range(len(tokens) - n + 1) if tokens[i : i + n] == needle]
+    return [(i, i + n) for i in range(len(tokens) - n + 1) if _same(tokens[i : i + n], needle)]
 
 
 def _inside(span: tuple[int, int], others: list[tuple[int, int]]) -> bool:
@@ -171,7 +177,7 @@ def match_reply(reply: str, items: Sequence[Item]) -> Match:
     first_line = next((line for line in reply.splitlines() if line.strip()), "")
     head = normalise(first_line)
     for name, tokens in names.items():
-        if tokens and head == tokens:
+        if tokens and _same(head, tokens):
             return Match(name, (name,))
     tokens = normalise(reply)
     spans = {name: _occurrences(tokens, needle) for name, needle in names.items() if needle}
