@@ -43,6 +43,7 @@ from models.retrieval import (  # noqa: E402
     score_pool,
 )
 
+SITL_POOL_DIR = DEFAULT_POOL_DIR.parent / "goal_pool_sitl"  # python -m sitl.goal_views
 ITEMS = [
     "cat",
     "coffee cup",
@@ -107,19 +108,27 @@ def build(name: str, work: Path) -> tuple[GoalRetriever, str]:
     raise SystemExit(f"unknown retriever {name}")
 
 
+def top1(ranker: GoalRanker, items: list[str]) -> tuple[int, list[str]]:
+    """How many items' prompts rank their own image first, and the misses."""
+    hits, misses = 0, []
+    for item in items:
+        best = ranker.rank(f"a photo of {item}").best.label
+        if best == item:
+            hits += 1
+        else:
+            misses.append(f"{item}->{best}")
+    return hits, misses
+
+
 def run_one(name: str, sizes: list[int], rounds: int, work: Path) -> dict:
     start = time.perf_counter()
     retriever, weights = build(name, work)
     load_s = time.perf_counter() - start
     prompts = [f"a photo of {item}" for item in ITEMS]
-    bundled = GoalRanker(retriever, GoalPool.from_folder(DEFAULT_POOL_DIR))
-    hits, misses = 0, []
-    for item, prompt in zip(ITEMS, prompts, strict=True):
-        ranking = bundled.rank(prompt)
-        if ranking.best.label == item:
-            hits += 1
-        else:
-            misses.append(f"{item}->{ranking.best.label}")
+    hits, misses = top1(GoalRanker(retriever, GoalPool.from_folder(DEFAULT_POOL_DIR)), ITEMS)
+    sitl_pool = GoalPool.from_folder(SITL_POOL_DIR)
+    sitl_items = [entry.label for entry in sitl_pool.entries]
+    sitl_hits, sitl_misses = top1(GoalRanker(retriever, sitl_pool), sitl_items)
     result = {
         "retriever": name,
         "model_id": retriever.model_id,
@@ -127,6 +136,9 @@ def run_one(name: str, sizes: list[int], rounds: int, work: Path) -> dict:
         "load_s": load_s,
         "top1_accuracy": hits / len(ITEMS),
         "misses": misses,
+        "sitl_views_top1_accuracy": sitl_hits / len(sitl_items),
+        "sitl_views_items": len(sitl_items),
+        "sitl_views_misses": sitl_misses,
         "sizes": {},
     }
     for size in sizes:
@@ -186,8 +198,13 @@ def main() -> int:
         line += f"{biggest['score_only_p50_ms']:>13.2f}{biggest['embed_ms_per_image']:>13.1f}"
         line += f"{biggest['cached_load_ms']:>14.0f}"
         print(line)
-        if row["misses"] and row["weights"] == "real weights":
-            print(f"    misses: {', '.join(row['misses'])}")
+        if row["weights"] == "real weights":
+            print(f"    misses: {', '.join(row['misses']) or 'none'}")
+            print(
+                f"    rendered SITL goal views ({row['sitl_views_items']} items): top-1 "
+                f"{row['sitl_views_top1_accuracy']:.0%}, misses: "
+                f"{', '.join(row['sitl_views_misses']) or 'none'}"
+            )
     print(
         f"(query = text embedding + scoring, p50 over {args.rounds}x10 prompts; score = the "
         f"pool-size-dependent part alone; embed / cache load at {max(args.sizes)} images; "

@@ -262,6 +262,15 @@ class World:
         mujoco.mj_forward(self.model, self.data)
         return self.vehicle.state
 
+    def place(self, position_ned: tuple[float, float, float], yaw_rad: float) -> MultirotorState:
+        """Put the vehicle at a pose, at rest (for recording views and routes; no collision
+        check: the caller picks a free pose)."""
+        self.vehicle.reset(position_ned, yaw_rad)
+        self._touching = False
+        self._pose_to_mujoco(self.vehicle.state)
+        mujoco.mj_forward(self.model, self.data)
+        return self.vehicle.state
+
     def set_velocity_target_ned(
         self, north_m_s: float, east_m_s: float, down_m_s: float, yaw_rate_rad_s: float
     ) -> None:
