@@ -56,8 +56,13 @@ def _cmd_fly(args: argparse.Namespace) -> int:
 
     profile = load_profile(args.profile)
     navigator = build_goal_seeker(profile)
+    grounding = _ground_for_flight(profile, args.instruction)  # refuses when ambiguous
     result, camera_log = asyncio.run(fly_mission(profile, navigator))
-    report = {**result.summary(), "camera": camera_log.summary() if camera_log else None}
+    report = {
+        **result.summary(),
+        "camera": camera_log.summary() if camera_log else None,
+        "grounding": grounding.to_dict(top_k=5) if grounding else None,
+    }
     print(json.dumps(report, indent=2, default=float))
     if args.json:
         write_json(args.json, report)
@@ -137,6 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly = sub.add_parser("fly", help="fly the profile's mission on a real or SITL vehicle")
     fly.add_argument("--profile", type=Path, required=True)
     fly.add_argument("--json", type=Path, default=None)
+    fly.add_argument("--instruction", default=None, help="ground it first; refuse if ambiguous")
     fly.set_defaults(handler=_cmd_fly)
 
     ground = sub.add_parser("ground", help="instruction -> item -> ranked goal images")

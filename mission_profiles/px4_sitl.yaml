@@ -27,3 +27,19 @@ mission:
 sitl:
   scenario: box
   seed: 3
+grounding:
+  # instruction: "fly to the coffee cup"   # or pass --instruction on the command line
+  encoder:
+    type: embedding          # embedding | llama_cpp | openai | transformers | none
+    # type: openai
+    # base_url: http://127.0.0.1:11434/v1   # e.g. Ollama; key from VLFLY_LLM_API_KEY
+    # model: llama3:8b-instruct
+  retriever:
+    type: imagenet_conse     # imagenet_conse | open_clip | hf_clip
+    # type: open_clip
+    # model: ViT-B-32
+    # pretrained: /path/to/open_clip_vit_b_32.pt
+  # pool: /path/to/goal/images   # default: models/data/goal_pool
+  min_top1_p: 0.5
+  min_margin: 0.2
+  on_ambiguous: refuse       # refuse | ask
