@@ -2,16 +2,9 @@
 
 from __future__ import annotations
 
-import sys
+import pytest
 
-# tests/conftest.py probes EGL first, which loads Mesa's LLVM; importing triton (torch pulls it
-# in through transformers) then segfaults on its own LLVM. Torch treats a missing triton as
-# "no triton", which is right on this CPU-only path.
-sys.modules.setdefault("triton", None)  # type: ignore[assignment]
-
-import pytest  # noqa: E402
-
-from models.instruction import DEFAULT_ITEMS, EmbeddingEncoderConfig, Item, build_encoder  # noqa: E402
+from models.instruction import DEFAULT_ITEMS, EmbeddingEncoderConfig, Item, build_encoder
 
 
 @pytest.fixture(scope="module")

@@ -6,18 +6,12 @@ reply, matcher, retry, fallback), not its accuracy; bench/bench_instruction.py m
 
 from __future__ import annotations
 
-import sys
+import pytest
 
-# tests/conftest.py probes EGL (Mesa's LLVM); triton's LLVM then segfaults when transformers
-# imports it for the MiniLM fallback. Torch treats a missing triton as "no triton".
-sys.modules.setdefault("triton", None)  # type: ignore[assignment]
-
-import pytest  # noqa: E402
-
-from companion.errors import ModelUnavailable  # noqa: E402
-from models.instruction import DEFAULT_ITEMS, LlamaCppEncoderConfig, build_encoder  # noqa: E402
-from models.instruction.prompt import REPLY_PREFIX, match_reply  # noqa: E402
-from models.instruction.resilient import ResilientEncoder  # noqa: E402
+from companion.errors import ModelUnavailable
+from models.instruction import DEFAULT_ITEMS, LlamaCppEncoderConfig, build_encoder
+from models.instruction.prompt import REPLY_PREFIX, match_reply
+from models.instruction.resilient import ResilientEncoder
 
 pytest.importorskip("llama_cpp", reason="llama-cpp-python is not installed")
 

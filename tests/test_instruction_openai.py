@@ -3,27 +3,22 @@ timeouts and malformed replies, and a real llama.cpp OpenAI-compatible server on
 
 from __future__ import annotations
 
+import json
+import socket
+import subprocess
 import sys
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
-# tests/conftest.py probes EGL (Mesa's LLVM); triton's LLVM then segfaults when transformers
-# imports it for the MiniLM fallback. Torch treats a missing triton as "no triton".
-sys.modules.setdefault("triton", None)  # type: ignore[assignment]
+import httpx
+import pytest
 
-import json  # noqa: E402
-import socket  # noqa: E402
-import subprocess  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer  # noqa: E402
-
-import httpx  # noqa: E402
-import pytest  # noqa: E402
-
-from companion.errors import ModelUnavailable  # noqa: E402
-from models.instruction import DEFAULT_ITEMS, OpenAiEncoderConfig, build_encoder  # noqa: E402
-from models.instruction.embedding import EmbeddingEncoder  # noqa: E402
-from models.instruction.openai_backend import LlmReplyError, OpenAiEncoder  # noqa: E402
-from models.instruction.resilient import ResilientEncoder  # noqa: E402
+from companion.errors import ModelUnavailable
+from models.instruction import DEFAULT_ITEMS, OpenAiEncoderConfig, build_encoder
+from models.instruction.embedding import EmbeddingEncoder
+from models.instruction.openai_backend import LlmReplyError, OpenAiEncoder
+from models.instruction.resilient import ResilientEncoder
 
 pytestmark = pytest.mark.network
 

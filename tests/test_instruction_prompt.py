@@ -2,17 +2,10 @@
 
 from __future__ import annotations
 
-import sys
+import pytest
+from pydantic import TypeAdapter, ValidationError
 
-# tests/conftest.py probes EGL first, which loads Mesa's LLVM; importing triton (torch pulls it
-# in through transformers) then segfaults on its own LLVM. Torch treats a missing triton as
-# "no triton", which is right on this CPU-only path.
-sys.modules.setdefault("triton", None)  # type: ignore[assignment]
-
-import pytest  # noqa: E402
-from pydantic import TypeAdapter, ValidationError  # noqa: E402
-
-from models.instruction import (  # noqa: E402
+from models.instruction import (
     DEFAULT_ITEMS,
     EmbeddingEncoderConfig,
     EncoderConfig,
@@ -24,7 +17,7 @@ from models.instruction import (  # noqa: E402
     load_grounding_items,
     load_grounding_set,
 )
-from models.instruction.prompt import (  # noqa: E402
+from models.instruction.prompt import (
     REPLY_PREFIX,
     build_chat_prompt,
     build_completion_prompt,

@@ -10,25 +10,19 @@ randomly initialised model also runs the path with whatever it says.
 
 from __future__ import annotations
 
-import sys
+import os
+import re
+from pathlib import Path
 
-# tests/conftest.py probes EGL (Mesa's LLVM); triton's LLVM then segfaults when transformers
-# imports it. Torch treats a missing triton as "no triton".
-sys.modules.setdefault("triton", None)  # type: ignore[assignment]
+import pytest
 
-import os  # noqa: E402
-import re  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import pytest  # noqa: E402
-
-from companion.errors import ModelUnavailable  # noqa: E402
-from models.instruction import (  # noqa: E402
+from companion.errors import ModelUnavailable
+from models.instruction import (
     DEFAULT_ITEMS,
     TransformersEncoderConfig,
     build_encoder,
 )
-from models.instruction.prompt import build_chat_prompt, build_completion_prompt, retry_message  # noqa: E402
+from models.instruction.prompt import build_chat_prompt, build_completion_prompt, retry_message
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 torch = pytest.importorskip("torch")

@@ -5,7 +5,6 @@ vocabulary) and loaded back from that folder."""
 from __future__ import annotations
 
 import shutil
-import sys
 
 import numpy as np
 import pytest
@@ -20,12 +19,6 @@ from models.retrieval import (
     build_retriever,
 )
 from models.retrieval.hf_clip_backend import HfClipRetriever, clip_tokenizer_from_open_clip_vocab
-
-# tests/conftest.py imports sitl.world, whose EGL probe loads Mesa (and its LLVM); importing
-# triton after that segfaults (torchvision -> torch._dynamo -> triton). CPU inference never
-# needs triton, so hide it from torch before any backend is built.
-sys.modules.setdefault("triton", None)
-
 
 PROMPTS = ["a photo of cat", "a photo of a coffee cup", "a photo of moon"]
 

@@ -5,8 +5,6 @@ confidently wrong (see models/retrieval/MODEL_CARD.md)."""
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pytest
 
@@ -19,12 +17,6 @@ from models.retrieval import (
     build_retriever,
 )
 from models.retrieval.offline_backend import ImagenetConseRetriever
-
-# tests/conftest.py imports sitl.world, whose EGL probe loads Mesa (and its LLVM); importing
-# triton after that segfaults (torchvision -> torch._dynamo -> triton). CPU inference never
-# needs triton, so hide it from torch before any backend is built.
-sys.modules.setdefault("triton", None)
-
 
 ITEMS = [
     "cat",

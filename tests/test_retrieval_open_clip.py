@@ -5,7 +5,6 @@ rank. Random weights say nothing about accuracy; this exercises the code paths."
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,12 +20,6 @@ from models.retrieval import (
     build_retriever,
 )
 from models.retrieval.open_clip_backend import OpenClipRetriever
-
-# tests/conftest.py imports sitl.world, whose EGL probe loads Mesa (and its LLVM); importing
-# triton after that segfaults (torchvision -> torch._dynamo -> triton). CPU inference never
-# needs triton, so hide it from torch before any backend is built.
-sys.modules.setdefault("triton", None)
-
 
 TINY_NAME = "VLFly-tiny-clip-test"
 TINY_CONFIG = {
