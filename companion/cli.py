@@ -122,6 +122,13 @@ def _cmd_sim(argv: list[str]) -> int:
     return sim_main(argv)
 
 
+def _cmd_eval(argv: list[str]) -> int:
+    # Lockstep evaluation lives with the simulator (privileged baselines need its layouts).
+    from sitl.eval.__main__ import main as eval_main
+
+    return eval_main(argv)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vlfly", description="VLFly companion computer app")
     parser.add_argument("-v", "--verbose", action="count", default=0)
@@ -158,6 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("sim", help="run the simulator in real time (see vlfly sim --help)",
                    add_help=False)  # fmt: skip
+    sub.add_parser("eval", help="lockstep evaluation: NE / OS / SR / SPL (vlfly eval --help)",
+                   add_help=False)  # fmt: skip
     return parser
 
 
@@ -165,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "sim":
         return _cmd_sim(argv[1:])
+    if argv and argv[0] == "eval":
+        return _cmd_eval(argv[1:])
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * args.verbose,

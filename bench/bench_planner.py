@@ -1,0 +1,96 @@
+"""Planner step latency (p50 / p99) with and without the observation-encoding cache.
+
+Runs `VintPlanner.step` on random 160x120 RGB frames (preprocessing included) for ViNT
+(EfficientNet-B0, random weights: latency only) and ViNTLite (EfficientNet-Lite0), with a fixed
+torch thread count. Goal: p50 <= 33 ms with the cache (camera rate). The machine is shared, so
+numbers are upper bounds on what an idle machine does.
+
+    python bench/bench_planner.py [--json out.json] [--steps 60] [--warmup 8] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.modules.setdefault("triton", None)  # see tests/conftest.py: EGL + triton's LLVM segfault
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from models.planner.inference import VintPlanner  # noqa: E402
+from models.planner.vint import ViNT, ViNTLite  # noqa: E402
+
+GOAL_P50_MS = 33.0
+
+
+def measure(model: ViNT, use_cache: bool, steps: int, warmup: int, threads: int) -> dict:
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, size=(16, 120, 160, 3), dtype=np.uint8)
+    planner = VintPlanner(model, threads=threads, use_cache=use_cache)
+    planner.set_goal(frames[0])
+    times_ms = []
+    for i in range(warmup + steps):
+        start = time.perf_counter()
+        planner.step(frames[i % len(frames)])
+        if i >= warmup:
+            times_ms.append((time.perf_counter() - start) * 1e3)
+    arr = np.asarray(times_ms)
+    return {
+        "p50_ms": float(np.percentile(arr, 50)),
+        "p99_ms": float(np.percentile(arr, 99)),
+        "mean_ms": float(arr.mean()),
+        "steps": steps,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--steps", type=int, default=60)
+    parser.add_argument("--warmup", type=int, default=8)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+
+    torch.manual_seed(0)
+    models = {"vint_b0": ViNT().eval(), "vint_lite0": ViNTLite().eval()}
+    rows = []
+    for name, model in models.items():
+        for use_cache in (True, False):
+            row = {"model": name, "cache": use_cache}
+            row.update(measure(model, use_cache, args.steps, args.warmup, args.threads))
+            rows.append(row)
+            print(f"  {name:11s} cache={use_cache!s:5s} p50 {row['p50_ms']:.1f} ms", flush=True)
+
+    print(f"\nplanner step latency, {args.threads} torch threads, {os.cpu_count()} CPUs")
+    print(f"{'model':12s} {'cache':6s} {'p50 ms':>8s} {'p99 ms':>8s} {'mean ms':>8s}  goal")
+    for r in rows:
+        verdict = ("ok" if r["p50_ms"] <= GOAL_P50_MS else "MISS") if r["cache"] else "-"
+        print(
+            f"{r['model']:12s} {r['cache']!s:6s} {r['p50_ms']:8.1f} {r['p99_ms']:8.1f} "
+            f"{r['mean_ms']:8.1f}  {verdict}"
+        )
+    if args.json:
+        report = {
+            "bench": "planner",
+            "threads": args.threads,
+            "cpus": os.cpu_count(),
+            "machine": platform.processor() or platform.machine(),
+            "torch": torch.__version__,
+            "goal_p50_ms_cached": GOAL_P50_MS,
+            "rows": rows,
+        }
+        args.json.write_text(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

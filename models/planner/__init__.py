@@ -1,0 +1,1 @@
+"""Waypoint planner (paper III-C.3): ViNT, its checkpoints and cached inference."""

@@ -1,0 +1,75 @@
+"""``python -m sitl.eval``: run methods on evaluation seeds, print the table, write JSON/plots."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from sitl.eval.runner import METHODS, format_table, plot_comparison, run_eval
+from sitl.world import SCENARIOS
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sitl.eval", description=__doc__)
+    ap.add_argument(
+        "--scenario",
+        action="append",
+        choices=SCENARIOS,
+        required=True,
+        help="repeat for several scenarios",
+    )
+    ap.add_argument(
+        "--method",
+        action="append",
+        choices=sorted(METHODS),
+        required=True,
+        help="repeat to compare methods on the same layouts",
+    )
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=0, help="offset into the evaluation seeds")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--max-episode-s", type=float, default=60.0)
+    ap.add_argument(
+        "--continue-on-collision",
+        action="store_true",
+        help="count collisions but keep flying (default: a crash ends the episode)",
+    )
+    ap.add_argument("--json", help="write all summaries to this file")
+    ap.add_argument("--plots", help="write top-down trajectory plots to this folder")
+    ap.add_argument("--n-plots", type=int, default=4)
+    args = ap.parse_args(argv)
+    if args.episodes <= 0 or args.workers <= 0:
+        ap.error("--episodes and --workers must be positive")
+    summaries = []
+    for scenario in args.scenario:
+        for method in args.method:
+            t0 = time.monotonic()
+            s = run_eval(
+                method,
+                scenario,
+                args.episodes,
+                seed=args.seed,
+                workers=args.workers,
+                max_episode_s=args.max_episode_s,
+                end_on_collision=not args.continue_on_collision,
+                keep_trajectories=args.n_plots if args.plots else 0,
+            )
+            s["wall_s"] = round(time.monotonic() - t0, 2)
+            summaries.append(s)
+            print(
+                f"{scenario}/{method}: {args.episodes} episodes in {s['wall_s']} s", file=sys.stderr
+            )
+        if args.plots:
+            for p in plot_comparison(summaries, scenario, args.plots, args.n_plots):
+                print(f"wrote {p}", file=sys.stderr)
+    print(format_table(summaries))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(summaries if len(summaries) > 1 else summaries[0], f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,293 @@
+"""Lockstep evaluation episodes, their aggregation, a paper-style table and trajectory plots.
+
+Episode rules: an episode ends on success (within the success radius, the env's own
+termination), on the first collision (a crash: the paper counts it as a failure, so the
+episode stops there by default; ``end_on_collision=False`` keeps flying and only counts
+collision events), or at the time limit (a timeout). Every method flies the same layouts from
+the same start (``seeds.eval_seeds``).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from sitl.env import NavigationEnv
+from sitl.eval.baselines import ExpertPolicy, HybridApfPolicy, Policy, StraightLinePolicy
+from sitl.eval.metrics import SUCCESS_RADIUS_M, EpisodeMetrics, aggregate, episode_metrics
+from sitl.eval.seeds import eval_seeds
+from sitl.world import DEFAULT_CAMERA, Layout, generate_layout
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A method under evaluation. ``factory`` must be a picklable top-level callable (a class
+    or module-level function): worker processes are spawned and rebuild the policy from it."""
+
+    factory: Callable[[], Policy]
+    needs_camera: bool = False
+
+
+#: Method registry. The lead adds ``METHODS["vlfly"] = MethodSpec(VlflyPolicy, True)``.
+METHODS: dict[str, MethodSpec] = {
+    "expert": MethodSpec(ExpertPolicy),
+    "straight": MethodSpec(StraightLinePolicy),
+    "apf": MethodSpec(HybridApfPolicy),
+}
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """One flown episode. ``trajectory_ned`` has one row per control step, start included."""
+
+    method: str
+    scenario: str
+    layout_seed: int
+    trajectory_ned: np.ndarray
+    goal_ne: tuple[float, float]
+    final_distance_m: float
+    collisions: int
+    crashed: bool
+    timeout: bool
+    sim_time_s: float
+    shortest_path_m: float
+
+    def metrics(self) -> EpisodeMetrics:
+        return episode_metrics(
+            self.trajectory_ned,
+            self.goal_ne,
+            self.shortest_path_m,
+            collisions=self.collisions,
+            crashed=self.crashed,
+            timeout=self.timeout,
+        )
+
+
+class _BlindNavigationEnv(NavigationEnv):
+    """``NavigationEnv`` without a camera: no GL context, no rendering, empty observations.
+
+    ``NavigationEnv`` always renders (its observation space needs a camera size), so for the
+    privileged baselines this subclass builds the world with ``camera=None`` (World supports
+    it) and returns ``{}`` as the observation; evaluation then runs as fast as the physics.
+    """
+
+    def __init__(self, scenario: str, **kwargs: Any) -> None:
+        super().__init__(scenario, camera=DEFAULT_CAMERA, **kwargs)
+        self.camera = None  # type: ignore[assignment]  (World accepts None)
+        self.observation_space = spaces.Dict({})
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {}
+
+
+def resolve_method(method: str | MethodSpec) -> MethodSpec:
+    if isinstance(method, MethodSpec):
+        return method
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    return METHODS[method]
+
+
+def run_episode(
+    method: str | MethodSpec,
+    scenario: str,
+    layout_seed: int,
+    max_episode_s: float = 60.0,
+    end_on_collision: bool = True,
+    method_name: str | None = None,
+) -> EpisodeResult:
+    """Fly one episode in lockstep and return its trajectory and outcome."""
+    spec = resolve_method(method)
+    name = method_name or (method if isinstance(method, str) else "custom")
+    kwargs = {"max_episode_s": max_episode_s, "success_radius_m": SUCCESS_RADIUS_M}
+    env = (
+        NavigationEnv(scenario, **kwargs)
+        if spec.needs_camera
+        else _BlindNavigationEnv(scenario, **kwargs)
+    )
+    try:
+        obs, info = env.reset(seed=layout_seed)
+        assert env.world is not None
+        layout = env.world.layout
+        policy = spec.factory()
+        policy.reset(layout)
+        traj = [info["position_ned"].copy()]
+        crashed = timeout = False
+        while True:
+            obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+            traj.append(info["position_ned"].copy())
+            if terminated:
+                break
+            if info["collided"] and end_on_collision:
+                crashed = True
+                break
+            if truncated:
+                timeout = True
+                break
+        return EpisodeResult(
+            method=name,
+            scenario=scenario,
+            layout_seed=int(layout_seed),
+            trajectory_ned=np.array(traj),
+            goal_ne=(float(layout.goal_north_m), float(layout.goal_east_m)),
+            final_distance_m=float(info["distance_to_goal_m"]),
+            collisions=int(info["collisions"]),
+            crashed=crashed,
+            timeout=timeout,
+            sim_time_s=float(info["sim_time_s"]),
+            shortest_path_m=float(layout.shortest_path_m),
+        )
+    finally:
+        env.close()
+
+
+def _episode_job(args: tuple) -> EpisodeResult:
+    return run_episode(*args)
+
+
+def run_episodes(
+    method: str | MethodSpec,
+    scenario: str,
+    episodes: int,
+    seed: int = 0,
+    workers: int = 1,
+    max_episode_s: float = 60.0,
+    end_on_collision: bool = True,
+) -> list[EpisodeResult]:
+    """Episodes on ``eval_seeds(scenario, episodes, seed)``, in order, in ``workers``
+    spawned processes when > 1 (spawn, not fork: a parent holding a GL context or torch
+    threads must not be forked)."""
+    spec = resolve_method(method)
+    name = method if isinstance(method, str) else "custom"
+    jobs = [
+        (spec, scenario, s, max_episode_s, end_on_collision, name)
+        for s in eval_seeds(scenario, episodes, seed)
+    ]
+    if workers <= 1:
+        return [_episode_job(j) for j in jobs]
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        return list(pool.map(_episode_job, jobs))
+
+
+def summarize(
+    results: list[EpisodeResult], method: str, scenario: str, keep_trajectories: int = 0
+) -> dict[str, Any]:
+    """The JSON-able summary: paper metrics, collisions, timeouts and per-episode rows
+    (with the trajectory, decimated to 5 Hz, for the first ``keep_trajectories`` episodes)."""
+    metrics = [r.metrics() for r in results]
+    rows = []
+    for i, (r, m) in enumerate(zip(results, metrics, strict=True)):
+        row: dict[str, Any] = {"layout_seed": r.layout_seed, **asdict(m)}
+        row["sim_time_s"] = r.sim_time_s
+        if i < keep_trajectories:
+            traj = r.trajectory_ned[::3, :2]
+            if len(r.trajectory_ned) % 3 != 1:
+                traj = np.vstack([traj, r.trajectory_ned[-1:, :2]])
+            row["trajectory_ne"] = np.round(traj, 3).tolist()
+        rows.append(row)
+    return {"scenario": scenario, "method": method, **aggregate(metrics), "per_episode": rows}
+
+
+def run_eval(
+    method: str | MethodSpec,
+    scenario: str,
+    episodes: int,
+    seed: int = 0,
+    workers: int = 1,
+    max_episode_s: float = 60.0,
+    end_on_collision: bool = True,
+    keep_trajectories: int = 0,
+) -> dict[str, Any]:
+    """Run and summarize: ``{"scenario", "method", "episodes", "NE", "OS", "SR", "SPL",
+    "collisions", "episodes_with_collision", "crashes", "timeouts", "per_episode"}``."""
+    results = run_episodes(
+        method, scenario, episodes, seed, workers, max_episode_s, end_on_collision
+    )
+    name = method if isinstance(method, str) else "custom"
+    return summarize(results, name, scenario, keep_trajectories)
+
+
+def format_table(summaries: list[dict[str, Any]]) -> str:
+    """Markdown table, paper style (OS/SR in percent), one row per (method, scenario)."""
+    lines = [
+        "| method | scenario | episodes | NE (m) | OS (%) | SR (%) | SPL | collisions | timeouts |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for s in summaries:
+        lines.append(
+            f"| {s['method']} | {s['scenario']} | {s['episodes']} | {s['NE']:.2f} | "
+            f"{s['OS']:.1f} | {s['SR']:.1f} | {s['SPL']:.2f} | {s['collisions']} | "
+            f"{s['timeouts']} |"
+        )
+    return "\n".join(lines)
+
+
+def plot_trajectories(
+    layout: Layout, trajectories: dict[str, np.ndarray], path: str | Path, title: str = ""
+) -> Path:
+    """Top-down plot of one layout: room, obstacle footprints, goal panel, planned path,
+    start/goal with the success circle, and one line per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    hn, he = layout.room_half_north_m, layout.room_half_east_m
+    # plot east on x and north on y, so the picture looks like a map
+    ax.add_patch(Rectangle((-he, -hn), 2 * he, 2 * hn, fill=False, lw=2, ec="k"))
+    for ob in layout.obstacles:
+        fp = ob.footprint_ned()[:, ::-1]
+        ax.add_patch(Polygon(fp, closed=True, fc="0.6", ec="0.3"))
+    ax.add_patch(Polygon(layout.goal_panel.footprint_ned()[:, ::-1], fc="gold", ec="k"))
+    ref = np.array(layout.reference_path_ned)
+    if len(ref):
+        ax.plot(ref[:, 1], ref[:, 0], "k:", lw=1, label="planned path")
+    for name, traj in trajectories.items():
+        t = np.asarray(traj)
+        ax.plot(t[:, 1], t[:, 0], lw=1.5, label=name)
+    ax.plot(layout.start_east_m, layout.start_north_m, "go", ms=8, label="start")
+    ax.plot(layout.goal_east_m, layout.goal_north_m, "r*", ms=12, label="goal")
+    goal_xy = (layout.goal_east_m, layout.goal_north_m)
+    ax.add_patch(Circle(goal_xy, SUCCESS_RADIUS_M, fill=False, ec="r", ls="--"))
+    ax.set_xlim(-he - 0.3, he + 0.3)
+    ax.set_ylim(-hn - 0.3, hn + 0.3)
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(title or f"{layout.scenario} seed {layout.seed}")
+    ax.legend(loc="upper right", fontsize=7)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def plot_comparison(
+    summaries: list[dict[str, Any]], scenario: str, folder: str | Path, max_plots: int = 4
+) -> list[Path]:
+    """One plot per layout for the first episodes whose trajectories the summaries kept."""
+    by_seed: dict[int, dict[str, np.ndarray]] = {}
+    for s in summaries:
+        if s["scenario"] != scenario:
+            continue
+        for row in s["per_episode"]:
+            if "trajectory_ne" in row:
+                by_seed.setdefault(row["layout_seed"], {})[s["method"]] = np.array(
+                    row["trajectory_ne"]
+                )
+    paths = []
+    for seed in sorted(by_seed)[:max_plots]:
+        out = Path(folder) / f"{scenario}_{seed}.png"
+        paths.append(plot_trajectories(generate_layout(scenario, seed), by_seed[seed], out))
+    return paths
