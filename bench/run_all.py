@@ -13,6 +13,7 @@ BENCHES = (
     "bench_frame_age.py",
     "bench_instruction.py",
     "bench_retrieval.py",
+    "bench_planner.py",
 )
 
 
