@@ -34,6 +34,7 @@ from PIL import Image  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from models.instruction import DEFAULT_ITEMS  # noqa: E402
 from models.retrieval import (  # noqa: E402
     DEFAULT_POOL_DIR,
     EmbeddingCache,
@@ -44,18 +45,7 @@ from models.retrieval import (  # noqa: E402
 )
 
 SITL_POOL_DIR = DEFAULT_POOL_DIR.parent / "goal_pool_sitl"  # python -m sitl.goal_views
-ITEMS = [
-    "cat",
-    "coffee cup",
-    "rocket",
-    "astronaut",
-    "motorcycle",
-    "camera",
-    "coins",
-    "blue gift box",
-    "horse",
-    "moon",
-]
+ITEMS = [item.name for item in DEFAULT_ITEMS]  # the bundled pool holds one image each
 GOAL_MS_AT_1000 = 50.0
 
 

@@ -13,23 +13,13 @@ import pytest
 from PIL import Image
 
 from companion.errors import ConfigError
+from models.instruction import DEFAULT_ITEMS
 from models.retrieval import DEFAULT_POOL_DIR, EmbeddingCache, GoalPool, score_pool
 from models.retrieval.base import l2_normalise
 from models.retrieval.cache import default_cache_dir
 from models.retrieval.pool import natural_key
 
-ITEMS = [
-    "cat",
-    "coffee cup",
-    "rocket",
-    "astronaut",
-    "motorcycle",
-    "camera",
-    "coins",
-    "blue gift box",
-    "horse",
-    "moon",
-]
+ITEMS = [item.name for item in DEFAULT_ITEMS]  # the bundled pool holds one image each
 
 
 def _write_image(path: Path, value: int, size=(24, 16)) -> Path:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from models.instruction import DEFAULT_ITEMS
 from models.retrieval import (
     DEFAULT_POOL_DIR,
     EmbeddingCache,
@@ -18,18 +19,7 @@ from models.retrieval import (
 )
 from models.retrieval.offline_backend import ImagenetConseRetriever
 
-ITEMS = [
-    "cat",
-    "coffee cup",
-    "rocket",
-    "astronaut",
-    "motorcycle",
-    "camera",
-    "coins",
-    "blue gift box",
-    "horse",
-    "moon",
-]
+ITEMS = [item.name for item in DEFAULT_ITEMS]  # the bundled pool holds one image each
 SEEN_BY_IMAGENET = ["cat", "coffee cup", "rocket", "motorcycle", "camera"]
 
 
