@@ -1,0 +1,167 @@
+"""Topological route following, as in the ViNT / VLFly deploy code (`navigate.py`).
+
+A route is a list of images recorded along a flown path (one per second in the paper). Each
+tick the planner scores the nodes in a window [closest - radius, closest + radius]; the node
+with the smallest predicted temporal distance becomes the closest one, and when that distance
+is under `close_threshold` we advance one node and follow the next node's waypoints instead.
+
+Difference from the deploy code: it flags arrival as soon as the closest node *becomes* the last
+one; we flag it only when the last node is the best in the window *and* its predicted distance
+is under the threshold, so the vehicle actually flies up to the goal view. A single goal image
+is a route of one node.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+
+class Prediction(Protocol):
+    """What the route needs of a plan; `models.planner.inference.PlannerOutput` fits.
+
+    A protocol, not an import, so route logic does not pull in torch.
+    """
+
+    @property
+    def distance(self) -> float: ...
+
+    @property
+    def waypoints(self) -> np.ndarray: ...
+
+
+# (frame, node indices) -> one prediction per node: batch form so a ViNT adapter can encode
+# the frame once and fuse it with every candidate goal in one pass.
+PredictNodes = Callable[[np.ndarray, Sequence[int]], Sequence[Prediction]]
+
+_IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+
+
+@dataclass(frozen=True)
+class TopologicalRoute:
+    """Route images (RGB uint8 [H, W, 3], start first) and the deploy code's parameters."""
+
+    images: list[np.ndarray]
+    close_threshold: float = 5.0
+    radius: int = 2
+    waypoint_index: int = 4
+
+    def __post_init__(self) -> None:
+        if not self.images:
+            raise ValueError("a route needs at least one image (the goal)")
+        if self.radius < 0:
+            raise ValueError(f"radius must be >= 0, got {self.radius}")
+        for i, image in enumerate(self.images):
+            if image.dtype != np.uint8 or image.ndim != 3 or image.shape[-1] != 3:
+                raise ValueError(f"route image {i} is not RGB uint8 [H, W, 3]: {image.shape}")
+
+    @classmethod
+    def single_goal(cls, image: np.ndarray, **kwargs: float) -> TopologicalRoute:
+        """Single-goal-image mode: a route of one node."""
+        return cls([image], **kwargs)  # type: ignore[arg-type]
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    @property
+    def goal_node(self) -> int:
+        return len(self.images) - 1
+
+    def window(self, closest: int) -> range:
+        """Candidate nodes around `closest`, clipped to the route."""
+        return range(max(closest - self.radius, 0), min(closest + self.radius, self.goal_node) + 1)
+
+
+@dataclass(frozen=True)
+class RouteStep:
+    """One tick's decision: which node to follow, the new closest node, arrival."""
+
+    closest_node: int  # after this tick
+    follow_node: int  # whose waypoints to fly
+    best_node: int  # smallest predicted distance in the window
+    best_distance: float
+    arrived: bool
+
+
+def decide(
+    window: range, distances: Sequence[float], close_threshold: float, goal_node: int
+) -> RouteStep:
+    """The deploy code's update, pure: pick the nearest node, advance if it is close enough."""
+    if len(distances) != len(window) or not len(window):
+        raise ValueError(f"{len(distances)} distances for a window of {len(window)} nodes")
+    offset = int(np.argmin(np.asarray(distances, dtype=np.float64)))
+    best = window.start + offset
+    best_distance = float(distances[offset])
+    close = best_distance < close_threshold
+    if close and best < goal_node:
+        nxt = min(best + 1, goal_node)
+        follow = min(nxt, window.stop - 1)  # next node's waypoints if it was scored
+        return RouteStep(nxt, follow, best, best_distance, False)
+    return RouteStep(best, best, best, best_distance, close and best == goal_node)
+
+
+def natural_key(path: Path) -> tuple[int, str]:
+    """Sort '2.jpg' before '10.jpg' (names are node numbers in the deploy code's maps)."""
+    match = re.match(r"\d+", path.stem)
+    return (int(match.group()) if match else 1 << 62, path.name)
+
+
+def load_route(folder: str | Path, **params: float) -> TopologicalRoute:
+    """Read 0.jpg, 1.jpg, ..., 10.jpg (natural order) from `folder` as a route."""
+    import cv2  # imported here: only loading from disk needs it
+
+    folder = Path(folder)
+    paths = sorted(
+        (p for p in folder.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES), key=natural_key
+    )
+    if not paths:
+        raise FileNotFoundError(f"no route images ({', '.join(_IMAGE_SUFFIXES)}) in {folder}")
+    images = []
+    for p in paths:
+        bgr = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise ValueError(f"cannot decode route image {p}")
+        images.append(np.ascontiguousarray(bgr[..., ::-1]))
+    return TopologicalRoute(images, **params)  # type: ignore[arg-type]
+
+
+class RouteFollower:
+    """The route state (closest node, arrival) across ticks."""
+
+    def __init__(self, route: TopologicalRoute) -> None:
+        self.route = route
+        self.closest_node = 0
+        self.arrived = False
+        self.last_step: RouteStep | None = None
+
+    def reset(self) -> None:
+        self.closest_node = 0
+        self.arrived = False
+        self.last_step = None
+
+    def candidates(self) -> range:
+        return self.route.window(self.closest_node)
+
+    def update(self, outputs: Sequence[Prediction]) -> tuple[RouteStep, np.ndarray]:
+        """Apply one tick's predictions for `candidates()`; returns the step and the waypoint."""
+        window = self.candidates()
+        if len(outputs) != len(window):
+            raise ValueError(f"{len(outputs)} predictions for a window of {len(window)} nodes")
+        r = self.route
+        step = decide(window, [o.distance for o in outputs], r.close_threshold, r.goal_node)
+        self.closest_node = step.closest_node
+        self.arrived = self.arrived or step.arrived
+        self.last_step = step
+        waypoints = outputs[step.follow_node - window.start].waypoints
+        index = min(r.waypoint_index, len(waypoints) - 1)
+        return step, np.asarray(waypoints[index], dtype=np.float64)
+
+    def step(self, frame: np.ndarray, predict: PredictNodes) -> tuple[RouteStep, np.ndarray]:
+        """Score the window on `frame` with `predict` and update."""
+        window = self.candidates()
+        return self.update(list(predict(frame, list(window))))

@@ -1,0 +1,148 @@
+"""The VLFly navigator: camera frame -> ViNT over the route window -> waypoint -> velocity.
+
+Vision only: it never reads the vehicle's position to steer (altitude hold aside), so it has no
+goal position either; `distance_to_goal_m` is NaN unless a privileged goal position is given
+(evaluation in simulation).
+
+Several goals per frame: `VintPlanner.step` appends the frame to its context on every call, so
+calling set_goal + step once per candidate node would fill the context with copies of the same
+frame. `VintGoalScorer` therefore keeps its own context of observation tokens, built with the
+planner's model through ViNT's public `encode_obs` / `encode_goal` / `decode`: per frame, one
+observation encoding and one batched goal fusion over all candidates (as the deploy code
+batches its window).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from companion.control.route import PredictNodes, RouteFollower, RouteStep, TopologicalRoute
+from companion.control.waypoint_controller import WaypointController
+from companion.types import PositionNed, Telemetry, VelocityCommand
+
+if TYPE_CHECKING:  # torch is imported only when a real planner is wrapped
+    from models.planner.inference import PlannerOutput, VintPlanner
+
+
+class VintGoalScorer:
+    """`PredictNodes` for a `VintPlanner`'s model and a route: one obs encoding per frame."""
+
+    def __init__(self, planner: VintPlanner, route_images: Sequence[np.ndarray]) -> None:
+        import torch
+
+        from models.planner.inference import PlannerOutput
+        from models.planner.vint import preprocess
+
+        self._torch = torch
+        self._preprocess = preprocess
+        self._output = PlannerOutput
+        self.model = planner.model
+        self.device = planner.device
+        self.context_size = planner.context_size
+        # Goals are fixed for the flight: preprocess them once.
+        self._goals = torch.cat([preprocess(img) for img in route_images]).to(self.device)
+        self._context: deque[Any] = deque(maxlen=self.context_size + 1)
+
+    def reset(self) -> None:
+        self._context.clear()
+
+    def __call__(self, frame: np.ndarray, nodes: Sequence[int]) -> list[PlannerOutput]:
+        torch = self._torch
+        with torch.inference_mode():
+            current = self._preprocess(frame).to(self.device)
+            self._context.append(self.model.encode_obs(current)[0])
+            items = list(self._context)
+            # Pad with the oldest frame until the context is full, as VintPlanner does.
+            items = [items[0]] * (self.context_size + 1 - len(items)) + items
+            n = len(nodes)
+            goals = self._goals[list(nodes)]
+            goal_tokens = self.model.encode_goal(current.expand(n, -1, -1, -1), goals)
+            obs = torch.stack(items).unsqueeze(0).expand(n, -1, -1)
+            dist, actions = self.model.decode(obs, goal_tokens)
+        dist_np = dist[:, 0].cpu().numpy()
+        actions_np = actions.cpu().numpy().astype(np.float64)
+        return [self._output(float(dist_np[i]), actions_np[i]) for i in range(n)]
+
+
+def _image_of(frame: Any) -> np.ndarray | None:
+    """RGB uint8 [H, W, 3] from a camera `Frame` or a bare array; None if it is not one."""
+    image = getattr(frame, "image_rgb", frame)
+    if not isinstance(image, np.ndarray):
+        return None
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[-1] != 3 or 0 in image.shape:
+        return None
+    return image
+
+
+class VlflyNavigator:
+    """`Navigator` that follows a topological route with ViNT and the deploy code's controller."""
+
+    def __init__(
+        self,
+        planner: VintPlanner | PredictNodes,
+        route: TopologicalRoute,
+        controller: WaypointController,
+        goal_position: PositionNed | None = None,
+    ) -> None:
+        self.route = route
+        self.follower = RouteFollower(route)
+        self.controller = controller
+        # A VintPlanner (duck-typed: has .model) is wrapped; any other callable is used as is.
+        self.predict: PredictNodes = (
+            VintGoalScorer(planner, route.images)  # type: ignore[arg-type]
+            if hasattr(planner, "model")
+            else planner  # type: ignore[assignment]
+        )
+        self.goal_position = goal_position  # privileged (simulation only); never used to steer
+        self.dropped_frames = 0
+        self.last_step: RouteStep | None = None
+        self.last_waypoint: np.ndarray | None = None
+        self._last_now_s: float | None = None
+
+    def reset(self) -> None:
+        """New episode: back to the first node, empty planner context, fresh PID state."""
+        self.follower.reset()
+        self.controller.reset()
+        reset = getattr(self.predict, "reset", None)
+        if callable(reset):
+            reset()
+        self.last_step = None
+        self.last_waypoint = None
+        self._last_now_s = None
+
+    @property
+    def arrived(self) -> bool:
+        return self.follower.arrived
+
+    def command(self, telemetry: Telemetry, now_s: float, frame: Any = None) -> VelocityCommand:
+        """Hover without a usable frame or once arrived; otherwise fly the chosen waypoint."""
+        if frame is None or self.follower.arrived:
+            return VelocityCommand.hover(now_s)
+        image = _image_of(frame)
+        if image is None:
+            self.dropped_frames += 1
+            return VelocityCommand.hover(now_s)
+        step, waypoint = self.follower.step(image, self.predict)
+        self.last_step, self.last_waypoint = step, waypoint
+        if step.arrived:
+            return VelocityCommand.hover(now_s)
+        dt = None if self._last_now_s is None else now_s - self._last_now_s
+        self._last_now_s = now_s
+        position = telemetry.position_ned
+        altitude = None if position is None else -position.down_m
+        return self.controller.command(waypoint, altitude, now_s, dt)
+
+    def reached(self, position: PositionNed) -> bool:
+        """The route's arrival flag (vision-only: `position` is not used)."""
+        return self.follower.arrived
+
+    def distance_to_goal_m(self, position: PositionNed) -> float:
+        """NaN: a vision-only navigator has no goal position, unless one was given (sim)."""
+        if self.goal_position is None:
+            return math.nan
+        return position.horizontal_distance_to(self.goal_position)

@@ -1,0 +1,217 @@
+"""VLFly navigation: waypoint controller, topological route following, navigator wiring."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pytest
+
+from companion.control.route import RouteFollower, TopologicalRoute, decide, load_route
+from companion.control.vlfly_navigator import VlflyNavigator
+from companion.control.waypoint_controller import HeadingPidGains, WaypointController
+from companion.types import PositionNed, Telemetry
+
+MAX_V, MAX_W, HZ = 0.3, 0.6, 10.0  # VLFly's deploy settings
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A hand-made prediction (same fields as PlannerOutput)."""
+
+    distance: float
+    waypoints: np.ndarray
+
+
+def _plan(distance: float, x: float = 1.0, y: float = 0.0) -> Plan:
+    wps = np.zeros((5, 4))
+    wps[:, 0], wps[:, 1], wps[:, 2] = x, y, 1.0
+    return Plan(distance, wps)
+
+
+def _controller(**kw) -> WaypointController:
+    return WaypointController(MAX_V, MAX_W, HZ, altitude_m=kw.pop("altitude_m", 1.5), **kw)
+
+
+def _images(n: int, size: tuple[int, int] = (24, 32)) -> list[np.ndarray]:
+    return [np.full((*size, 3), i * 20 % 256, dtype=np.uint8) for i in range(n)]
+
+
+# --- controller -------------------------------------------------------------------------------
+
+
+def test_straight_ahead_flies_forward_without_turning() -> None:
+    cmd = _controller().command([1.0, 0.0], 1.5, now_s=2.0, dt_s=0.1)
+    # Eq. 6 then v = dx / DT: a unit normalised step is v_max.
+    assert cmd.forward_m_s == pytest.approx(MAX_V)
+    assert cmd.yaw_rate_rad_s == 0.0 and cmd.right_m_s == 0.0 and cmd.down_m_s == 0.0
+    assert cmd.time_s == 2.0
+    assert _controller().command([0.5, 0.0], 1.5, 0.0).forward_m_s == pytest.approx(0.5 * MAX_V)
+
+
+def test_left_waypoint_gives_negative_ned_yaw_rate_and_right_positive() -> None:
+    left = _controller().command([1.0, 0.5], 1.5, 0.0, 0.1)
+    right = _controller().command([1.0, -0.5], 1.5, 0.0, 0.1)
+    assert left.yaw_rate_rad_s < 0 < right.yaw_rate_rad_s
+    # Small angle, unsaturated: yaw rate = atan2(dy, dx) / DT with a small custom kp.
+    ctl = _controller(gains=HeadingPidGains(kp_per_s=0.5))
+    cmd = ctl.command([1.0, 0.2], 1.5, 0.0, 0.1)
+    assert cmd.yaw_rate_rad_s == pytest.approx(-0.5 * math.atan2(0.2, 1.0))
+
+
+def test_waypoint_behind_stops_forward_and_limits_hold() -> None:
+    behind = _controller().command([-1.0, 0.1], 1.5, 0.0, 0.1)
+    assert behind.forward_m_s == 0.0
+    assert behind.yaw_rate_rad_s == pytest.approx(-MAX_W)  # turns left, the short way
+    rng = np.random.default_rng(0)
+    ctl = _controller(gains=HeadingPidGains(ki_per_s2=3.0, kd=0.5))
+    for _ in range(200):
+        cmd = ctl.command(rng.uniform(-20, 20, 2), rng.uniform(0, 3), 0.0, 0.1)
+        assert 0.0 <= cmd.forward_m_s <= MAX_V
+        assert abs(cmd.yaw_rate_rad_s) <= MAX_W
+        assert abs(cmd.down_m_s) <= ctl.max_vertical_m_s
+
+
+def test_altitude_hold_direction_and_missing_altitude() -> None:
+    ctl = _controller(altitude_m=2.0)
+    assert ctl.command([1, 0], 1.0, 0.0).down_m_s < 0  # too low: climb (down negative)
+    assert ctl.command([1, 0], 3.0, 0.0).down_m_s > 0  # too high: descend
+    assert ctl.command([1, 0], None, 0.0).down_m_s == 0.0
+    assert ctl.command([math.nan, 0], 1.0, 5.0).is_hover
+
+
+def test_integral_term_accumulates_heading_error() -> None:
+    ctl = _controller(gains=HeadingPidGains(kp_per_s=0.1, ki_per_s2=0.5))
+    first = ctl.command([1.0, -0.1], 1.5, 0.0, 0.1).yaw_rate_rad_s
+    for _ in range(5):
+        later = ctl.command([1.0, -0.1], 1.5, 0.0, 0.1).yaw_rate_rad_s
+    assert later > first > 0
+    ctl.reset()
+    assert ctl.command([1.0, -0.1], 1.5, 0.0, 0.1).yaw_rate_rad_s == pytest.approx(first)
+
+
+# --- route ------------------------------------------------------------------------------------
+
+
+def test_window_is_clipped_radius_around_closest() -> None:
+    route = TopologicalRoute(_images(10), radius=2)
+    assert list(route.window(0)) == [0, 1, 2]
+    assert list(route.window(5)) == [3, 4, 5, 6, 7]
+    assert list(route.window(9)) == [7, 8, 9]
+    assert list(TopologicalRoute(_images(1)).window(0)) == [0]
+
+
+def test_decide_stays_advances_and_arrives() -> None:
+    w = range(3, 8)
+    stay = decide(w, [9, 8, 6, 7, 9], close_threshold=5, goal_node=9)
+    assert (stay.closest_node, stay.follow_node, stay.arrived) == (5, 5, False)
+    adv = decide(w, [9, 8, 4, 7, 9], close_threshold=5, goal_node=9)
+    assert (adv.best_node, adv.closest_node, adv.follow_node, adv.arrived) == (5, 6, 6, False)
+    at_goal_far = decide(range(7, 10), [9, 8, 6], close_threshold=5, goal_node=9)
+    assert (at_goal_far.closest_node, at_goal_far.arrived) == (9, False)
+    at_goal = decide(range(7, 10), [9, 8, 2], close_threshold=5, goal_node=9)
+    assert at_goal.arrived and at_goal.follow_node == 9
+
+
+def test_follower_walks_the_route_and_follows_the_next_nodes_waypoints() -> None:
+    follower = RouteFollower(TopologicalRoute(_images(4), radius=1, waypoint_index=4))
+    # Tick 1: node 0 is close -> advance to 1 and fly node 1's waypoint (y marks the node).
+    step, wp = follower.update([_plan(2, y=0.0), _plan(8, y=0.1)])
+    assert follower.closest_node == 1 and wp[1] == pytest.approx(0.1)
+    assert list(follower.candidates()) == [0, 1, 2]
+    # Tick 2: the best is node 2 but not close -> it becomes the closest, no advance.
+    step, wp = follower.update([_plan(9), _plan(7), _plan(6, y=0.2)])
+    assert follower.closest_node == 2 and step.follow_node == 2 and wp[1] == pytest.approx(0.2)
+    follower.update([_plan(9), _plan(3), _plan(7)])  # node 2 close -> 3 (the goal)
+    assert follower.closest_node == 3 and not follower.arrived
+    follower.update([_plan(9), _plan(1)])
+    assert follower.arrived
+    with pytest.raises(ValueError):
+        follower.update([_plan(1)])  # wrong number of predictions for the window
+
+
+def test_load_route_natural_order(tmp_path) -> None:
+    for i in (10, 2, 0, 1):
+        img = np.zeros((8, 8, 3), dtype=np.uint8)
+        img[..., 0] = i * 10  # red only: checks the BGR -> RGB conversion too
+        cv2.imwrite(str(tmp_path / f"{i}.jpg"), img[..., ::-1])
+    (tmp_path / "notes.txt").write_text("ignored")
+    route = load_route(tmp_path, radius=1)
+    assert [round(int(im[0, 0, 0]) / 10) for im in route.images] == [0, 1, 2, 10]
+    assert all(int(im[0, 0, 2]) < 5 for im in route.images)
+    assert route.radius == 1
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError):
+        load_route(tmp_path / "empty")
+
+
+# --- navigator --------------------------------------------------------------------------------
+
+
+class ScriptedPlanner:
+    """Our own `PredictNodes` double: distances per node from a script, one row per tick."""
+
+    def __init__(self, script: list[dict[int, float]]) -> None:
+        self.script, self.calls = script, []
+
+    def __call__(self, frame, nodes):
+        self.calls.append(list(nodes))
+        row = self.script[min(len(self.calls) - 1, len(self.script) - 1)]
+        return [_plan(row.get(n, 20.0), x=1.0, y=0.3) for n in nodes]
+
+
+def test_navigator_end_to_end_with_scripted_planner() -> None:
+    route = TopologicalRoute(_images(3), radius=1)
+    planner = ScriptedPlanner([{0: 8}, {0: 3}, {1: 2}, {2: 7}, {2: 1}])
+    nav = VlflyNavigator(planner, route, _controller(altitude_m=1.5), PositionNed(5, 0, -1.5))
+    tel = Telemetry(position_ned=PositionNed(0, 0, -1.0))
+    frame = np.zeros((24, 32, 3), dtype=np.uint8)
+    assert nav.command(tel, 0.0, None).is_hover and planner.calls == []
+    assert nav.command(tel, 0.0, np.zeros((4, 4), np.float32)).is_hover
+    assert nav.dropped_frames == 1
+    cmds = [nav.command(tel, 0.1 * i, frame) for i in range(1, 6)]
+    assert planner.calls == [[0, 1], [0, 1], [0, 1, 2], [1, 2], [1, 2]]
+    for cmd in cmds[:4]:
+        assert cmd.forward_m_s == pytest.approx(MAX_V)
+        assert cmd.yaw_rate_rad_s == pytest.approx(-MAX_W)  # waypoint to the left
+        assert cmd.down_m_s < 0  # 1.0 m, holding 1.5 m: climb
+    assert cmds[-1].is_hover and nav.arrived and nav.reached(PositionNed(0, 0, 0))
+    assert nav.command(tel, 1.0, frame).is_hover and len(planner.calls) == 5
+    assert nav.distance_to_goal_m(PositionNed(1, 0, 0)) == pytest.approx(4.0)
+    nav.reset()
+    assert not nav.arrived and nav.follower.closest_node == 0
+    bare = VlflyNavigator(planner, route, _controller())
+    assert math.isnan(bare.distance_to_goal_m(PositionNed(0, 0, 0)))
+
+
+def test_real_random_vint_wiring_and_batched_scoring_matches_planner() -> None:
+    torch = pytest.importorskip("torch")
+    from companion.control.vlfly_navigator import VintGoalScorer
+    from models.planner.inference import PlannerOutput, VintPlanner
+    from models.planner.vint import ViNT
+
+    torch.manual_seed(0)
+    model = ViNT().eval()
+    rng = np.random.default_rng(1)
+    frames = rng.integers(0, 256, size=(3, 48, 64, 3), dtype=np.uint8)
+    goals = [rng.integers(0, 256, size=(48, 64, 3), dtype=np.uint8) for _ in range(2)]
+    route = TopologicalRoute(goals, radius=1, close_threshold=-1.0)  # never advances
+    nav = VlflyNavigator(VintPlanner(model), route, _controller())
+    scorer = VintGoalScorer(VintPlanner(model), goals)
+    reference = VintPlanner(model)
+    reference.set_goal(goals[1])
+    for i, frame in enumerate(frames):
+        cmd = nav.command(Telemetry(position_ned=PositionNed(0, 0, -1.5)), 0.1 * i, frame)
+        assert 0.0 <= cmd.forward_m_s <= MAX_V and abs(cmd.yaw_rate_rad_s) <= MAX_W
+        assert nav.last_waypoint is not None and nav.last_waypoint.shape == (4,)
+        outputs = scorer(frame, [0, 1])
+        assert len(outputs) == 2 and isinstance(outputs[1], PlannerOutput)
+        assert outputs[1].waypoints.shape == (5, 4)
+        # One obs encoding + batched goal fusion == the planner stepping with that one goal.
+        ref = reference.step(frame)
+        np.testing.assert_allclose(outputs[1].waypoints, ref.waypoints, rtol=1e-4, atol=1e-5)
+        assert outputs[1].distance == pytest.approx(ref.distance, rel=1e-4, abs=1e-5)
+    single = TopologicalRoute.single_goal(goals[0])
+    assert len(single) == 1 and list(single.window(0)) == [0]
