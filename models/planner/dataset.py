@@ -1,0 +1,186 @@
+"""ViNT training samples from trajectory folders (``<traj>/0.jpg ... traj_data.pkl``).
+
+A sample is (context frames t-C..t, a goal image, labels), as upstream ViNT's `ViNT_Dataset`:
+
+- positive (probability 1 - p_negative): the goal is frame t+d of the same trajectory with d
+  uniform in [min_dist, min(max_dist, T-1-t)]; distance label d; action label the next
+  ``len_traj_pred`` positions relative to the pose at t, rotated into the robot frame (x
+  forward, y left), divided by the metric waypoint spacing, with (cos, sin) of the relative
+  yaw; positions past the end repeat the last pose (the robot has stopped at the goal);
+- negative (probability p_negative, when there are >= 2 trajectories): a random frame of
+  another trajectory; distance label ``negative_distance`` (20), action mask 0.
+
+Randomness is a function of (seed, epoch, index), so a sample is reproducible and DataLoader
+workers need no shared RNG. The pkl files are read with a restricted unpickler: only numpy
+arrays and builtins, since a dataset downloaded from elsewhere must not run code.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from PIL import Image
+from torch.utils.data import Dataset
+
+from models.planner.vint import preprocess
+
+DEFAULT_WAYPOINT_SPACING_M = 0.25  # 1 m/s expert at 4 Hz (sitl.datagen's defaults)
+
+_ALLOWED_GLOBALS = {
+    ("numpy", "ndarray"),
+    ("numpy", "dtype"),
+    ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "scalar"),
+    ("collections", "OrderedDict"),
+}
+
+
+class _ArrayUnpickler(pickle.Unpickler):
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) in _ALLOWED_GLOBALS:
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"traj_data.pkl names {module}.{name}: not allowed")
+
+
+def load_traj_data(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``position`` [T, 2] and ``yaw`` [T] of one trajectory, checked for shape."""
+    with open(path, "rb") as f:
+        data = _ArrayUnpickler(f).load()
+    pos = np.asarray(data["position"], dtype=np.float64)
+    yaw = np.asarray(data["yaw"], dtype=np.float64).reshape(-1)
+    if pos.ndim != 2 or pos.shape[1] < 2 or len(pos) != len(yaw):
+        raise ValueError(f"{path}: position {pos.shape} / yaw {yaw.shape} do not match")
+    return pos[:, :2], yaw
+
+
+def to_local(positions: np.ndarray, origin: np.ndarray, yaw: float) -> np.ndarray:
+    """World positions into the robot frame at (origin, yaw): upstream's `to_local_coords`."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.array([[c, -s], [s, c]])
+    return (positions - origin) @ rot
+
+
+def action_label(
+    positions: np.ndarray, yaws: np.ndarray, t: int, horizon: int, spacing_m: float
+) -> np.ndarray:
+    """[horizon, 4]: (x forward, y left) / spacing and (cos, sin) of relative yaw, steps t+1..."""
+    idx = np.minimum(np.arange(t + 1, t + 1 + horizon), len(positions) - 1)
+    xy = to_local(positions[idx], positions[t], yaws[t]) / spacing_m
+    rel = yaws[idx] - yaws[t]
+    return np.concatenate([xy, np.cos(rel)[:, None], np.sin(rel)[:, None]], axis=1)
+
+
+@dataclass
+class _Trajectory:
+    folder: Path
+    positions: np.ndarray
+    yaws: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+
+def find_trajectories(roots: Path | list[Path]) -> list[Path]:
+    roots = [roots] if isinstance(roots, str | Path) else roots
+    found = []
+    for root in roots:
+        found += sorted(p.parent for p in Path(root).glob("*/traj_data.pkl"))
+    return found
+
+
+def waypoint_spacing_from(root: Path) -> float:
+    """The metric spacing recorded by ``sitl.datagen`` in ``dataset.json``, else the default."""
+    meta = Path(root) / "dataset.json"
+    if meta.is_file():
+        return float(json.loads(meta.read_text())["metric_waypoint_spacing_m"])
+    return DEFAULT_WAYPOINT_SPACING_M
+
+
+class ViNTDataset(Dataset):
+    """Samples over every (trajectory, t >= context_size) pair of the given folders.
+
+    Items are dicts of tensors: ``obs_img`` [3*(C+1), 64, 85], ``goal_img`` [3, 64, 85] (both
+    as `preprocess` makes them, ready for `ViNT.forward`), ``dist_label`` [] float,
+    ``action_label`` [len_traj_pred, 4] float, ``action_mask`` [] float (0 for negatives).
+    """
+
+    def __init__(
+        self,
+        roots: Path | list[Path],
+        context_size: int = 5,
+        len_traj_pred: int = 5,
+        min_dist: int = 0,
+        max_dist: int = 20,
+        p_negative: float = 0.05,
+        negative_distance: float = 20.0,
+        waypoint_spacing_m: float | None = None,
+        seed: int = 0,
+    ) -> None:
+        folders = find_trajectories(roots)
+        if not folders:
+            raise FileNotFoundError(f"no <traj>/traj_data.pkl under {roots}")
+        if not 0 <= min_dist <= max_dist:
+            raise ValueError("need 0 <= min_dist <= max_dist")
+        first_root = roots if isinstance(roots, str | Path) else roots[0]
+        self.waypoint_spacing_m = waypoint_spacing_m or waypoint_spacing_from(Path(first_root))
+        self.context_size, self.len_traj_pred = context_size, len_traj_pred
+        self.min_dist, self.max_dist = min_dist, max_dist
+        self.p_negative, self.negative_distance = p_negative, negative_distance
+        self.seed, self.epoch = seed, 0
+        self.trajectories = [_Trajectory(f, *load_traj_data(f / "traj_data.pkl")) for f in folders]
+        self.index = [
+            (k, t)
+            for k, tr in enumerate(self.trajectories)
+            for t in range(context_size, len(tr) - min_dist)
+        ]
+        if not self.index:
+            raise ValueError(f"trajectories are all shorter than context_size + 1 = {context_size}")
+
+    def set_epoch(self, epoch: int) -> None:
+        """Fresh goal / negative draws per epoch (call it as for a DistributedSampler)."""
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def _frames(self, traj: _Trajectory, indices: list[int]) -> torch.Tensor:
+        images = np.stack(
+            [np.asarray(Image.open(traj.folder / f"{i}.jpg").convert("RGB")) for i in indices]
+        )
+        return preprocess(images)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        k, t = self.index[i]
+        traj = self.trajectories[k]
+        rng = np.random.default_rng([self.seed, self.epoch, i])
+        negative = len(self.trajectories) > 1 and rng.random() < self.p_negative
+        if negative:
+            other = int(rng.integers(len(self.trajectories) - 1))
+            other += other >= k
+            goal_traj = self.trajectories[other]
+            goal_t = int(rng.integers(len(goal_traj)))
+            dist = self.negative_distance
+        else:
+            goal_traj = traj
+            d = int(rng.integers(self.min_dist, min(self.max_dist, len(traj) - 1 - t) + 1))
+            goal_t, dist = t + d, float(d)
+        obs = self._frames(traj, list(range(t - self.context_size, t + 1)))
+        goal = self._frames(goal_traj, [goal_t])[0]
+        actions = action_label(
+            traj.positions, traj.yaws, t, self.len_traj_pred, self.waypoint_spacing_m
+        )
+        return {
+            "obs_img": obs.reshape(-1, *obs.shape[-2:]),
+            "goal_img": goal,
+            "dist_label": torch.tensor(dist, dtype=torch.float32),
+            "action_label": torch.as_tensor(actions, dtype=torch.float32),
+            "action_mask": torch.tensor(0.0 if negative else 1.0),
+        }

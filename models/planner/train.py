@@ -1,0 +1,312 @@
+"""Train the ViNT planner on trajectory folders (``python -m models.planner.train``).
+
+``python -m models.planner.train --config models/planner/train_config.yaml --data DIR --out DIR
+[--resume CKPT] [--steps N]`` optimises upstream ViNT's objective
+``alpha * 1e-2 * dist_MSE + (1 - alpha) * masked action_MSE`` with AdamW and writes to ``--out``:
+
+- ``last.pt``: resumable state ``{"step", "model", "optimizer", "losses", "train_config"}``
+  (tensors and builtins only, so it loads with ``weights_only=True``), every
+  ``checkpoint_every`` steps and at the end;
+- ``loss_curves.png``: total / distance / action losses per step;
+- ``vint.pt`` (or ``vint_lite.pt``): the final model via ``save_checkpoint`` (what
+  ``load_checkpoint`` and the companion read).
+
+Distributed: under ``torchrun`` (``WORLD_SIZE`` > 1 in the environment) it joins the process
+group (NCCL on CUDA, else gloo), wraps the model in DDP and shards data with a
+DistributedSampler; only rank 0 writes files. Without torchrun it is a plain single process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+import yaml
+from torch import nn
+from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
+
+from models.planner.checkpoint import save_checkpoint
+from models.planner.dataset import ViNTDataset
+from models.planner.vint import B0, LITE0, ViNT, ViNTConfig, build_vint
+
+DEFAULTS: dict[str, Any] = {
+    "model": "vint_lite",
+    "pretrained": True,
+    "lr": 1e-4,
+    "weight_decay": 1e-2,
+    "batch_size": 32,
+    "steps": 4000,
+    "context": 5,
+    "len_traj_pred": 5,
+    "min_dist": 0,
+    "max_dist": 20,
+    "p_negative": 0.1,
+    "negative_distance": 20,
+    "alpha": 0.5,
+    "waypoint_spacing_m": None,
+    "seed": 0,
+    "num_workers": 0,
+    "threads": 2,
+    "log_every": 10,
+    "checkpoint_every": 250,
+}
+MODELS = {"vint_lite": LITE0, "vint": B0}
+
+
+def load_config(path: Path | None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Defaults, then the YAML file, then CLI overrides; unknown keys are an error."""
+    cfg = dict(DEFAULTS)
+    if path is not None:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        unknown = set(data) - set(DEFAULTS)
+        if unknown:
+            raise ValueError(f"{path}: unknown keys {sorted(unknown)}")
+        cfg.update(data)
+    cfg.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    if cfg["model"] not in MODELS:
+        raise ValueError(f"model must be one of {sorted(MODELS)}, got {cfg['model']!r}")
+    return cfg
+
+
+def vint_loss(
+    dist_pred: torch.Tensor,
+    action_pred: torch.Tensor,
+    batch: dict[str, torch.Tensor],
+    alpha: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(total, dist_MSE, action_MSE) as upstream `_compute_losses`; actions averaged over the
+    unmasked samples only (negatives carry no action supervision)."""
+    dist_loss = F.mse_loss(dist_pred.squeeze(-1), batch["dist_label"])
+    mask = batch["action_mask"]
+    per_sample = F.mse_loss(action_pred, batch["action_label"], reduction="none").mean(dim=(1, 2))
+    action_loss = (per_sample * mask).sum() / (mask.sum() + 1e-2)
+    total = alpha * 1e-2 * dist_loss + (1 - alpha) * action_loss
+    return total, dist_loss, action_loss
+
+
+def _distributed() -> tuple[int, int, int]:
+    """(rank, world size, local rank); joins the process group only under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, 0
+    import torch.distributed as dist
+
+    dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return dist.get_rank(), world, int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def _batches(loader: DataLoader, dataset: ViNTDataset, epoch: int) -> Iterator[dict]:
+    """Endless batches; each pass is a new epoch (fresh goal draws and shuffle)."""
+    while True:
+        dataset.set_epoch(epoch)
+        if isinstance(loader.sampler, DistributedSampler):
+            loader.sampler.set_epoch(epoch)
+        elif isinstance(loader.sampler, RandomSampler) and loader.sampler.generator is not None:
+            loader.sampler.generator.manual_seed(dataset.seed * 100_003 + epoch)
+        yield from loader
+        epoch += 1
+
+
+def plot_losses(losses: list[list[float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if losses:
+        steps = [row[0] for row in losses]
+        for col, label in ((1, "total"), (2, "distance MSE x alpha*1e-2"), (3, "action MSE")):
+            ax.plot(steps, [row[col] for row in losses], label=label)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.set_title("ViNT training")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _progress(total: int, initial: int, enabled: bool) -> Any:
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, initial=initial, disable=not enabled, dynamic_ncols=True)
+
+
+def train(cfg: dict[str, Any], data: Path, out: Path, resume: Path | None = None) -> dict[str, Any]:
+    """Run training; returns ``{"step", "losses", "final", "last"}`` (paths on rank 0)."""
+    rank, world, local_rank = _distributed()
+    if torch.cuda.is_available():
+        device = torch.device("cuda", local_rank)
+        torch.cuda.set_device(device)
+    else:
+        device = torch.device("cpu")
+        torch.set_num_threads(int(cfg["threads"]))
+    torch.manual_seed(int(cfg["seed"]) + rank)
+
+    vint_config = ViNTConfig(
+        context_size=int(cfg["context"]),
+        len_traj_pred=int(cfg["len_traj_pred"]),
+        obs_encoder=MODELS[cfg["model"]],
+    )
+    model: ViNT = build_vint(
+        vint_config, pretrained=bool(cfg["pretrained"]) and cfg["model"] != "vint"
+    )
+    model.to(device)
+    # Kept only for upstream state_dict parity, never in the forward pass: frozen, so DDP does
+    # not wait for their gradients and AdamW's weight decay leaves them as loaded.
+    for unused in (model.obs_encoder._fc, model.goal_encoder._fc, model.decoder.sa_layer):
+        unused.requires_grad_(False)
+    optimizer = torch.optim.AdamW(
+        [p for p in model.parameters() if p.requires_grad],
+        lr=float(cfg["lr"]),
+        weight_decay=float(cfg["weight_decay"]),
+    )
+    step, losses = 0, []
+    if resume is not None:
+        state = torch.load(resume, map_location=device, weights_only=True)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        step, losses = int(state["step"]), [list(r) for r in state["losses"]]
+    net: nn.Module = model
+    if world > 1:
+        net = nn.parallel.DistributedDataParallel(
+            model, device_ids=[local_rank] if device.type == "cuda" else None
+        )
+
+    dataset = ViNTDataset(
+        data,
+        context_size=vint_config.context_size,
+        len_traj_pred=vint_config.len_traj_pred,
+        min_dist=int(cfg["min_dist"]),
+        max_dist=int(cfg["max_dist"]),
+        p_negative=float(cfg["p_negative"]),
+        negative_distance=float(cfg["negative_distance"]),
+        waypoint_spacing_m=cfg["waypoint_spacing_m"],
+        seed=int(cfg["seed"]),
+    )
+    if world > 1:
+        sampler = DistributedSampler(dataset, num_replicas=world, rank=rank, seed=int(cfg["seed"]))
+    else:
+        sampler = RandomSampler(dataset, generator=torch.Generator())
+    loader = DataLoader(
+        dataset,
+        batch_size=int(cfg["batch_size"]),
+        sampler=sampler,
+        num_workers=int(cfg["num_workers"]),
+        drop_last=len(dataset) >= int(cfg["batch_size"]) * world,
+        pin_memory=device.type == "cuda",
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    is_main = rank == 0
+    total_steps = int(cfg["steps"])
+    batches_per_epoch = max(1, len(loader))
+    # A resumed run starts a fresh epoch rather than replaying the partial one's batches.
+    batches = _batches(loader, dataset, epoch=-(-step // batches_per_epoch))
+    bar = _progress(total_steps, step, is_main)
+    last = out / "last.pt"
+
+    def save_state() -> None:
+        if is_main:
+            torch.save(
+                {
+                    "step": step,
+                    "model": model.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "losses": losses,
+                    "train_config": {k: v for k, v in cfg.items()},
+                },
+                last,
+            )
+            plot_losses(losses, out / "loss_curves.png")
+
+    net.train()
+    started = time.monotonic()
+    while step < total_steps:
+        batch = {k: v.to(device, non_blocking=True) for k, v in next(batches).items()}
+        dist_pred, action_pred = net(batch["obs_img"], batch["goal_img"])
+        loss, dist_loss, action_loss = vint_loss(dist_pred, action_pred, batch, cfg["alpha"])
+        if not math.isfinite(loss.item()):
+            raise FloatingPointError(f"loss is {loss.item()} at step {step}")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        step += 1
+        alpha = float(cfg["alpha"])
+        losses.append([step, loss.item(), alpha * 1e-2 * dist_loss.item(), action_loss.item()])
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(
+                loss=f"{loss.item():.3f}",
+                dist=f"{dist_loss.item():.2f}",
+                act=f"{action_loss.item():.3f}",
+            )
+        elif is_main and (step % int(cfg["log_every"]) == 0 or step == total_steps):
+            print(
+                f"step {step}/{total_steps} loss {loss.item():.4f} dist {dist_loss.item():.3f} "
+                f"action {action_loss.item():.4f}",
+                flush=True,
+            )
+        if step % int(cfg["checkpoint_every"]) == 0:
+            save_state()
+    if bar is not None:
+        bar.close()
+    save_state()
+    final = out / f"{cfg['model']}.pt"
+    if is_main:
+        save_checkpoint(
+            model,
+            final,
+            meta={
+                "step": step,
+                "final_loss": losses[-1][1] if losses else None,
+                "train_config": {k: v for k, v in cfg.items()},
+                "data": str(data),
+                "trajectories": len(dataset.trajectories),
+                "samples": len(dataset),
+                "wall_s_this_run": round(time.monotonic() - started, 1),
+            },
+        )
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+        dist.destroy_process_group()
+    return {"step": step, "losses": losses, "final": final, "last": last}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m models.planner.train", description=__doc__.split("\n")[0]
+    )
+    ap.add_argument("--config", type=Path, default=Path(__file__).with_name("train_config.yaml"))
+    ap.add_argument("--data", type=Path, required=True, help="folder of <traj>/ folders")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--resume", type=Path, help="a last.pt to continue from")
+    ap.add_argument("--steps", type=int, help="override the config's total steps")
+    ap.add_argument("--batch-size", type=int, help="override the config's batch size")
+    args = ap.parse_args(argv)
+    try:
+        cfg = load_config(args.config, {"steps": args.steps, "batch_size": args.batch_size})
+    except (OSError, ValueError) as exc:
+        print(f"train: {exc}", file=sys.stderr)
+        return 2
+    result = train(cfg, args.data, args.out, args.resume)
+    if result["losses"] and os.environ.get("RANK", "0") == "0":
+        print(f"step {result['step']}: loss {result['losses'][-1][1]:.4f}; wrote {result['final']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,20 @@
+# ViNT training on sitl.datagen demonstrations (python -m models.planner.train --config ...).
+model: vint_lite          # vint_lite (EfficientNet-Lite0, ImageNet init) or vint (B0, scratch)
+pretrained: true          # ImageNet encoder weights (vint_lite only)
+lr: 1.0e-4                # AdamW, as upstream config/vint.yaml (lr 5e-4 there at batch 256)
+weight_decay: 1.0e-2
+batch_size: 32
+steps: 4000
+context: 5                # past frames besides the current one
+len_traj_pred: 5
+min_dist: 0
+max_dist: 20              # goal frames ahead, positives
+p_negative: 0.1           # goal from another trajectory: distance 20, actions masked
+negative_distance: 20
+alpha: 0.5                # loss = alpha*1e-2*dist_MSE + (1-alpha)*action_MSE
+waypoint_spacing_m: null  # null: read dataset.json (expert speed / frame rate)
+seed: 0
+num_workers: 0
+threads: 2                # torch intra-op threads on CPU
+log_every: 10
+checkpoint_every: 250

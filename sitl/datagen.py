@@ -1,0 +1,195 @@
+"""Expert demonstrations in ViNT's dataset layout, flown in the lockstep simulator.
+
+``python -m sitl.datagen --out DIR --scenario box --scenario furniture --episodes N --seed 0``
+flies ``ExpertPolicy`` (privileged pure pursuit on the layout's planned path) on TRAINING layout
+seeds only and writes, per successful episode, ``<DIR>/<scenario>_<seed>/0.jpg, 1.jpg, ...`` and
+``traj_data.pkl`` = ``{"position": float64 [T, 2], "yaw": float64 [T]}``, as upstream ViNT's
+data-processing scripts do, so upstream tooling can read it too. Episodes that do not reach the
+goal (crash or timeout) are skipped, so no bad demonstration is learnt.
+
+Frame convention: ViNT computes labels as ``R(yaw_t)^T (p_k - p_t)`` with a counter-clockwise
+yaw, and wants x forward / y left. Our world is NED with yaw clockwise from north (seen from
+above), so we store ``position = [north, -east]`` and ``yaw = -yaw_ned``: a right-handed x-north,
+y-west frame, in which that standard computation yields x forward, y left.
+
+``<DIR>/dataset.json`` records what the pkl cannot: frame rate, metric spacing between frames
+(expert speed / rate), camera, and which layout seeds were flown (for the held-out audit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pickle
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from sitl.env import NavigationEnv
+from sitl.eval.baselines import MAX_SPEED_M_S, ExpertPolicy
+from sitl.eval.seeds import HELD_OUT_SCENARIOS, TRAIN_SEED_END, train_seeds
+from sitl.world import SCENARIOS, CameraConfig
+
+NOMINAL_CONTROL_HZ = 15.0
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One flown episode: where it was written (None when skipped) and why."""
+
+    scenario: str
+    layout_seed: int
+    reached_goal: bool
+    frames: int
+    path: Path | None
+
+
+def ned_to_vint(position_ned: np.ndarray, yaw_ned_rad: float) -> tuple[np.ndarray, float]:
+    """World NED pose -> the ViNT dataset frame ([north, -east], counter-clockwise yaw)."""
+    return np.array([position_ned[0], -position_ned[1]], dtype=float), -float(yaw_ned_rad)
+
+
+def control_hz_for(rate_hz: float) -> float:
+    """A control rate near 15 Hz that is an integer multiple of the recording rate, so frames
+    are evenly spaced in time (a constant metric waypoint spacing)."""
+    return rate_hz * max(1, round(NOMINAL_CONTROL_HZ / rate_hz))
+
+
+def fly_episode(
+    env: NavigationEnv, layout_seed: int, rate_hz: float
+) -> tuple[bool, list[np.ndarray], np.ndarray, np.ndarray]:
+    """Fly the expert once; frames at ``rate_hz`` (start included) and ViNT-frame poses."""
+    every = round(env.control_hz / rate_hz)
+    policy = ExpertPolicy()
+    obs, info = env.reset(seed=layout_seed)
+    assert env.world is not None
+    policy.reset(env.world.layout)
+    frames, positions, yaws = [], [], []
+
+    def record() -> None:
+        p, y = ned_to_vint(info["position_ned"], info["yaw_rad"])
+        frames.append(obs["image"].copy())
+        positions.append(p)
+        yaws.append(y)
+
+    record()
+    step, terminated, truncated = 0, False, False
+    while not (terminated or truncated):
+        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+        step += 1
+        if info["collided"]:
+            return False, frames, np.array(positions), np.array(yaws)
+        if step % every == 0 or terminated:
+            record()
+    return bool(terminated), frames, np.array(positions), np.array(yaws)
+
+
+def write_trajectory(
+    folder: Path, frames: Sequence[np.ndarray], positions: np.ndarray, yaws: np.ndarray
+) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, frame in enumerate(frames):
+        Image.fromarray(frame).save(folder / f"{i}.jpg", quality=95)
+    data = {"position": positions.astype(np.float64), "yaw": yaws.astype(np.float64)}
+    with open(folder / "traj_data.pkl", "wb") as f:
+        pickle.dump(data, f)
+
+
+def generate(
+    out: Path,
+    scenarios: Sequence[str],
+    episodes: int,
+    seed: int = 0,
+    rate_hz: float = 4.0,
+    camera: CameraConfig | None = None,
+    max_episode_s: float = 60.0,
+    allow_held_out: bool = False,
+) -> list[EpisodeRecord]:
+    """Fly ``episodes`` layouts per scenario (training seeds ``seed .. seed+episodes-1``)."""
+    if rate_hz <= 0:
+        raise ValueError("rate must be positive")
+    camera = camera or CameraConfig()
+    records: list[EpisodeRecord] = []
+    out.mkdir(parents=True, exist_ok=True)
+    control_hz = control_hz_for(rate_hz)
+    for scenario in scenarios:
+        if scenario in HELD_OUT_SCENARIOS:
+            if not allow_held_out:
+                raise ValueError(
+                    f"{scenario!r} is held out of training; pass --allow-held-out to record it "
+                    "anyway (never train on it)"
+                )
+            if seed < 0 or seed + episodes > TRAIN_SEED_END:
+                raise ValueError(f"seeds must lie in [0, {TRAIN_SEED_END})")
+            seeds = list(range(seed, seed + episodes))
+        else:
+            seeds = train_seeds(scenario, episodes, seed)
+        env = NavigationEnv(scenario, camera, control_hz=control_hz, max_episode_s=max_episode_s)
+        try:
+            for layout_seed in seeds:
+                ok, frames, pos, yaw = fly_episode(env, layout_seed, rate_hz)
+                path = None
+                if ok and len(frames) >= 2:
+                    path = out / f"{scenario}_{layout_seed}"
+                    write_trajectory(path, frames, pos, yaw)
+                records.append(EpisodeRecord(scenario, layout_seed, ok, len(frames), path))
+        finally:
+            env.close()
+    meta = {
+        "format": "vint-traj",
+        "rate_hz": rate_hz,
+        "control_hz": control_hz,
+        "metric_waypoint_spacing_m": MAX_SPEED_M_S / rate_hz,
+        "camera": {"width": camera.width, "height": camera.height, "fov_deg": camera.fov_deg},
+        "frame": "position=[north, -east] m, yaw=-yaw_ned rad (x forward, y left labels)",
+        "trajectories": [
+            {"name": r.path.name, "scenario": r.scenario, "layout_seed": r.layout_seed}
+            for r in records
+            if r.path is not None
+        ],
+        "skipped": [
+            {"scenario": r.scenario, "layout_seed": r.layout_seed} for r in records if not r.path
+        ],
+    }
+    (out / "dataset.json").write_text(json.dumps(meta, indent=1))
+    return records
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sitl.datagen", description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--scenario", action="append", choices=SCENARIOS, required=True)
+    ap.add_argument("--episodes", type=int, required=True, help="layouts per scenario")
+    ap.add_argument("--seed", type=int, default=0, help="first training layout seed")
+    ap.add_argument("--rate", type=float, default=4.0, help="recorded frames per second")
+    ap.add_argument("--width", type=int, default=160)
+    ap.add_argument("--height", type=int, default=120)
+    ap.add_argument("--max-seconds", type=float, default=60.0, help="episode time limit")
+    ap.add_argument("--allow-held-out", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        records = generate(
+            args.out,
+            args.scenario,
+            args.episodes,
+            args.seed,
+            args.rate,
+            CameraConfig(width=args.width, height=args.height),
+            args.max_seconds,
+            args.allow_held_out,
+        )
+    except ValueError as exc:
+        print(f"datagen: {exc}", file=sys.stderr)
+        return 2
+    kept = sum(r.path is not None for r in records)
+    frames = sum(r.frames for r in records if r.path is not None)
+    print(f"wrote {kept}/{len(records)} trajectories ({frames} frames) to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,152 @@
+"""Planner training pipeline: expert data in ViNT's layout, the dataset's labels, a few steps."""
+
+from __future__ import annotations
+
+import math
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from models.planner import train as train_mod
+from models.planner.checkpoint import load_checkpoint
+from models.planner.dataset import ViNTDataset, action_label
+from sitl import datagen
+
+
+def _synthetic_traj(folder: Path, positions: np.ndarray, yaws: np.ndarray) -> None:
+    folder.mkdir(parents=True)
+    rng = np.random.default_rng(len(positions))
+    for i in range(len(positions)):
+        img = rng.integers(0, 255, (64, 85, 3), dtype=np.uint8)
+        Image.fromarray(img).save(folder / f"{i}.jpg")
+    with open(folder / "traj_data.pkl", "wb") as f:
+        pickle.dump({"position": positions, "yaw": yaws}, f)
+
+
+@pytest.fixture(scope="module")
+def expert_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("expert")
+    records = datagen.generate(
+        out,
+        ["box", "furniture"],
+        episodes=1,
+        rate_hz=4.0,
+        camera=datagen.CameraConfig(width=85, height=64),
+        max_episode_s=30.0,
+    )
+    assert [r.reached_goal for r in records] == [True, True]
+    return out
+
+
+@pytest.mark.render
+def test_datagen_writes_vint_layout(expert_data: Path) -> None:
+    folders = sorted(p for p in expert_data.iterdir() if p.is_dir())
+    assert [p.name for p in folders] == ["box_0", "furniture_0"]
+    for folder in folders:
+        with open(folder / "traj_data.pkl", "rb") as f:
+            data = pickle.load(f)
+        assert set(data) == {"position", "yaw"}
+        T = len(data["yaw"])
+        assert data["position"].shape == (T, 2) and data["yaw"].shape == (T,)
+        assert T >= 6
+        assert sorted(p.name for p in folder.glob("*.jpg")) == sorted(f"{i}.jpg" for i in range(T))
+        assert np.asarray(Image.open(folder / "0.jpg")).shape == (64, 85, 3)
+        # 1 m/s at 4 Hz: consecutive frames ~0.25 m apart (the metric waypoint spacing).
+        steps = np.linalg.norm(np.diff(data["position"], axis=0), axis=1)
+        assert 0.15 < float(np.median(steps)) < 0.3
+        # The expert faces where it flies, so its own motion is "forward" in ViNT's frame.
+        labels = action_label(data["position"], data["yaw"], T // 2, 1, 0.25)
+        assert labels[0, 0] > 0.5 and abs(labels[0, 1]) < 0.5
+
+
+def test_datagen_refuses_held_out(tmp_path: Path) -> None:
+    assert datagen.main(["--out", str(tmp_path), "--scenario", "barrier", "--episodes", "1"]) == 2
+    assert not list(tmp_path.glob("barrier_*"))
+
+
+def test_ned_to_vint_frame() -> None:
+    # Facing east (yaw_ned +90 deg) and moving east one metre is one metre forward.
+    p0, y0 = datagen.ned_to_vint(np.array([0.0, 0.0, -1.2]), math.pi / 2)
+    p1, _ = datagen.ned_to_vint(np.array([0.0, 1.0, -1.2]), math.pi / 2)
+    lab = action_label(np.stack([p0, p1]), np.array([y0, y0]), 0, 1, 1.0)
+    np.testing.assert_allclose(lab[0], [1.0, 0.0, 1.0, 0.0], atol=1e-12)
+    # Facing north, a point to the east (right) has y < 0 (y is left).
+    q0, z0 = datagen.ned_to_vint(np.zeros(3), 0.0)
+    q1, _ = datagen.ned_to_vint(np.array([0.0, 2.0, 0.0]), 0.0)
+    lab = action_label(np.stack([q0, q1]), np.array([z0, z0]), 0, 1, 1.0)
+    np.testing.assert_allclose(lab[0, :2], [0.0, -2.0], atol=1e-12)
+
+
+def test_dataset_labels_on_known_trajectory(tmp_path: Path) -> None:
+    T = 12
+    north = 0.25 * np.arange(T)
+    # Straight north at yaw 0 in the ViNT frame ([north, -east]), then a second trajectory.
+    _synthetic_traj(tmp_path / "a", np.stack([north, np.zeros(T)], 1), np.zeros(T))
+    turn = np.linspace(0.0, 0.5, T)
+    _synthetic_traj(tmp_path / "b", np.stack([np.zeros(T), north], 1), turn)
+    ds = ViNTDataset(tmp_path, p_negative=0.0, max_dist=20, waypoint_spacing_m=0.25)
+    assert len(ds) == 2 * (T - 5)
+    item = ds[0]  # trajectory a, t = 5
+    assert item["obs_img"].shape == (18, 64, 85) and item["goal_img"].shape == (3, 64, 85)
+    assert item["action_label"].shape == (5, 4) and item["action_mask"].item() == 1.0
+    expected = np.array([[k, 0.0, 1.0, 0.0] for k in range(1, 6)])
+    np.testing.assert_allclose(item["action_label"].numpy(), expected, atol=1e-6)
+    assert 0 <= item["dist_label"].item() <= T - 1 - 5
+    # Past the end the last pose repeats (stopped at the goal): t = T-2 -> 1, 1, 1, 1, 1.
+    last = ds[T - 5 - 2]
+    np.testing.assert_allclose(last["action_label"][:, 0].numpy(), np.ones(5), atol=1e-6)
+    # Trajectory b heads west (+y) while yawing left; first step rotated into its frame.
+    b = ds[T - 5]
+    t, yaw_t = 5, turn[5]
+    dx = np.array([0.0, 0.25])
+    x = math.cos(yaw_t) * dx[0] + math.sin(yaw_t) * dx[1]
+    y = -math.sin(yaw_t) * dx[0] + math.cos(yaw_t) * dx[1]
+    np.testing.assert_allclose(b["action_label"][0, :2].numpy(), [x / 0.25, y / 0.25], atol=1e-6)
+    np.testing.assert_allclose(
+        b["action_label"][0, 2].item(), math.cos(turn[t + 1] - yaw_t), atol=1e-6
+    )
+    # Negatives: distance 20, action mask 0, goal from the other trajectory.
+    neg = ViNTDataset(tmp_path, p_negative=1.0, waypoint_spacing_m=0.25)
+    sample = neg[3]
+    assert sample["dist_label"].item() == 20.0 and sample["action_mask"].item() == 0.0
+    # Deterministic per (seed, epoch, index).
+    torch.testing.assert_close(ds[4]["dist_label"], ds[4]["dist_label"])
+
+
+@pytest.mark.render
+def test_training_steps_checkpoint_and_resume(expert_data: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    argv = ["--data", str(expert_data), "--out", str(out), "--batch-size", "2"]
+    assert train_mod.main([*argv, "--steps", "2"]) == 0
+    state = torch.load(out / "last.pt", map_location="cpu", weights_only=True)
+    assert state["step"] == 2 and len(state["losses"]) == 2
+    assert all(math.isfinite(v) for row in state["losses"] for v in row)
+    assert (out / "loss_curves.png").stat().st_size > 1000
+    model = load_checkpoint(out / "vint_lite.pt")
+    assert model.config.obs_encoder == "efficientnet-lite0"
+
+    assert train_mod.main([*argv, "--steps", "3", "--resume", str(out / "last.pt")]) == 0
+    resumed = torch.load(out / "last.pt", map_location="cpu", weights_only=True)
+    assert resumed["step"] == 3 and [r[0] for r in resumed["losses"]] == [1, 2, 3]
+    assert resumed["losses"][:2] == state["losses"]
+    moved = any(not torch.equal(resumed["model"][k], state["model"][k]) for k in state["model"])
+    assert moved  # the resumed step trained the loaded weights further
+
+
+def test_vint_loss_masks_negative_actions() -> None:
+    dist = torch.tensor([[1.0], [3.0]])
+    actions = torch.zeros(2, 5, 4)
+    batch = {
+        "dist_label": torch.tensor([1.0, 3.0]),
+        "action_label": torch.stack([torch.zeros(5, 4), torch.full((5, 4), 100.0)]),
+        "action_mask": torch.tensor([1.0, 0.0]),
+    }
+    total, d, a = train_mod.vint_loss(dist, actions, batch, alpha=0.5)
+    assert d.item() == 0.0 and a.item() == 0.0 and total.item() == 0.0
+    batch["action_mask"] = torch.tensor([1.0, 1.0])
+    _, _, a = train_mod.vint_loss(dist, actions, batch, alpha=0.5)
+    assert a.item() == pytest.approx(10000.0 / 2.01, rel=1e-6)
