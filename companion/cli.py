@@ -129,6 +129,25 @@ def _cmd_eval(argv: list[str]) -> int:
     return eval_main(argv)
 
 
+def _cmd_train(argv: list[str]) -> int:
+    """`vlfly train data ...` records expert demonstrations; `vlfly train model ...` trains."""
+    if argv[:1] == ["data"]:
+        from sitl.datagen import main as datagen_main
+
+        return datagen_main(argv[1:])
+    if argv[:1] == ["model"]:
+        from models.planner.train import main as train_main
+
+        return train_main(argv[1:])
+    print("usage: vlfly train data --out DIR --scenario box ... | vlfly train model --config "
+          "models/planner/train_config.yaml --data DIR --out DIR", file=sys.stderr)  # fmt: skip
+    return 2
+
+
+# Sub-commands that hand their arguments to a tool's own parser.
+PASSTHROUGH = {"sim": _cmd_sim, "eval": _cmd_eval, "train": _cmd_train}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vlfly", description="VLFly companion computer app")
     parser.add_argument("-v", "--verbose", action="count", default=0)
@@ -167,15 +186,15 @@ def build_parser() -> argparse.ArgumentParser:
                    add_help=False)  # fmt: skip
     sub.add_parser("eval", help="lockstep evaluation: NE / OS / SR / SPL (vlfly eval --help)",
                    add_help=False)  # fmt: skip
+    sub.add_parser("train", help="expert demonstrations (train data) and ViNT training "
+                   "(train model)", add_help=False)  # fmt: skip
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] == "sim":
-        return _cmd_sim(argv[1:])
-    if argv and argv[0] == "eval":
-        return _cmd_eval(argv[1:])
+    if argv and argv[0] in PASSTHROUGH:
+        return PASSTHROUGH[argv[0]](argv[1:])
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * args.verbose,
