@@ -35,7 +35,8 @@ class MethodSpec:
     needs_camera: bool = False
 
 
-#: Method registry. The lead adds ``METHODS["vlfly"] = MethodSpec(VlflyPolicy, True)``.
+#: Method registry: the privileged baselines here, the VLFly pipeline (`vlfly`, `vlfly_goal`)
+#: registered by `sitl.eval.vlfly_method` at the end of this module.
 METHODS: dict[str, MethodSpec] = {
     "expert": MethodSpec(ExpertPolicy),
     "straight": MethodSpec(StraightLinePolicy),
@@ -291,3 +292,14 @@ def plot_comparison(
         out = Path(folder) / f"{scenario}_{seed}.png"
         paths.append(plot_trajectories(generate_layout(scenario, seed), by_seed[seed], out))
     return paths
+
+
+def _register_vlfly() -> None:
+    # Registered here so spawned eval workers know the methods too; vlfly_method imports its
+    # heavy parts (torch, the companion's navigator) only when a policy is built.
+    from sitl.eval import vlfly_method
+
+    vlfly_method.register()
+
+
+_register_vlfly()

@@ -1,0 +1,193 @@
+"""The VLFly pipeline as an evaluation method: route recorded by the expert, flown by camera only.
+
+Protocol (issue 4, "Evaluation"): for each layout the route images are recorded once by flying
+``ExpertPolicy`` through it in a separate ``NavigationEnv`` with the same camera, keeping one
+image per ~1 s of flight plus the last image at the goal (as a user pre-records a route). Then
+``VlflyNavigator`` flies from the same start using only the camera frame, the route images and
+the goal image. The one exception: altitude hold reads ``info["position_ned"][2]`` as a stand-in
+for the vehicle's altimeter (the paper has no altitude control; a real drone has a baro/ToF);
+north/east and yaw are never read to steer.
+
+This module imports ``companion`` (the navigator under test) and torch, unlike the rest of
+``sitl``: evaluation is where the two meet. Register it with ``register()``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import warnings
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sitl.env import NavigationEnv
+from sitl.eval.baselines import ALTITUDE_M, MAX_SPEED_M_S, MAX_YAW_RATE_RAD_S, ExpertPolicy
+from sitl.world import DEFAULT_CAMERA, CameraConfig, Layout
+
+# Eval workers are spawned processes that render with EGL: hide triton before torch is
+# imported (Mesa's LLVM and triton's LLVM in one process segfault; see tests/conftest.py).
+# Nothing above imports torch; it is imported lazily below, after this line has run.
+sys.modules.setdefault("triton", None)  # type: ignore[assignment]
+
+if TYPE_CHECKING:
+    from companion.control.vlfly_navigator import VlflyNavigator
+    from models.planner.vint import ViNT
+
+CHECKPOINT_ENV = "VLFLY_VINT_CHECKPOINT"
+CONTROL_HZ = 15.0  # NavigationEnv's default control rate, which the runner uses
+
+# One model per (checkpoint path) per process: the runner builds a fresh policy per episode.
+_MODELS: dict[str | None, ViNT] = {}
+
+
+def load_model(checkpoint: str | None) -> ViNT:
+    """The checkpoint's model, or (None) a seeded random ViNTLite with a loud warning."""
+    if checkpoint in _MODELS:
+        return _MODELS[checkpoint]
+    import torch
+
+    if checkpoint:
+        from models.planner.checkpoint import load_checkpoint
+
+        model = load_checkpoint(checkpoint)
+    else:
+        from models.planner.vint import ViNTLite
+
+        warnings.warn(
+            f"vlfly eval: no planner checkpoint (set {CHECKPOINT_ENV}); using a randomly "
+            "initialised ViNTLite (ImageNet encoders): untrained: results meaningless",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        with torch.random.fork_rng():
+            torch.manual_seed(0)
+            model = ViNTLite(pretrained=True)
+    _MODELS[checkpoint] = model.eval()
+    return model
+
+
+def record_route(
+    layout: Layout,
+    camera: CameraConfig = DEFAULT_CAMERA,
+    image_period_s: float = 1.0,
+    control_hz: float = CONTROL_HZ,
+    max_flight_s: float = 120.0,
+) -> tuple[list[np.ndarray], float]:
+    """Fly the expert through ``layout``; returns (route images, distance to goal at the last).
+
+    One image every ``image_period_s`` of flight from the start, plus the last frame (at the
+    goal when the expert arrived, i.e. within the env's 0.5 m success radius).
+    """
+    env = NavigationEnv(
+        layout.scenario, camera=camera, control_hz=control_hz, max_episode_s=max_flight_s
+    )
+    try:
+        obs, info = env.reset(seed=layout.seed)
+        assert env.world is not None
+        expert = ExpertPolicy()
+        expert.reset(env.world.layout)
+        every = max(1, round(image_period_s * control_hz))
+        images = [obs["image"].copy()]
+        step = 0
+        while True:
+            obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+            step += 1
+            if terminated or truncated:
+                break
+            if step % every == 0:
+                images.append(obs["image"].copy())
+        images.append(obs["image"].copy())  # the goal image
+        return images, float(info["distance_to_goal_m"])
+    finally:
+        env.close()
+
+
+class VlflyPolicy:
+    """ViNT route following (the paper's VLFly planner + controller) as a runner ``Policy``.
+
+    Picklable: only plain settings live on the instance until ``reset``; the model is loaded in
+    the worker process. ``checkpoint`` None reads ``$VLFLY_VINT_CHECKPOINT``; unset or empty
+    means random weights (warned). The route parameters are the deploy code's
+    (``TopologicalRoute``).
+    """
+
+    needs_camera = True
+    single_goal = False
+
+    def __init__(
+        self,
+        checkpoint: str | None = None,
+        camera: CameraConfig = DEFAULT_CAMERA,
+        waypoint_spacing_m: float | None = None,
+        threads: int = 2,
+        close_threshold: float = 5.0,
+        radius: int = 2,
+        waypoint_index: int = 4,
+    ) -> None:
+        self.checkpoint = checkpoint if checkpoint is not None else os.environ.get(CHECKPOINT_ENV)
+        self.camera = camera
+        self.waypoint_spacing_m = waypoint_spacing_m
+        self.threads = threads
+        self.route_params = {
+            "close_threshold": close_threshold,
+            "radius": radius,
+            "waypoint_index": waypoint_index,
+        }
+        self.navigator: VlflyNavigator | None = None
+        self.route_images: list[np.ndarray] = []
+        self.route_goal_distance_m = float("nan")
+
+    def reset(self, layout: Layout) -> None:
+        from companion.control.route import TopologicalRoute
+        from companion.control.vlfly_navigator import VintGoalScorer, VlflyNavigator
+        from companion.control.waypoint_controller import WaypointController
+        from models.planner.inference import VintPlanner
+
+        images, self.route_goal_distance_m = record_route(layout, self.camera)
+        self.route_images = images[-1:] if self.single_goal else images
+        route = TopologicalRoute(self.route_images, **self.route_params)  # type: ignore[arg-type]
+        model = load_model(self.checkpoint)
+        planner = VintPlanner(model, model.context_size, threads=self.threads)
+        controller = WaypointController(
+            MAX_SPEED_M_S,
+            MAX_YAW_RATE_RAD_S,
+            CONTROL_HZ,
+            waypoint_spacing_m=self.waypoint_spacing_m,
+            altitude_m=ALTITUDE_M,
+        )
+        scorer = VintGoalScorer(planner, route.images)
+        self.navigator = VlflyNavigator(scorer, route, controller)
+        self.navigator.reset()
+
+    def act(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
+        """Camera frame -> navigator command -> [forward, right, down, yaw_rate].
+
+        Only the altitude (down) of ``info["position_ned"]`` is passed on, as an altimeter;
+        the clock is the sim clock (lockstep).
+        """
+        from companion.types import PositionNed, Telemetry
+
+        if self.navigator is None:
+            raise RuntimeError("reset(layout) before act()")
+        now_s = float(info["sim_time_s"])
+        altimeter = PositionNed(0.0, 0.0, float(info["position_ned"][2]))
+        telemetry = Telemetry(time_s=now_s, position_ned=altimeter)
+        cmd = self.navigator.command(telemetry, now_s, observation.get("image"))
+        return np.array(
+            [cmd.forward_m_s, cmd.right_m_s, cmd.down_m_s, cmd.yaw_rate_rad_s], dtype=np.float32
+        )
+
+
+class VlflyGoalImagePolicy(VlflyPolicy):
+    """Single-goal-image mode: the route is only the recorded goal image (its own table row)."""
+
+    single_goal = True
+
+
+def register() -> None:
+    """Add ``vlfly`` and ``vlfly_goal`` to the runner's ``METHODS`` (idempotent)."""
+    from sitl.eval.runner import METHODS, MethodSpec
+
+    METHODS.setdefault("vlfly", MethodSpec(VlflyPolicy, needs_camera=True))
+    METHODS.setdefault("vlfly_goal", MethodSpec(VlflyGoalImagePolicy, needs_camera=True))

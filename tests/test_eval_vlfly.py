@@ -1,0 +1,105 @@
+"""The VLFly method in the lockstep evaluation: route recording, one episode, vision only."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sitl.eval import runner
+from sitl.eval.runner import MethodSpec, run_episode
+from sitl.eval.seeds import eval_seeds
+from sitl.eval.vlfly_method import (
+    VlflyGoalImagePolicy,
+    VlflyPolicy,
+    record_route,
+    register,
+)
+from sitl.world import generate_layout
+
+pytestmark = [
+    pytest.mark.render,
+    pytest.mark.filterwarnings("ignore:vlfly eval.*untrained:RuntimeWarning"),
+]
+
+SEED = eval_seeds("box", 1, 0)[0]
+
+
+@pytest.fixture(scope="module")
+def layout():
+    return generate_layout("box", SEED)
+
+
+def test_route_recording_ends_at_the_goal(layout):
+    images, goal_distance = record_route(layout)
+    assert len(images) >= 2
+    assert goal_distance < 0.6
+    assert all(img.dtype == np.uint8 and img.shape == (120, 160, 3) for img in images)
+    # about one image per second of a flight at <= 1 m/s, plus start and goal
+    assert len(images) <= math.ceil(layout.shortest_path_m / 0.5) + 3
+
+
+def test_register_adds_both_methods():
+    register()
+    assert runner.METHODS["vlfly"].factory is VlflyPolicy
+    assert runner.METHODS["vlfly_goal"].factory is VlflyGoalImagePolicy
+    assert runner.METHODS["vlfly"].needs_camera and runner.METHODS["vlfly_goal"].needs_camera
+
+
+def test_episode_runs_end_to_end_with_random_weights(monkeypatch):
+    monkeypatch.delenv("VLFLY_VINT_CHECKPOINT", raising=False)
+    result = run_episode(
+        MethodSpec(VlflyPolicy, needs_camera=True),
+        "box",
+        SEED,
+        max_episode_s=5.0,
+        method_name="vlfly",
+    )
+    assert result.method == "vlfly"
+    assert len(result.trajectory_ned) >= 2
+    assert np.all(np.isfinite(result.trajectory_ned))
+    m = result.metrics()
+    for value in (m.ne_m, m.spl, m.path_length_m):
+        assert math.isfinite(value)
+    assert result.crashed or result.timeout or result.final_distance_m <= 0.5
+
+
+def _info(position_ned, yaw, t):
+    return {
+        "position_ned": np.asarray(position_ned, float),
+        "yaw_rad": yaw,
+        "goal_ned": np.array([7.0, -3.0, -1.2]),
+        "distance_to_goal_m": 9.0,
+        "sim_time_s": t,
+        "collided": False,
+        "collisions": 0,
+    }
+
+
+def test_act_never_reads_the_pose_apart_from_altitude(layout, monkeypatch):
+    monkeypatch.delenv("VLFLY_VINT_CHECKPOINT", raising=False)
+    # never "close" to a node: random weights must not end the flight (hover) after one tick
+    policy = VlflyGoalImagePolicy(close_threshold=-math.inf)
+    policy.reset(layout)
+    frames = [{"image": img} for img in record_route(layout)[0][:4]]
+
+    def fly(positions, yaws):
+        policy.navigator.reset()
+        return np.array(
+            [
+                policy.act(f, _info(p, y, 0.1 * k))
+                for k, (f, p, y) in enumerate(zip(frames, positions, yaws, strict=True))
+            ]
+        )
+
+    rng = np.random.default_rng(1)
+    down = -0.8  # below the 1.2 m hold altitude: the altimeter must show in the down command
+    true_pos = [np.array([0.0, 0.0, down])] * len(frames)
+    fake_pos = [np.array([*rng.uniform(-5, 5, 2), down]) for _ in frames]
+    a = fly(true_pos, [0.0] * len(frames))
+    b = fly(fake_pos, list(rng.uniform(-3, 3, len(frames))))
+    np.testing.assert_array_equal(a, b)
+    assert np.any(a[:, [0, 3]] != 0)  # it flies (not a hover): the comparison means something
+    assert np.all(a[:, 2] < 0)  # climbing back towards 1.2 m (down is negative)
+    c = fly([np.array([0.0, 0.0, -1.6])] * len(frames), [0.0] * len(frames))
+    assert np.all(c[:, 2] > 0)
+    np.testing.assert_array_equal(a[:, [0, 1, 3]], c[:, [0, 1, 3]])
