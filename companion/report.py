@@ -35,6 +35,11 @@ def _footprint(ob: dict[str, Any]) -> list[tuple[float, float]]:
     return corners
 
 
+def _east_north(points: Sequence[Sequence[float]]) -> tuple[list[float], list[float]]:
+    """(north, east) points as the (x, y) = (east, north) lists a top-down plot wants."""
+    return [p[1] for p in points], [p[0] for p in points]
+
+
 def plot_trajectory(
     path: Path,
     *,
@@ -60,33 +65,29 @@ def plot_trajectory(
         ref = scene.get("reference_path_ned") or []
         if ref:
             ax.plot(
-                [p[1] for p in ref],
-                [p[0] for p in ref],
+                *_east_north(ref),
                 ":",
                 color="tab:gray",
                 label="planned reference",
             )
     if truth_world_ne:
         ax.plot(
-            [p[1] for p in truth_world_ne],
-            [p[0] for p in truth_world_ne],
+            *_east_north(truth_world_ne),
             color="tab:orange",
-            lw=3,
-            alpha=0.5,
+            lw=6,
+            alpha=0.45,
             label="simulator ground truth",
         )
     if track_world_ne:
         ax.plot(
-            [p[1] for p in track_world_ne],
-            [p[0] for p in track_world_ne],
+            *_east_north(track_world_ne),
             color="tab:blue",
             lw=1.5,
             label="flown (companion telemetry)",
         )
     if collisions_world_ne:
         ax.scatter(
-            [p[1] for p in collisions_world_ne],
-            [p[0] for p in collisions_world_ne],
+            *_east_north(collisions_world_ne),
             marker="x",
             s=80,
             color="red",
