@@ -244,3 +244,32 @@ def test_arducopter_gcs_failsafe_counts_only_gcs_heartbeats(link: UdpLink) -> No
     assert ap.mode == ardupilot.GUIDED
     sim.run(0.3, companion_only)
     assert ap.mode == ardupilot.LAND
+
+
+def _fly_rtl(sim: Sim, request_rtl, home_alt_m: float) -> None:
+    """Move 3 m north, switch to RTL: climb to home_alt_m, return over home, land, disarm."""
+    sim.vehicle.state.position_ned[0] = 3.0  # the kinematic model lets a test teleport it
+    assert request_rtl(sim.t) == M.MAV_RESULT_ACCEPTED
+    peak = []
+    sim.run(40.0, lambda t: peak.append(-sim.vehicle.state.position_ned[2]))
+    assert max(peak) == pytest.approx(home_alt_m, abs=0.3)  # climbed to the return altitude
+    assert abs(sim.vehicle.state.position_ned[0]) < 0.35  # back over home
+    assert sim.vehicle.state.on_ground and not sim.ap.armed  # landed and disarmed
+
+
+def test_px4_rtl_climbs_returns_and_lands(link: UdpLink) -> None:
+    sim = px4_in_air(link)
+    sim.ap.params.set("RTL_RETURN_ALT", 4.0)
+    _fly_rtl(sim, lambda t: sim.ap.request_mode(px4.RTL, t), 4.0)
+
+
+def test_arducopter_rtl_climbs_returns_and_lands(link: UdpLink) -> None:
+    vehicle = Multirotor()
+    ap = ardupilot.ArduCopterAutopilot(vehicle, [link], ready_delay_s=0.0, boot_time_s=0.0)
+    sim = Sim(ap, vehicle)
+    assert ap.request_mode(ardupilot.GUIDED, 0.0) == M.MAV_RESULT_ACCEPTED
+    assert ap.arm(0.0) == M.MAV_RESULT_ACCEPTED
+    assert ap.takeoff(0.0, 2.0) == M.MAV_RESULT_ACCEPTED
+    sim.run(5.0)
+    ap.params.set("RTL_ALT", 400.0)  # centimetres
+    _fly_rtl(sim, lambda t: ap.request_mode(ardupilot.RTL, t), 4.0)
