@@ -144,35 +144,14 @@ class ArduCopterAutopilot(EmulatedAutopilot):
         return M.MAV_LANDED_STATE_IN_AIR
 
     def autopilot_version(self) -> Msg:
-        caps = (
-            M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-            | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-            | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-            | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
-            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-            | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-            | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
-        )
-        major, minor, patch = COPTER_VERSION
-        sw = (major << 24) | (minor << 16) | (patch << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
-        return M.MAVLink_autopilot_version_message(
-            caps,
-            sw,
-            0,
-            0,
-            0,
-            list(b"vlflysim"),
-            [0] * 8,
-            [0] * 8,
-            0x1209,
-            0x5740,  # ArduPilot SITL board id range
-            0x4150_0000 + self.system_id,
-            [0] * 18,
+        return self.version_message(
+            M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION,
+            COPTER_VERSION,
+            middleware_sw_version=0,
+            vendor_id=0x1209,
+            product_id=0x5740,  # ArduPilot SITL board id range
+            uid=0x4150_0000 + self.system_id,
         )
 
     # ------------------------------------------------------------------ input
@@ -393,20 +372,8 @@ class ArduCopterAutopilot(EmulatedAutopilot):
         return vel
 
     def _rtl_control(self, max_xy: float, max_up: float, max_dn: float) -> tuple[np.ndarray, float]:
-        pos = self.local_position()
-        alt = float(-pos[2])
-        rtl_alt = self.params.get("RTL_ALT") / 100.0
-        if self._rtl_phase == "climb":
-            if alt >= rtl_alt - 0.2:
-                self._rtl_phase = "return"
-            target = np.array([pos[0], pos[1], -max(alt, rtl_alt)])
-            return self.hold_velocity(target, max_xy, max_up, max_dn), 0.0
-        if self._rtl_phase == "return":
-            if float(np.hypot(pos[0], pos[1])) < 0.3:
-                self._rtl_phase = "land"
-            target = np.array([0.0, 0.0, -max(alt, rtl_alt)])
-            return self.hold_velocity(target, max_xy, max_up, max_dn), 0.0
-        return self._land_velocity(np.array([0.0, 0.0, pos[2]])), 0.0
+        rtl_alt = self.params.get("RTL_ALT") / 100.0  # centimetres
+        return self.rtl_velocity(rtl_alt, max_xy, max_up, max_dn, self._land_velocity), 0.0
 
     def _gcs_failsafe_check(self, now_s: float) -> None:
         action = self.params.get_int("FS_GCS_ENABLE")

@@ -650,6 +650,61 @@ class EmulatedAutopilot:
         err = target_local_ned - self.local_position()
         return limit_velocity(1.0 * err, max_xy_m_s, max_up, max_down)
 
+    def rtl_velocity(
+        self,
+        return_alt_m: float,
+        max_xy: float,
+        max_up: float,
+        max_dn: float,
+        land_velocity: Callable[[np.ndarray], np.ndarray],
+    ) -> np.ndarray:
+        """Return-to-launch as both autopilots fly it: climb to the return altitude, fly home
+        at it, then land with the autopilot's own landing law (phase in ``self._rtl_phase``)."""
+        pos = self.local_position()
+        alt = float(-pos[2])
+        if self._rtl_phase == "climb":
+            if alt >= return_alt_m - 0.2:
+                self._rtl_phase = "return"
+            target = np.array([pos[0], pos[1], -max(alt, return_alt_m)])
+            return self.hold_velocity(target, max_xy, max_up, max_dn)
+        if self._rtl_phase == "return":
+            if float(np.hypot(pos[0], pos[1])) < 0.3:
+                self._rtl_phase = "land"
+            target = np.array([0.0, 0.0, -max(alt, return_alt_m)])
+            return self.hold_velocity(target, max_xy, max_up, max_dn)
+        return land_velocity(np.array([0.0, 0.0, pos[2]]))
+
+    def version_message(
+        self,
+        extra_capabilities: int,
+        version: tuple[int, int, int],
+        middleware_sw_version: int,
+        vendor_id: int,
+        product_id: int,
+        uid: int,
+    ) -> Msg:
+        """AUTOPILOT_VERSION with the capabilities both autopilots declare plus their own."""
+        caps = (
+            M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+            | extra_capabilities
+        )
+        major, minor, patch = version
+        sw = (major << 24) | (minor << 16) | (patch << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+        middleware = sw if middleware_sw_version < 0 else middleware_sw_version
+        return M.MAVLink_autopilot_version_message(
+            caps, sw, middleware, 0, 0, list(b"vlflysim"), [0] * 8, [0] * 8,
+            vendor_id, product_id, uid, [0] * 18,
+        )  # fmt: skip
+
     def yaw_rate_towards(self, yaw_target_rad: float, max_rate: float = 1.0) -> float:
         err = wrap_pi(yaw_target_rad - float(self.vehicle.state.yaw_rad))
         return float(np.clip(2.0 * err, -max_rate, max_rate))

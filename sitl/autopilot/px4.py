@@ -10,6 +10,7 @@ auto-disarm; sticks (MANUAL_CONTROL) take over only where COM_RC_OVERRIDE allows
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -179,34 +180,13 @@ class Px4Autopilot(EmulatedAutopilot):
         return M.MAV_LANDED_STATE_IN_AIR
 
     def autopilot_version(self) -> Msg:
-        caps = (
-            M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-            | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-            | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-            | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-            | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
-        )
-        major, minor, patch = PX4_VERSION
-        sw = (major << 24) | (minor << 16) | (patch << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
-        return M.MAVLink_autopilot_version_message(
-            caps,
-            sw,
-            sw,
-            0,
-            0,
-            list(b"vlflysim"),
-            [0] * 8,
-            [0] * 8,
-            0x26AC,  # 3D Robotics vendor id, like px4_sitl_default
-            0x0010,
-            0x5354_4C00 + self.system_id,
-            [0] * 18,
+        return self.version_message(
+            M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
+            PX4_VERSION,
+            middleware_sw_version=-1,  # PX4 reports its own version as middleware too
+            vendor_id=0x26AC,  # 3D Robotics vendor id, like px4_sitl_default
+            product_id=0x0010,
+            uid=0x5354_4C00 + self.system_id,
         )
 
     # ------------------------------------------------------------------ input
@@ -437,20 +417,9 @@ class Px4Autopilot(EmulatedAutopilot):
         return vel
 
     def _rtl_control(self, cruise: float, max_up: float, max_dn: float) -> tuple[np.ndarray, float]:
-        pos = self.local_position()
-        alt = float(-pos[2])
         return_alt = self.params.get("RTL_RETURN_ALT")
-        if self._rtl_phase == "climb":
-            if alt >= return_alt - 0.2:
-                self._rtl_phase = "return"
-            target = np.array([pos[0], pos[1], -max(alt, return_alt)])
-            return self.hold_velocity(target, cruise, max_up, max_dn), 0.0
-        if self._rtl_phase == "return":
-            target = np.array([0.0, 0.0, -max(alt, return_alt)])
-            if float(np.hypot(pos[0], pos[1])) < 0.3:
-                self._rtl_phase = "land"
-            return self.hold_velocity(target, cruise, max_up, max_dn), 0.0
-        return self._land_velocity(np.array([0.0, 0.0, pos[2]]), cruise), 0.0
+        land = functools.partial(self._land_velocity, max_xy=cruise)
+        return self.rtl_velocity(return_alt, cruise, max_up, max_dn, land), 0.0
 
     def _stick_control(self, sticks: tuple[float, ...], now_s: float) -> tuple[np.ndarray, float]:
         """POSCTL-like: pitch/roll sticks -> body velocity, throttle -> climb, yaw -> rate."""
