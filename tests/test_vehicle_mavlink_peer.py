@@ -242,7 +242,10 @@ async def test_connect_identifies_px4_and_heartbeats_as_onboard_computer(
 ) -> None:
     async with make_vehicle(px4_peer, "px4") as vehicle:
         assert vehicle.is_connected and vehicle.target == (PEER_SYSID, 1)
-        telemetry = await vehicle.wait_until(lambda t: t.position_ned is not None, 5.0)
+        # LOCAL_POSITION_NED and ATTITUDE arrive as separate datagrams: wait for both.
+        telemetry = await vehicle.wait_until(
+            lambda t: t.position_ned is not None and t.attitude is not None, 5.0
+        )
         assert telemetry.mode == "AUTO.LOITER" and telemetry.custom_mode == 50593792
         assert telemetry.position_ned.north_m == 1.0 and telemetry.attitude is not None
         assert not vehicle.in_companion_mode
