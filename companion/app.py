@@ -14,11 +14,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.camera.base import Frame, FrameSource
+from companion.control import Navigator
 from companion.control.goal_seeker import GoalSeeker, SeekerLimits
-from companion.errors import ConfigError
+from companion.errors import ConfigError, ModelUnavailable
 from companion.mission import MissionResult, MissionRunner
-from companion.profile import MissionProfile
+from companion.profile import MissionProfile, VintPlannerConfig
 from companion.vehicle.base import Vehicle
+
+# The checkpoint trained in the simulator and committed with its model card.
+DEFAULT_PLANNER_CHECKPOINT = (
+    Path(__file__).resolve().parent.parent
+    / "models"
+    / "planner"
+    / "checkpoints"
+    / "vint_lite_sitl.pt"
+)
+DEFAULT_PLAN_HZ = 4.0  # sitl.datagen's recording rate, for checkpoints that do not record one
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +85,91 @@ def build_goal_seeker(
     )
 
 
+def build_vlfly_navigator(
+    profile: MissionProfile, route_images: Sequence | None = None
+) -> Navigator:
+    """ViNT route following for `planner: {type: vint}`; `route_images` overrides the profile's
+    route (e.g. the route folder the grounding step chose)."""
+    from companion.control.route import TopologicalRoute, load_route
+    from companion.control.vlfly_navigator import VlflyNavigator
+    from companion.control.waypoint_controller import HeadingPidGains, WaypointController
+
+    config = profile.planner
+    if not isinstance(config, VintPlannerConfig):
+        raise ConfigError(f"profile {profile.name!r}: planner.type is not 'vint'")
+    if profile.camera.type == "none":
+        raise ConfigError(f"profile {profile.name!r}: planner 'vint' needs a camera: section")
+    params = {
+        "close_threshold": config.close_threshold,
+        "radius": config.radius,
+        "waypoint_index": config.waypoint_index,
+    }
+    if route_images is not None:
+        route = TopologicalRoute(list(route_images), **params)
+    elif config.route is not None:
+        try:
+            route = load_route(config.route, **params)
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"planner.route: {exc}") from None
+    elif config.goal_image is not None:
+        try:
+            route = load_route_image(config.goal_image, **params)
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"planner.goal_image: {exc}") from None
+    else:
+        raise ConfigError(
+            f"profile {profile.name!r}: planner 'vint' needs planner.route (a folder from "
+            "`vlfly route record`) or planner.goal_image"
+        )
+    from models.planner.checkpoint import load_checkpoint, read_meta
+    from models.planner.inference import VintPlanner
+
+    checkpoint = config.checkpoint or DEFAULT_PLANNER_CHECKPOINT
+    try:
+        model, meta = load_checkpoint(checkpoint), read_meta(checkpoint)
+    except ModelUnavailable as exc:
+        raise ConfigError(f"planner.checkpoint: {exc}") from None
+    lim = profile.limits
+    controller = WaypointController(
+        lim.max_forward_m_s,
+        lim.max_yaw_rate_rad_s,
+        profile.rates.control_hz,
+        waypoint_spacing_m=meta.get("waypoint_spacing_m"),
+        gains=HeadingPidGains(config.heading_kp_per_s, config.heading_ki_per_s2, config.heading_kd),
+        altitude_m=lim.takeoff_altitude_m,
+        max_vertical_m_s=lim.max_vertical_m_s,
+    )
+    plan_hz = config.plan_hz or float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
+    planner = VintPlanner(model, model.context_size, threads=config.threads)
+    return VlflyNavigator(
+        planner,
+        route,
+        controller,
+        plan_period_s=1.0 / plan_hz,
+        max_frame_age_s=config.max_frame_age_s,
+    )
+
+
+def load_route_image(path: Path, **params: float):
+    """A single goal image as a one-node route."""
+    import cv2
+    import numpy as np
+
+    from companion.control.route import TopologicalRoute
+
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"cannot read image {path}")
+    return TopologicalRoute.single_goal(np.ascontiguousarray(bgr[..., ::-1]), **params)
+
+
+def build_navigator(profile: MissionProfile) -> Navigator:
+    """The navigator the profile's `planner:` names."""
+    if profile.planner.type == "vint":
+        return build_vlfly_navigator(profile)
+    return build_goal_seeker(profile)
+
+
 @dataclass
 class CameraLog:
     """What the camera delivered during a mission (frame ages, a few sample frames)."""
@@ -109,7 +205,7 @@ async def _watch_camera(source: FrameSource, log_: CameraLog, sample_every: int 
 
 async def fly_mission(
     profile: MissionProfile,
-    navigator: GoalSeeker,
+    navigator: Navigator,
     *,
     sdp_path: Path | None = None,
     camera_wait_s: float = 10.0,

@@ -50,12 +50,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
-    from companion.app import build_goal_seeker, fly_mission
+    from companion.app import build_navigator, fly_mission
     from companion.profile import load_profile
     from companion.report import write_json
 
     profile = load_profile(args.profile)
-    navigator = build_goal_seeker(profile)
+    navigator = build_navigator(profile)
     grounding = _ground_for_flight(profile, args.instruction)  # refuses when ambiguous
     result, camera_log = asyncio.run(fly_mission(profile, navigator))
     report = {
@@ -144,8 +144,19 @@ def _cmd_train(argv: list[str]) -> int:
     return 2
 
 
+def _cmd_route(argv: list[str]) -> int:
+    """`vlfly route record ...`: save a topological route from a flown log or the simulator."""
+    if argv[:1] == ["record"]:
+        from companion.route_record import main as record_main
+
+        return record_main(argv[1:])
+    print("usage: vlfly route record (--video FILE | --scenario box --seed N) --out DIR "
+          "[--period 1.0]", file=sys.stderr)  # fmt: skip
+    return 2
+
+
 # Sub-commands that hand their arguments to a tool's own parser.
-PASSTHROUGH = {"sim": _cmd_sim, "eval": _cmd_eval, "train": _cmd_train}
+PASSTHROUGH = {"sim": _cmd_sim, "eval": _cmd_eval, "train": _cmd_train, "route": _cmd_route}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -188,6 +199,8 @@ def build_parser() -> argparse.ArgumentParser:
                    add_help=False)  # fmt: skip
     sub.add_parser("train", help="expert demonstrations (train data) and ViNT training "
                    "(train model)", add_help=False)  # fmt: skip
+    sub.add_parser("route", help="record a topological route (vlfly route record --help)",
+                   add_help=False)  # fmt: skip
     return parser
 
 

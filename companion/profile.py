@@ -151,6 +151,45 @@ class GroundingConfig(_Strict):
     on_ambiguous: Literal["ask", "refuse"] = "refuse"
 
 
+class GoalSeekerPlannerConfig(_Strict):
+    """Fly to `mission.goal` / `mission.waypoints` from telemetry (no camera needed)."""
+
+    type: Literal["goal_seeker"]
+
+
+class VintPlannerConfig(_Strict):
+    """The VLFly waypoint planner: ViNT following a recorded route, or one goal image.
+
+    `route` is a folder of `0.jpg, 1.jpg, ...` as `vlfly route record` writes; `goal_image` a
+    single image (single-goal-image mode). `close_threshold`, `radius` and `waypoint_index` are
+    the deploy code's route parameters; `plan_hz` defaults to the rate the checkpoint was
+    trained at; a camera frame older than `max_frame_age_s` makes the vehicle hover.
+    """
+
+    type: Literal["vint"]
+    checkpoint: Path | None = None  # None = the committed SITL checkpoint (models/planner)
+    route: Path | None = None
+    goal_image: Path | None = None
+    close_threshold: float = Field(default=5.0, gt=0, le=50)
+    radius: int = Field(default=2, ge=0, le=20)
+    waypoint_index: int = Field(default=2, ge=0, le=4)
+    plan_hz: float | None = Field(default=None, gt=0, le=30)
+    max_frame_age_s: float = Field(default=0.5, gt=0, le=10)
+    threads: int = Field(default=2, ge=1, le=64)
+    heading_kp_per_s: float | None = Field(default=None, gt=0)
+    heading_ki_per_s2: float = Field(default=0.0, ge=0)
+    heading_kd: float = Field(default=0.0, ge=0)
+
+    @model_validator(mode="after")
+    def _one_goal_source(self) -> VintPlannerConfig:
+        if self.route is not None and self.goal_image is not None:
+            raise ValueError("give either route (a folder) or goal_image (one file), not both")
+        return self
+
+
+PlannerConfig = Annotated[GoalSeekerPlannerConfig | VintPlannerConfig, Field(discriminator="type")]
+
+
 class MissionProfile(_Strict):
     name: str
     vehicle: MavlinkVehicleConfig
@@ -160,6 +199,7 @@ class MissionProfile(_Strict):
     mission: MissionConfig = MissionConfig()
     sitl: SitlConfig | None = None
     grounding: GroundingConfig | None = None
+    planner: PlannerConfig = GoalSeekerPlannerConfig(type="goal_seeker")
 
 
 def _format_error(path: Path, error: ValidationError) -> str:

@@ -59,12 +59,43 @@ def control_hz_for(rate_hz: float) -> float:
     return rate_hz * max(1, round(NOMINAL_CONTROL_HZ / rate_hz))
 
 
+class CommandNoise:
+    """Ornstein-Uhlenbeck disturbance on the expert's yaw rate and sideways velocity.
+
+    Pure imitation of a perfect expert only shows on-path states, so a learnt policy that
+    drifts has never seen how to recover (compounding error). Disturbing the flown commands
+    while the expert keeps correcting puts off-path states and their recoveries into the data
+    (in the spirit of DART, Laskey et al. 2017). Zero-mean, so the labels stay unbiased.
+    """
+
+    def __init__(self, scale: float, seed: int, dt: float, tau_s: float = 0.8) -> None:
+        self.scale, self.dt, self.tau_s = scale, dt, tau_s
+        self.rng = np.random.default_rng([seed, 7919])
+        self.state = np.zeros(2)  # (right m/s, yaw rate rad/s)
+        self.sigma = np.array([0.25, 0.6])
+
+    def __call__(self, command: np.ndarray) -> np.ndarray:
+        if self.scale <= 0:
+            return command
+        a = self.dt / self.tau_s
+        noise = self.rng.standard_normal(2) * self.sigma * np.sqrt(2 * a)
+        self.state = (1 - a) * self.state + noise
+        out = np.array(command, dtype=np.float32, copy=True)
+        out[1] += self.scale * self.state[0]
+        out[3] += self.scale * self.state[1]
+        return out
+
+
 def fly_episode(
-    env: NavigationEnv, layout_seed: int, rate_hz: float
+    env: NavigationEnv, layout_seed: int, rate_hz: float, noise: float = 0.0
 ) -> tuple[bool, list[np.ndarray], np.ndarray, np.ndarray]:
-    """Fly the expert once; frames at ``rate_hz`` (start included) and ViNT-frame poses."""
+    """Fly the expert once; frames at ``rate_hz`` (start included) and ViNT-frame poses.
+
+    ``noise`` > 0 disturbs the flown commands (`CommandNoise`); the expert keeps correcting.
+    """
     every = round(env.control_hz / rate_hz)
     policy = ExpertPolicy()
+    disturb = CommandNoise(noise, layout_seed, 1.0 / env.control_hz)
     obs, info = env.reset(seed=layout_seed)
     assert env.world is not None
     policy.reset(env.world.layout)
@@ -79,7 +110,7 @@ def fly_episode(
     record()
     step, terminated, truncated = 0, False, False
     while not (terminated or truncated):
-        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+        obs, _, terminated, truncated, info = env.step(disturb(policy.act(obs, info)))
         step += 1
         if info["collided"]:
             return False, frames, np.array(positions), np.array(yaws)
@@ -108,6 +139,7 @@ def generate(
     camera: CameraConfig | None = None,
     max_episode_s: float = 60.0,
     allow_held_out: bool = False,
+    noise: float = 0.0,
 ) -> list[EpisodeRecord]:
     """Fly ``episodes`` layouts per scenario (training seeds ``seed .. seed+episodes-1``)."""
     if rate_hz <= 0:
@@ -131,7 +163,7 @@ def generate(
         env = NavigationEnv(scenario, camera, control_hz=control_hz, max_episode_s=max_episode_s)
         try:
             for layout_seed in seeds:
-                ok, frames, pos, yaw = fly_episode(env, layout_seed, rate_hz)
+                ok, frames, pos, yaw = fly_episode(env, layout_seed, rate_hz, noise)
                 path = None
                 if ok and len(frames) >= 2:
                     path = out / f"{scenario}_{layout_seed}"
@@ -144,6 +176,7 @@ def generate(
         "rate_hz": rate_hz,
         "control_hz": control_hz,
         "metric_waypoint_spacing_m": MAX_SPEED_M_S / rate_hz,
+        "command_noise": noise,
         "camera": {"width": camera.width, "height": camera.height, "fov_deg": camera.fov_deg},
         "frame": "position=[north, -east] m, yaw=-yaw_ned rad (x forward, y left labels)",
         "trajectories": [
@@ -170,6 +203,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=120)
     ap.add_argument("--max-seconds", type=float, default=60.0, help="episode time limit")
     ap.add_argument("--allow-held-out", action="store_true")
+    ap.add_argument(
+        "--noise", type=float, default=0.0, help="command disturbance scale (0: clean expert)"
+    )
     args = ap.parse_args(argv)
     try:
         records = generate(
@@ -181,6 +217,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             CameraConfig(width=args.width, height=args.height),
             args.max_seconds,
             args.allow_held_out,
+            args.noise,
         )
     except ValueError as exc:
         print(f"datagen: {exc}", file=sys.stderr)

@@ -215,3 +215,57 @@ def test_real_random_vint_wiring_and_batched_scoring_matches_planner() -> None:
         assert outputs[1].distance == pytest.approx(ref.distance, rel=1e-4, abs=1e-5)
     single = TopologicalRoute.single_goal(goals[0])
     assert len(single) == 1 and list(single.window(0)) == [0]
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """The fields of companion.camera.Frame the navigator reads."""
+
+    image_rgb: np.ndarray
+    capture_time_s: float
+    sequence: int
+
+
+def test_plans_at_the_plan_rate_on_new_frames_only_and_steers_in_between() -> None:
+    route = TopologicalRoute(_images(2), radius=1, close_threshold=-1.0)  # never advances
+    planner = ScriptedPlanner([{0: 8}])
+    nav = VlflyNavigator(planner, route, _controller(), plan_period_s=0.25, wall_clock=lambda: 0)
+    tel = Telemetry(position_ned=PositionNed(0, 0, -1.5))
+    image = np.zeros((24, 32, 3), dtype=np.uint8)
+    commands = []
+    for tick in range(10):  # 10 Hz control, a new camera frame every other tick
+        frame = CameraFrame(image, capture_time_s=0.0, sequence=1 + tick // 2)
+        commands.append(nav.command(tel, 0.1 * tick, frame))
+    # Plans at t = 0, 0.3 (0.2 is too soon), 0.6, 0.9 (0.8 is too soon): every 0.3 s here.
+    assert len(planner.calls) == 4 and nav.plans == 4
+    assert all(not c.is_hover for c in commands)  # the last waypoint is flown in between
+    # The same frame twice is never planned on twice, whatever the period.
+    eager = VlflyNavigator(ScriptedPlanner([{0: 8}]), route, _controller(), wall_clock=lambda: 0)
+    for tick in range(3):
+        eager.command(tel, 0.1 * tick, CameraFrame(image, 0.0, sequence=7))
+    assert eager.plans == 1
+
+
+def test_stale_frames_and_planner_faults_hover_and_are_counted() -> None:
+    route = TopologicalRoute(_images(2), radius=1, close_threshold=-1.0)
+    now = {"wall": 100.0}
+    nav = VlflyNavigator(
+        ScriptedPlanner([{0: 8}]),
+        route,
+        _controller(),
+        max_frame_age_s=0.5,
+        wall_clock=lambda: now["wall"],
+    )
+    tel = Telemetry(position_ned=PositionNed(0, 0, -1.5))
+    image = np.zeros((24, 32, 3), dtype=np.uint8)
+    assert not nav.command(tel, 0.0, CameraFrame(image, 99.8, 1)).is_hover
+    assert nav.command(tel, 0.1, CameraFrame(image, 99.0, 2)).is_hover  # 1 s old
+    assert nav.stale_frames == 1
+
+    def broken(frame, nodes):
+        raise RuntimeError("CUDA error: device lost")
+
+    faulty = VlflyNavigator(broken, route, _controller(), wall_clock=lambda: 0)
+    assert faulty.command(tel, 0.0, image).is_hover
+    assert faulty.command(tel, 0.1, image).is_hover
+    assert faulty.planner_errors == 2 and faulty.plans == 0

@@ -130,6 +130,29 @@ def load_route(folder: str | Path, **params: float) -> TopologicalRoute:
     return TopologicalRoute(images, **params)  # type: ignore[arg-type]
 
 
+def save_route(images: Sequence[np.ndarray], folder: str | Path, meta: dict | None = None) -> Path:
+    """Write a route as the deploy code's topomap does (0.jpg, 1.jpg, ...) plus route.json.
+
+    Refuses a folder that already holds route images, so a recorded route is never mixed with
+    (or silently overwritten by) another one.
+    """
+    import json
+
+    import cv2
+
+    folder = Path(folder)
+    if folder.is_dir() and any(p.suffix.lower() in _IMAGE_SUFFIXES for p in folder.iterdir()):
+        raise FileExistsError(f"{folder} already holds route images; choose an empty folder")
+    TopologicalRoute(list(images))  # validates every image before anything is written
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, image in enumerate(images):
+        if not cv2.imwrite(str(folder / f"{i}.jpg"), np.ascontiguousarray(image[..., ::-1])):
+            raise OSError(f"cannot write {folder / f'{i}.jpg'}")
+    info = {"nodes": len(images), **(meta or {})}
+    (folder / "route.json").write_text(json.dumps(info, indent=1))
+    return folder
+
+
 class RouteFollower:
     """The route state (closest node, arrival) across ticks."""
 

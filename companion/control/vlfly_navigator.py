@@ -14,7 +14,9 @@ batches its window).
 
 from __future__ import annotations
 
+import logging
 import math
+import time
 from collections import deque
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -27,6 +29,8 @@ from companion.types import PositionNed, Telemetry, VelocityCommand
 
 if TYPE_CHECKING:  # torch is imported only when a real planner is wrapped
     from models.planner.inference import PlannerOutput, VintPlanner
+
+log = logging.getLogger(__name__)
 
 
 class VintGoalScorer:
@@ -80,7 +84,16 @@ def _image_of(frame: Any) -> np.ndarray | None:
 
 
 class VlflyNavigator:
-    """`Navigator` that follows a topological route with ViNT and the deploy code's controller."""
+    """`Navigator` that follows a topological route with ViNT and the deploy code's controller.
+
+    Two rates, as in the deploy code (planner node at the training frame rate, controller
+    faster): the planner runs at most every ``plan_period_s`` and only on a frame it has not
+    seen, so its context holds frames as far apart in time as in training; between plans the
+    controller keeps steering towards the last waypoint. A frame older than
+    ``max_frame_age_s`` (capture time vs wall clock, for camera `Frame`s), a missing or
+    malformed frame, or a planner exception gives a hover command and is counted, never a
+    crash: the safety supervisor and the operator stay in charge.
+    """
 
     def __init__(
         self,
@@ -88,6 +101,9 @@ class VlflyNavigator:
         route: TopologicalRoute,
         controller: WaypointController,
         goal_position: PositionNed | None = None,
+        plan_period_s: float = 0.0,
+        max_frame_age_s: float | None = None,
+        wall_clock: Any = time.time,
     ) -> None:
         self.route = route
         self.follower = RouteFollower(route)
@@ -99,10 +115,18 @@ class VlflyNavigator:
             else planner  # type: ignore[assignment]
         )
         self.goal_position = goal_position  # privileged (simulation only); never used to steer
-        self.dropped_frames = 0
+        self.plan_period_s = plan_period_s
+        self.max_frame_age_s = max_frame_age_s
+        self.wall_clock = wall_clock
+        self.dropped_frames = 0  # not an RGB image
+        self.stale_frames = 0  # older than max_frame_age_s
+        self.planner_errors = 0
+        self.plans = 0
         self.last_step: RouteStep | None = None
         self.last_waypoint: np.ndarray | None = None
         self._last_now_s: float | None = None
+        self._last_plan_s: float | None = None
+        self._last_sequence: int | None = None
 
     def reset(self) -> None:
         """New episode: back to the first node, empty planner context, fresh PID state."""
@@ -114,28 +138,61 @@ class VlflyNavigator:
         self.last_step = None
         self.last_waypoint = None
         self._last_now_s = None
+        self._last_plan_s = None
+        self._last_sequence = None
 
     @property
     def arrived(self) -> bool:
         return self.follower.arrived
 
+    def _stale(self, frame: Any) -> bool:
+        captured = getattr(frame, "capture_time_s", None)
+        if self.max_frame_age_s is None or captured is None:
+            return False
+        return self.wall_clock() - float(captured) > self.max_frame_age_s
+
+    def _plan_due(self, now_s: float, frame: Any) -> bool:
+        sequence = getattr(frame, "sequence", None)
+        if sequence is not None and sequence == self._last_sequence:
+            return False  # the same camera frame again: nothing new to plan on
+        if self._last_plan_s is None or self.last_waypoint is None:
+            return True
+        return now_s - self._last_plan_s >= self.plan_period_s - 1e-9
+
     def command(self, telemetry: Telemetry, now_s: float, frame: Any = None) -> VelocityCommand:
         """Hover without a usable frame or once arrived; otherwise fly the chosen waypoint."""
         if frame is None or self.follower.arrived:
-            return VelocityCommand.hover(now_s)
+            return self._hover(now_s)
         image = _image_of(frame)
         if image is None:
             self.dropped_frames += 1
-            return VelocityCommand.hover(now_s)
-        step, waypoint = self.follower.step(image, self.predict)
-        self.last_step, self.last_waypoint = step, waypoint
-        if step.arrived:
-            return VelocityCommand.hover(now_s)
+            return self._hover(now_s)
+        if self._stale(frame):
+            self.stale_frames += 1
+            return self._hover(now_s)
+        if self._plan_due(now_s, frame):
+            try:
+                step, waypoint = self.follower.step(image, self.predict)
+            except Exception:  # a planner fault must not take the flight down with it
+                self.planner_errors += 1
+                log.exception("planner failed; hovering")
+                return self._hover(now_s)
+            self.plans += 1
+            self._last_plan_s = now_s
+            self._last_sequence = getattr(frame, "sequence", None)
+            self.last_step, self.last_waypoint = step, waypoint
+            if step.arrived:
+                return self._hover(now_s)
+        assert self.last_waypoint is not None
         dt = None if self._last_now_s is None else now_s - self._last_now_s
         self._last_now_s = now_s
         position = telemetry.position_ned
         altitude = None if position is None else -position.down_m
-        return self.controller.command(waypoint, altitude, now_s, dt)
+        return self.controller.command(self.last_waypoint, altitude, now_s, dt)
+
+    def _hover(self, now_s: float) -> VelocityCommand:
+        self._last_now_s = now_s
+        return VelocityCommand.hover(now_s)
 
     def reached(self, position: PositionNed) -> bool:
         """The route's arrival flag (vision-only: `position` is not used)."""

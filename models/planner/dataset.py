@@ -109,7 +109,10 @@ class ViNTDataset(Dataset):
 
     Items are dicts of tensors: ``obs_img`` [3*(C+1), 64, 85], ``goal_img`` [3, 64, 85] (both
     as `preprocess` makes them, ready for `ViNT.forward`), ``dist_label`` [] float,
-    ``action_label`` [len_traj_pred, 4] float, ``action_mask`` [] float (0 for negatives).
+    ``action_label`` [len_traj_pred, 4] float, ``action_mask`` [] float (0 for negatives), and
+    ``obs_ids`` [C+1] int64: the context frames' indices into `frame_paths()` (for training
+    with a cache of frozen-encoder features). With ``context_images=False`` the context images
+    are not decoded at all and ``obs_img`` holds only the current frame [3, 64, 85].
     """
 
     def __init__(
@@ -123,6 +126,7 @@ class ViNTDataset(Dataset):
         negative_distance: float = 20.0,
         waypoint_spacing_m: float | None = None,
         seed: int = 0,
+        context_images: bool = True,
     ) -> None:
         folders = find_trajectories(roots)
         if not folders:
@@ -135,7 +139,10 @@ class ViNTDataset(Dataset):
         self.min_dist, self.max_dist = min_dist, max_dist
         self.p_negative, self.negative_distance = p_negative, negative_distance
         self.seed, self.epoch = seed, 0
+        self.context_images = context_images
         self.trajectories = [_Trajectory(f, *load_traj_data(f / "traj_data.pkl")) for f in folders]
+        lengths = [len(tr) for tr in self.trajectories]
+        self.frame_offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
         self.index = [
             (k, t)
             for k, tr in enumerate(self.trajectories)
@@ -150,6 +157,10 @@ class ViNTDataset(Dataset):
 
     def __len__(self) -> int:
         return len(self.index)
+
+    def frame_paths(self) -> list[Path]:
+        """Every frame of every trajectory, in the order `obs_ids` index."""
+        return [tr.folder / f"{i}.jpg" for tr in self.trajectories for i in range(len(tr))]
 
     def _frames(self, traj: _Trajectory, indices: list[int]) -> torch.Tensor:
         images = np.stack(
@@ -172,7 +183,8 @@ class ViNTDataset(Dataset):
             goal_traj = traj
             d = int(rng.integers(self.min_dist, min(self.max_dist, len(traj) - 1 - t) + 1))
             goal_t, dist = t + d, float(d)
-        obs = self._frames(traj, list(range(t - self.context_size, t + 1)))
+        context = np.arange(t - self.context_size, t + 1)
+        obs = self._frames(traj, list(context) if self.context_images else [t])
         goal = self._frames(goal_traj, [goal_t])[0]
         actions = action_label(
             traj.positions, traj.yaws, t, self.len_traj_pred, self.waypoint_spacing_m
@@ -183,4 +195,7 @@ class ViNTDataset(Dataset):
             "dist_label": torch.tensor(dist, dtype=torch.float32),
             "action_label": torch.as_tensor(actions, dtype=torch.float32),
             "action_mask": torch.tensor(0.0 if negative else 1.0),
+            "obs_ids": torch.as_tensor(
+                self.frame_offsets[k] + np.array(context), dtype=torch.int64
+            ),
         }

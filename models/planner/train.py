@@ -11,6 +11,14 @@
 - ``vint.pt`` (or ``vint_lite.pt``): the final model via ``save_checkpoint`` (what
   ``load_checkpoint`` and the companion read).
 
+``freeze_obs_encoder: true`` (the default config, ViNTLite only) keeps the observation encoder
+at its shipped ImageNet weights. Its pooled features never change, so they are computed once
+per dataset frame before training (`encode_dataset_frames`) and each step trains only the
+compression layer, the goal-fusion encoder and the transformer: 6 of the 7 EfficientNet passes
+per sample disappear, which is what makes training fit in an hour on 2 CPU cores. The written
+checkpoint then omits the frozen encoder (it is rebuilt from the package at load time, checked
+by hash), which with ``checkpoint_dtype: float16`` keeps the file small enough to commit.
+
 Distributed: under ``torchrun`` (``WORLD_SIZE`` > 1 in the environment) it joins the process
 group (NCCL on CUDA, else gloo), wraps the model in DDP and shards data with a
 DistributedSampler; only rank 0 writes files. Without torchrun it is a plain single process.
@@ -57,7 +65,11 @@ DEFAULTS: dict[str, Any] = {
     "threads": 2,
     "log_every": 10,
     "checkpoint_every": 250,
+    "encoding_size": 512,
+    "freeze_obs_encoder": False,
+    "checkpoint_dtype": "float32",
 }
+DTYPES = {"float32": torch.float32, "float16": torch.float16}
 MODELS = {"vint_lite": LITE0, "vint": B0}
 
 
@@ -73,7 +85,53 @@ def load_config(path: Path | None, overrides: dict[str, Any] | None = None) -> d
     cfg.update({k: v for k, v in (overrides or {}).items() if v is not None})
     if cfg["model"] not in MODELS:
         raise ValueError(f"model must be one of {sorted(MODELS)}, got {cfg['model']!r}")
+    if cfg["checkpoint_dtype"] not in DTYPES:
+        raise ValueError(f"checkpoint_dtype must be one of {sorted(DTYPES)}")
+    if cfg["freeze_obs_encoder"] and not (cfg["model"] == "vint_lite" and cfg["pretrained"]):
+        raise ValueError("freeze_obs_encoder needs model: vint_lite with pretrained: true")
     return cfg
+
+
+@torch.no_grad()
+def encode_dataset_frames(
+    model: ViNT, dataset: ViNTDataset, device: torch.device, batch_size: int = 256
+) -> torch.Tensor:
+    """Pooled observation-encoder features [N frames, F] for every frame of the dataset."""
+    import numpy as np
+    from PIL import Image
+
+    from models.planner.vint import pool_features, preprocess
+
+    encoder = model.obs_encoder.eval()
+    paths = dataset.frame_paths()
+    chunks = []
+    for start in range(0, len(paths), batch_size):
+        images = np.stack(
+            [np.asarray(Image.open(p).convert("RGB")) for p in paths[start : start + batch_size]]
+        )
+        x = preprocess(images).to(device)
+        chunks.append(pool_features(encoder, x))
+    return torch.cat(chunks)
+
+
+class CachedObsViNT(nn.Module):
+    """ViNT's forward with the frozen observation encoder replaced by a feature lookup.
+
+    Wraps the model (its parameters are the ones trained, and DDP sees them through this
+    module); `features` is a buffer-like tensor that is not a parameter and not saved.
+    """
+
+    def __init__(self, model: ViNT, features: torch.Tensor) -> None:
+        super().__init__()
+        self.model = model
+        self.features = features
+
+    def forward(
+        self, obs_ids: torch.Tensor, current_img: torch.Tensor, goal_img: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        obs_tokens = self.model.compress_obs_enc(self.features[obs_ids])
+        goal_token = self.model.encode_goal(current_img, goal_img)
+        return self.model.decode(obs_tokens, goal_token)
 
 
 def vint_loss(
@@ -144,7 +202,19 @@ def _progress(total: int, initial: int, enabled: bool) -> Any:
     return tqdm(total=total, initial=initial, disable=not enabled, dynamic_ncols=True)
 
 
-def train(cfg: dict[str, Any], data: Path, out: Path, resume: Path | None = None) -> dict[str, Any]:
+def frame_rate_of(data: Path | list[Path]) -> float | None:
+    """The recording rate from ``sitl.datagen``'s dataset.json (the planner's step rate)."""
+    import json
+
+    first = Path(data[0] if isinstance(data, list) else data) / "dataset.json"
+    if not first.is_file():
+        return None
+    return float(json.loads(first.read_text()).get("rate_hz", 0)) or None
+
+
+def train(
+    cfg: dict[str, Any], data: Path | list[Path], out: Path, resume: Path | None = None
+) -> dict[str, Any]:
     """Run training; returns ``{"step", "losses", "final", "last"}`` (paths on rank 0)."""
     rank, world, local_rank = _distributed()
     if torch.cuda.is_available():
@@ -159,6 +229,7 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: Path | None = None
         context_size=int(cfg["context"]),
         len_traj_pred=int(cfg["len_traj_pred"]),
         obs_encoder=MODELS[cfg["model"]],
+        obs_encoding_size=int(cfg["encoding_size"]),
     )
     model: ViNT = build_vint(
         vint_config, pretrained=bool(cfg["pretrained"]) and cfg["model"] != "vint"
@@ -168,6 +239,9 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: Path | None = None
     # not wait for their gradients and AdamW's weight decay leaves them as loaded.
     for unused in (model.obs_encoder._fc, model.goal_encoder._fc, model.decoder.sa_layer):
         unused.requires_grad_(False)
+    frozen = bool(cfg["freeze_obs_encoder"])
+    if frozen:
+        model.obs_encoder.requires_grad_(False)
     optimizer = torch.optim.AdamW(
         [p for p in model.parameters() if p.requires_grad],
         lr=float(cfg["lr"]),
@@ -179,12 +253,6 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: Path | None = None
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         step, losses = int(state["step"]), [list(r) for r in state["losses"]]
-    net: nn.Module = model
-    if world > 1:
-        net = nn.parallel.DistributedDataParallel(
-            model, device_ids=[local_rank] if device.type == "cuda" else None
-        )
-
     dataset = ViNTDataset(
         data,
         context_size=vint_config.context_size,
@@ -195,7 +263,23 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: Path | None = None
         negative_distance=float(cfg["negative_distance"]),
         waypoint_spacing_m=cfg["waypoint_spacing_m"],
         seed=int(cfg["seed"]),
+        context_images=not frozen,
     )
+    net: nn.Module = model
+    if frozen:
+        t0 = time.monotonic()
+        features = encode_dataset_frames(model, dataset, device)
+        if rank == 0:
+            print(
+                f"cached frozen encoder features of {len(features)} frames "
+                f"in {time.monotonic() - t0:.0f} s",
+                flush=True,
+            )
+        net = CachedObsViNT(model, features)
+    if world > 1:
+        net = nn.parallel.DistributedDataParallel(
+            net, device_ids=[local_rank] if device.type == "cuda" else None
+        )
     if world > 1:
         sampler = DistributedSampler(dataset, num_replicas=world, rank=rank, seed=int(cfg["seed"]))
     else:
@@ -235,7 +319,10 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: Path | None = None
     started = time.monotonic()
     while step < total_steps:
         batch = {k: v.to(device, non_blocking=True) for k, v in next(batches).items()}
-        dist_pred, action_pred = net(batch["obs_img"], batch["goal_img"])
+        if frozen:
+            dist_pred, action_pred = net(batch["obs_ids"], batch["obs_img"], batch["goal_img"])
+        else:
+            dist_pred, action_pred = net(batch["obs_img"], batch["goal_img"])
         loss, dist_loss, action_loss = vint_loss(dist_pred, action_pred, batch, cfg["alpha"])
         if not math.isfinite(loss.item()):
             raise FloatingPointError(f"loss is {loss.item()} at step {step}")
@@ -268,11 +355,15 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: Path | None = None
         save_checkpoint(
             model,
             final,
+            dtype=DTYPES[cfg["checkpoint_dtype"]],
+            omit_shipped_obs_encoder=frozen,
             meta={
                 "step": step,
                 "final_loss": losses[-1][1] if losses else None,
                 "train_config": {k: v for k, v in cfg.items()},
-                "data": str(data),
+                "data": [str(d) for d in data] if isinstance(data, list) else str(data),
+                "waypoint_spacing_m": dataset.waypoint_spacing_m,
+                "frame_rate_hz": frame_rate_of(data),
                 "trajectories": len(dataset.trajectories),
                 "samples": len(dataset),
                 "wall_s_this_run": round(time.monotonic() - started, 1),
@@ -291,7 +382,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="python -m models.planner.train", description=__doc__.split("\n")[0]
     )
     ap.add_argument("--config", type=Path, default=Path(__file__).with_name("train_config.yaml"))
-    ap.add_argument("--data", type=Path, required=True, help="folder of <traj>/ folders")
+    ap.add_argument(
+        "--data", type=Path, nargs="+", required=True, help="folder(s) of <traj>/ folders"
+    )
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--resume", type=Path, help="a last.pt to continue from")
     ap.add_argument("--steps", type=int, help="override the config's total steps")
@@ -302,7 +395,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         print(f"train: {exc}", file=sys.stderr)
         return 2
-    result = train(cfg, args.data, args.out, args.resume)
+    data = args.data[0] if len(args.data) == 1 else list(args.data)
+    result = train(cfg, data, args.out, args.resume)
     if result["losses"] and os.environ.get("RANK", "0") == "0":
         print(f"step {result['step']}: loss {result['losses'][-1][1]:.4f}; wrote {result['final']}")
     return 0

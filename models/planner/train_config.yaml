@@ -1,7 +1,10 @@
-# ViNT training on sitl.datagen demonstrations (python -m models.planner.train --config ...).
+# ViNT training on sitl.datagen demonstrations (vlfly train model --config ... --data ...).
 model: vint_lite          # vint_lite (EfficientNet-Lite0, ImageNet init) or vint (B0, scratch)
 pretrained: true          # ImageNet encoder weights (vint_lite only)
-lr: 1.0e-4                # AdamW, as upstream config/vint.yaml (lr 5e-4 there at batch 256)
+freeze_obs_encoder: true  # observation encoder stays ImageNet; its features are cached once
+encoding_size: 256        # token width (upstream 512); 256 keeps the committed file small
+checkpoint_dtype: float16 # the written model file (training itself is float32)
+lr: 2.0e-4                # AdamW (upstream config/vint.yaml: 5e-4 at batch 256)
 weight_decay: 1.0e-2
 batch_size: 32
 steps: 4000

@@ -179,6 +179,11 @@ def _pool(encoder: nn.Module, features: torch.Tensor) -> torch.Tensor:
     return x
 
 
+def pool_features(encoder: nn.Module, images: torch.Tensor) -> torch.Tensor:
+    """[N, C, H, W] -> [N, F] pooled trunk features (before the compression layer)."""
+    return _pool(encoder, encoder.extract_features(images))
+
+
 class ViNT(nn.Module):
     """ViNT: 6 observation tokens + 1 goal-fusion token -> temporal distance and 5 waypoints.
 
@@ -217,9 +222,7 @@ class ViNT(nn.Module):
 
     def encode_obs(self, images: torch.Tensor) -> torch.Tensor:
         """[N, 3, H, W] frames -> [N, 512] observation tokens (independent per frame)."""
-        return self.compress_obs_enc(
-            _pool(self.obs_encoder, self.obs_encoder.extract_features(images))
-        )
+        return self.compress_obs_enc(pool_features(self.obs_encoder, images))
 
     def encode_goal(self, current: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """Current frame and goal image, each [B, 3, H, W] -> [B, 512] fused goal token."""

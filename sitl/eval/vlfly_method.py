@@ -37,20 +37,23 @@ if TYPE_CHECKING:
 CHECKPOINT_ENV = "VLFLY_VINT_CHECKPOINT"
 CONTROL_HZ = 15.0  # NavigationEnv's default control rate, which the runner uses
 
+DEFAULT_PLAN_HZ = 4.0  # sitl.datagen's recording rate, for checkpoints that do not say
 # One model per (checkpoint path) per process: the runner builds a fresh policy per episode.
-_MODELS: dict[str | None, ViNT] = {}
+_MODELS: dict[str | None, tuple[ViNT, dict[str, Any]]] = {}
 
 
-def load_model(checkpoint: str | None) -> ViNT:
-    """The checkpoint's model, or (None) a seeded random ViNTLite with a loud warning."""
+def load_model(checkpoint: str | None) -> tuple[ViNT, dict[str, Any]]:
+    """(model, meta) of the checkpoint, or (None) a seeded random ViNTLite, loudly warned."""
     if checkpoint in _MODELS:
         return _MODELS[checkpoint]
     import torch
 
+    meta: dict[str, Any] = {}
     if checkpoint:
-        from models.planner.checkpoint import load_checkpoint
+        from models.planner.checkpoint import load_checkpoint, read_meta
 
         model = load_checkpoint(checkpoint)
+        meta = read_meta(checkpoint)
     else:
         from models.planner.vint import ViNTLite
 
@@ -63,8 +66,8 @@ def load_model(checkpoint: str | None) -> ViNT:
         with torch.random.fork_rng():
             torch.manual_seed(0)
             model = ViNTLite(pretrained=True)
-    _MODELS[checkpoint] = model.eval()
-    return model
+    _MODELS[checkpoint] = (model.eval(), meta)
+    return _MODELS[checkpoint]
 
 
 def record_route(
@@ -147,17 +150,19 @@ class VlflyPolicy:
         images, self.route_goal_distance_m = record_route(layout, self.camera)
         self.route_images = images[-1:] if self.single_goal else images
         route = TopologicalRoute(self.route_images, **self.route_params)  # type: ignore[arg-type]
-        model = load_model(self.checkpoint)
+        model, meta = load_model(self.checkpoint)
         planner = VintPlanner(model, model.context_size, threads=self.threads)
+        spacing = self.waypoint_spacing_m or meta.get("waypoint_spacing_m")
         controller = WaypointController(
             MAX_SPEED_M_S,
             MAX_YAW_RATE_RAD_S,
             CONTROL_HZ,
-            waypoint_spacing_m=self.waypoint_spacing_m,
+            waypoint_spacing_m=spacing,
             altitude_m=ALTITUDE_M,
         )
         scorer = VintGoalScorer(planner, route.images)
-        self.navigator = VlflyNavigator(scorer, route, controller)
+        plan_hz = float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
+        self.navigator = VlflyNavigator(scorer, route, controller, plan_period_s=1.0 / plan_hz)
         self.navigator.reset()
 
     def act(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:

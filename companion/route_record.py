@@ -1,0 +1,107 @@
+"""`vlfly route record`: save a topological route, as the paper's users pre-record one.
+
+Two sources:
+
+- a flown log: a video file (or an RTP SDP) of the onboard camera, read with PyAV; one frame
+  per ``period_s`` of video time is kept, plus the last frame (the goal view);
+- the simulator: the privileged expert flies a layout in lockstep and its camera frames are
+  kept (``sitl.eval.vlfly_method.record_route``, the evaluation protocol's recorder).
+
+Either way the route is written as ``0.jpg, 1.jpg, ...`` plus ``route.json`` (`save_route`),
+which `planner.route` in a mission profile and `load_route` read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from companion.control.route import save_route
+
+
+def frames_every(frames: Iterator[tuple[float, np.ndarray]], period_s: float) -> list[np.ndarray]:
+    """Keep the first frame, then one whenever ``period_s`` of stream time has passed, and the
+    last one (the goal) whatever its time."""
+    if period_s <= 0:
+        raise ValueError(f"period must be positive, got {period_s}")
+    kept: list[np.ndarray] = []
+    next_t: float | None = None
+    last: np.ndarray | None = None
+    last_kept = False
+    for t, image in frames:
+        last, last_kept = image, False
+        if next_t is None or t >= next_t - 1e-9:
+            kept.append(image)
+            last_kept = True
+            next_t = t + period_s
+    if last is not None and not last_kept:
+        kept.append(last)
+    return kept
+
+
+def video_frames(path: str | Path) -> Iterator[tuple[float, np.ndarray]]:
+    """(seconds from the first frame, RGB uint8) of every decoded frame of a video file."""
+    import av
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"flight log {path} not found")
+    try:
+        container = av.open(str(path))
+    except av.error.FFmpegError as exc:
+        raise ValueError(f"{path}: not a readable video ({exc})") from exc
+    with container:
+        if not container.streams.video:
+            raise ValueError(f"{path}: no video stream")
+        start: float | None = None
+        for index, frame in enumerate(container.decode(video=0)):
+            t = frame.time if frame.time is not None else index / 30.0
+            start = t if start is None else start
+            yield t - start, frame.to_ndarray(format="rgb24")
+
+
+def record_from_video(path: str | Path, out: str | Path, period_s: float = 1.0) -> Path:
+    images = frames_every(video_frames(path), period_s)
+    if not images:
+        raise ValueError(f"{path}: no frames decoded")
+    return save_route(images, out, {"source": str(path), "period_s": period_s})
+
+
+def record_in_sim(scenario: str, seed: int, out: str | Path, period_s: float = 1.0) -> Path:
+    from sitl.eval.vlfly_method import record_route
+    from sitl.world import generate_layout
+
+    images, goal_distance_m = record_route(generate_layout(scenario, seed), image_period_s=period_s)
+    meta = {
+        "source": f"sitl expert, {scenario} seed {seed}",
+        "period_s": period_s,
+        "final_distance_to_goal_m": round(goal_distance_m, 3),
+    }
+    return save_route(images, out, meta)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="vlfly route record", description=__doc__.split("\n")[0])
+    source = ap.add_mutually_exclusive_group(required=True)
+    source.add_argument("--video", type=Path, help="a flown camera log (any PyAV format)")
+    source.add_argument("--scenario", choices=("box", "furniture", "barrier"),
+                        help="fly the simulator's expert through this layout")  # fmt: skip
+    ap.add_argument("--seed", type=int, default=0, help="layout seed (with --scenario)")
+    ap.add_argument("--out", type=Path, required=True, help="an empty folder")
+    ap.add_argument("--period", type=float, default=1.0, help="seconds between route images")
+    args = ap.parse_args(argv)
+    try:
+        if args.video is not None:
+            folder = record_from_video(args.video, args.out, args.period)
+        else:
+            folder = record_in_sim(args.scenario, args.seed, args.out, args.period)
+    except (OSError, ValueError) as exc:
+        print(f"route record: {exc}", file=sys.stderr)
+        return 2
+    nodes = len([p for p in folder.iterdir() if p.suffix == ".jpg"])
+    print(f"wrote a route of {nodes} images to {folder}")
+    return 0
