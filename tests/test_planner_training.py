@@ -150,3 +150,47 @@ def test_vint_loss_masks_negative_actions() -> None:
     batch["action_mask"] = torch.tensor([1.0, 1.0])
     _, _, a = train_mod.vint_loss(dist, actions, batch, alpha=0.5)
     assert a.item() == pytest.approx(10000.0 / 2.01, rel=1e-6)
+
+
+@pytest.mark.render
+def test_frozen_encoder_training_writes_a_compact_checkpoint(
+    expert_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The default config: cached frozen ImageNet features, fp16 file without shipped weights."""
+    from models.planner import checkpoint as ckpt
+    from models.planner.vint import lite0_imagenet_state_dict
+
+    cfg = train_mod.load_config(
+        Path(train_mod.__file__).with_name("train_config.yaml"),
+        {"steps": 3, "batch_size": 4, "checkpoint_every": 2},
+    )
+    assert cfg["freeze_obs_encoder"] and cfg["checkpoint_dtype"] == "float16"
+    result = train_mod.train(cfg, expert_data, tmp_path / "run")
+    blob = torch.load(result["final"], map_location="cpu", weights_only=True)
+    keys = set(blob["state_dict"])
+    assert not any(k.startswith(("obs_encoder.", "decoder.sa_layer.")) for k in keys)
+    assert any(k.startswith("goal_encoder.") for k in keys)
+    assert {v.dtype for v in blob["state_dict"].values() if v.is_floating_point()} == {
+        torch.float16
+    }
+    assert blob["meta"]["frame_rate_hz"] == 4.0 and blob["meta"]["waypoint_spacing_m"] == 0.25
+
+    model = load_checkpoint(result["final"])
+    imagenet = lite0_imagenet_state_dict()
+    for key, value in model.obs_encoder.state_dict().items():
+        torch.testing.assert_close(value, imagenet[key])  # rebuilt from the package
+    trained = torch.load(result["last"], map_location="cpu", weights_only=True)["model"]
+    for key, value in model.state_dict().items():
+        if key.startswith("goal_encoder._conv_stem") or key.startswith("dist_predictor"):
+            torch.testing.assert_close(value, trained[key], atol=2e-3, rtol=2e-3)
+
+    monkeypatch.setattr(ckpt, "lite0_weights_sha256", lambda: "0" * 64)
+    with pytest.raises(ckpt.ModelUnavailable, match="sha256 mismatch"):
+        load_checkpoint(result["final"])
+
+
+def test_freeze_needs_the_pretrained_lite_model() -> None:
+    with pytest.raises(ValueError, match="freeze_obs_encoder needs"):
+        train_mod.load_config(None, {"freeze_obs_encoder": True, "model": "vint"})
+    with pytest.raises(ValueError, match="checkpoint_dtype"):
+        train_mod.load_config(None, {"checkpoint_dtype": "int8"})

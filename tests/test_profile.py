@@ -85,3 +85,40 @@ def test_not_a_mapping_and_bad_yaml_and_missing_file(tmp_path):
         load_profile(path)
     with pytest.raises(ConfigError, match="cannot read"):
         load_profile(tmp_path / "missing.yaml")
+
+
+def test_planner_section_defaults_and_errors(tmp_path):
+    assert load_profile(write(tmp_path, base())).planner.type == "goal_seeker"
+    data = base()
+    data["planner"] = {"type": "vint", "route": "r", "waypoint_idx": 2}
+    assert "field 'planner.vint.waypoint_idx': unknown field" in error_for(tmp_path, data)
+    data["planner"] = {"type": "vint", "route": "r", "goal_image": "g.jpg"}
+    assert "either route" in error_for(tmp_path, data)
+    data["planner"] = {"type": "vint", "waypoint_index": 7}
+    assert "planner.vint.waypoint_index" in error_for(tmp_path, data)
+    data["planner"] = {"type": "nomad"}
+    assert "planner" in error_for(tmp_path, data)
+
+
+def test_vint_planner_build_errors_name_the_field(tmp_path):
+    from companion.app import build_navigator
+
+    data = base()
+    data["planner"] = {"type": "vint"}
+    with pytest.raises(ConfigError, match="planner.route"):
+        build_navigator(load_profile(write(tmp_path, data)))
+    data["planner"] = {"type": "vint", "route": str(tmp_path / "missing")}
+    with pytest.raises(ConfigError, match="planner.route: .*missing"):
+        build_navigator(load_profile(write(tmp_path, data)))
+    (tmp_path / "route").mkdir()
+    import numpy as np
+    from PIL import Image
+
+    Image.fromarray(np.zeros((48, 64, 3), np.uint8)).save(tmp_path / "route" / "0.jpg")
+    data["planner"] = {"type": "vint", "route": str(tmp_path / "route"),
+                       "checkpoint": str(tmp_path / "none.pt")}  # fmt: skip
+    with pytest.raises(ConfigError, match="planner.checkpoint: .*none.pt not found"):
+        build_navigator(load_profile(write(tmp_path, data)))
+    data["camera"] = {"type": "none"}
+    with pytest.raises(ConfigError, match="needs a camera"):
+        build_navigator(load_profile(write(tmp_path, data)))
