@@ -43,7 +43,14 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     grounding = _ground_for_flight(load_profile(args.profile), args.instruction)
     report = run_demo(
-        args.profile, args.out, args.json, args.scenario, args.seed, args.gcs_port, grounding
+        args.profile,
+        args.out,
+        args.json,
+        args.scenario,
+        args.seed,
+        args.gcs_port,
+        grounding,
+        planner=args.planner,
     )
     print("mission finished:\n" + format_report(report, args.out))
     return 0 if report["reached_goal"] and report["collisions"] == 0 else 1
@@ -171,6 +178,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenario", choices=("box", "furniture", "barrier"), default=None)
     demo.add_argument("--seed", type=int, default=None)
     demo.add_argument("--gcs-port", type=int, default=14550, help="where the sim's GCS link sends")
+    demo.add_argument("--planner", choices=("goal_seeker", "vint"), default=None,
+                      help="override the profile's planner: goal_seeker flies the reference "
+                      "path from telemetry; vint records a route with the expert, then flies "
+                      "it by camera only (VLFly)")  # fmt: skip
     demo.add_argument("--instruction", default=None,
                       help="ground this sentence first; refuse if it is ambiguous or names "
                       "something other than the scenario's goal")  # fmt: skip

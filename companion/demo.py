@@ -3,8 +3,12 @@
 Two processes, as on a real aircraft: the simulator (`python -m sitl.realtime`, the emulated
 autopilot + world + camera stream) and this companion process, which talks to it only through
 MAVLink and RTP. The simulator tells us the scene through a JSON file it writes (the layout and
-the planned reference path, which the companion flies as waypoints until the VLFly planner
-lands) and its ground truth (collisions) through a summary file on exit.
+the planned reference path) and its ground truth (collisions) through a summary file on exit.
+
+Two planners: `goal_seeker` flies the planned reference path as telemetry waypoints (the
+foundation's check of the flight stack); `vint` is the VLFly planner: a route is first recorded
+by flying the privileged expert through the same layout in the lockstep simulator (as a user
+pre-records one), then the companion flies it from the camera stream alone.
 """
 
 from __future__ import annotations
@@ -20,11 +24,19 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.app import CameraLog, build_goal_seeker, fly_mission
+from companion.app import CameraLog, build_goal_seeker, build_vlfly_navigator, fly_mission
+from companion.control import Navigator
 from companion.errors import ConfigError, VlflyError
 from companion.grounding import GroundingOutcome
-from companion.profile import MissionProfile, SitlConfig, load_profile
+from companion.profile import (
+    GoalSeekerPlannerConfig,
+    MissionProfile,
+    SitlConfig,
+    VintPlannerConfig,
+    load_profile,
+)
 from companion.report import plot_trajectory, write_json
+from companion.types import PositionNed
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +119,28 @@ def _save_camera_samples(camera_log: CameraLog, path: Path) -> None:
     Image.fromarray(strip).save(path)
 
 
+def _vlfly_navigator(
+    profile: MissionProfile, sitl: SitlConfig, scenario: str, seed: int, scene: dict[str, Any]
+) -> Navigator:
+    """Record the route with the lockstep expert (same layout and camera), then build the
+    camera-only navigator; the goal position is given for the report only, never to steer."""
+    from sitl.eval.vlfly_method import record_route
+    from sitl.world import CameraConfig, generate_layout
+
+    camera = CameraConfig(sitl.camera_width, sitl.camera_height, sitl.camera_fov_deg)
+    images, _ = record_route(generate_layout(scenario, seed), camera)
+    navigator = build_vlfly_navigator(profile, images)
+    navigator.goal_position = PositionNed(*scene["goal_local_ne"], 0.0)
+    return navigator
+
+
+def _planner_report(navigator: Navigator) -> dict[str, Any]:
+    stats = getattr(navigator, "planning_stats", None)
+    if stats is None:
+        return {"type": "goal_seeker"}
+    return {"type": "vint", "route_nodes": len(navigator.route), **stats()}
+
+
 def run_demo(
     profile_path: Path,
     out_dir: Path,
@@ -115,9 +149,18 @@ def run_demo(
     seed: int | None = None,
     gcs_port: int = 14550,
     grounding: GroundingOutcome | None = None,
+    planner: str | None = None,
 ) -> dict[str, Any]:
-    """Start the simulator, fly the mission, write the report; returns the report dict."""
+    """Start the simulator, fly the mission, write the report; returns the report dict.
+
+    ``planner`` ("goal_seeker" / "vint") overrides the profile's `planner.type`.
+    """
     profile = load_profile(profile_path)
+    if planner == "vint" and profile.planner.type != "vint":
+        profile = profile.model_copy(update={"planner": VintPlannerConfig(type="vint")})
+    elif planner == "goal_seeker":
+        seeker = GoalSeekerPlannerConfig(type="goal_seeker")
+        profile = profile.model_copy(update={"planner": seeker})
     sitl = profile.sitl or SitlConfig()
     scenario, seed = scenario or sitl.scenario, sitl.seed if seed is None else seed
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -146,13 +189,18 @@ def run_demo(
                 f"this scenario's goal shows {goal_item!r}: not flying (choose another --seed "
                 "or instruction)"
             )
-        waypoints = [tuple(p) for p in scene["reference_path_local_ne"][1:]]
-        waypoints = waypoints or [tuple(scene["goal_local_ne"])]
-        navigator = build_goal_seeker(profile, waypoints)
+        if profile.planner.type == "vint":
+            navigator = _vlfly_navigator(profile, sitl, scenario, seed, scene)
+            plan = f"following a recorded route of {len(navigator.route)} images by camera"
+        else:
+            waypoints = [tuple(p) for p in scene["reference_path_local_ne"][1:]]
+            waypoints = waypoints or [tuple(scene["goal_local_ne"])]
+            navigator = build_goal_seeker(profile, waypoints)
+            plan = f"flying {len(waypoints)} waypoint(s)"
         print(
             f"simulator up: {profile.vehicle.type} {scenario} seed {seed}, goal "
             f"'{scene['layout']['goal_item']}' {math.hypot(*scene['goal_local_ne']):.1f} m "
-            f"away; flying {len(waypoints)} waypoint(s)",
+            f"away; {plan}",
             flush=True,
         )
         result, camera_log = asyncio.run(
@@ -171,8 +219,14 @@ def run_demo(
         "wall_time_s": time.monotonic() - started,
         "camera": camera_log.summary() if camera_log else None,
         "grounding": grounding.to_dict(top_k=5) if grounding else None,
+        "planner": _planner_report(navigator),
         "simulator": {k: summary.get(k) for k in ("sim_time_s", "autopilot_stats", "video")},
     }
+    # A camera-only navigator decides "arrived" itself; success is judged on the truth.
+    arrived_near = result.final_distance_m <= profile.mission.success_radius_m
+    if result.outcome == "reached" and not arrived_near:
+        report["outcome"] = "arrived_off_goal"
+    report["reached_goal"] = result.outcome == "reached" and arrived_near
     track_world = [(p.north_m + home[0], p.east_m + home[1]) for p in result.track]
     plot_trajectory(
         out_dir / "trajectory.png",
@@ -194,6 +248,16 @@ def run_demo(
     return report
 
 
+def _format_planner(planner: dict[str, Any]) -> str:
+    if planner.get("type") != "vint":
+        return "goal_seeker (reference path from telemetry)"
+    return (
+        f"vint: {planner['plans']} plans at {planner['plan_rate_hz']} Hz (latency p50 "
+        f"{planner['plan_latency_p50_ms']} ms) over {planner['route_nodes']} route images, "
+        f"{planner['stale_frames']} stale frames, {planner['planner_errors']} errors"
+    )
+
+
 def format_report(report: dict[str, Any], out_dir: Path) -> str:
     camera = report.get("camera") or {}
     rows = [
@@ -206,6 +270,7 @@ def format_report(report: dict[str, Any], out_dir: Path) -> str:
         ("setpoint rate", f"{report['setpoint_rate_hz']:.1f} Hz"),
         ("mission time", f"{report['duration_s']:.1f} s"),
         ("camera frames", f"{camera.get('frames')} (age p50 {camera.get('frame_age_p50_ms')} ms)"),
+        ("planner", _format_planner(report.get("planner") or {})),
         ("plot", out_dir / "trajectory.png"),
         ("report", out_dir / "report.json"),
     ]  # fmt: skip

@@ -105,10 +105,10 @@ def test_vint_planner_build_errors_name_the_field(tmp_path):
 
     data = base()
     data["planner"] = {"type": "vint"}
-    with pytest.raises(ConfigError, match="planner.route"):
+    with pytest.raises(ConfigError, match=r"planner\.route"):
         build_navigator(load_profile(write(tmp_path, data)))
     data["planner"] = {"type": "vint", "route": str(tmp_path / "missing")}
-    with pytest.raises(ConfigError, match="planner.route: .*missing"):
+    with pytest.raises(ConfigError, match=r"planner\.route: .*missing"):
         build_navigator(load_profile(write(tmp_path, data)))
     (tmp_path / "route").mkdir()
     import numpy as np
@@ -117,7 +117,7 @@ def test_vint_planner_build_errors_name_the_field(tmp_path):
     Image.fromarray(np.zeros((48, 64, 3), np.uint8)).save(tmp_path / "route" / "0.jpg")
     data["planner"] = {"type": "vint", "route": str(tmp_path / "route"),
                        "checkpoint": str(tmp_path / "none.pt")}  # fmt: skip
-    with pytest.raises(ConfigError, match="planner.checkpoint: .*none.pt not found"):
+    with pytest.raises(ConfigError, match=r"planner\.checkpoint: .*none\.pt not found"):
         build_navigator(load_profile(write(tmp_path, data)))
     data["camera"] = {"type": "none"}
     with pytest.raises(ConfigError, match="needs a camera"):

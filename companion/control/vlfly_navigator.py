@@ -122,6 +122,8 @@ class VlflyNavigator:
         self.stale_frames = 0  # older than max_frame_age_s
         self.planner_errors = 0
         self.plans = 0
+        self.plan_latencies_s: list[float] = []  # wall time of each planner call
+        self.plan_times_s: list[float] = []  # mission clock at each plan
         self.last_step: RouteStep | None = None
         self.last_waypoint: np.ndarray | None = None
         self._last_now_s: float | None = None
@@ -140,6 +142,8 @@ class VlflyNavigator:
         self._last_now_s = None
         self._last_plan_s = None
         self._last_sequence = None
+        self.plan_latencies_s.clear()
+        self.plan_times_s.clear()
 
     @property
     def arrived(self) -> bool:
@@ -171,6 +175,7 @@ class VlflyNavigator:
             self.stale_frames += 1
             return self._hover(now_s)
         if self._plan_due(now_s, frame):
+            started = time.perf_counter()
             try:
                 step, waypoint = self.follower.step(image, self.predict)
             except Exception:  # a planner fault must not take the flight down with it
@@ -178,6 +183,8 @@ class VlflyNavigator:
                 log.exception("planner failed; hovering")
                 return self._hover(now_s)
             self.plans += 1
+            self.plan_latencies_s.append(time.perf_counter() - started)
+            self.plan_times_s.append(now_s)
             self._last_plan_s = now_s
             self._last_sequence = getattr(frame, "sequence", None)
             self.last_step, self.last_waypoint = step, waypoint
@@ -189,6 +196,25 @@ class VlflyNavigator:
         position = telemetry.position_ned
         altitude = None if position is None else -position.down_m
         return self.controller.command(self.last_waypoint, altitude, now_s, dt)
+
+    def planning_stats(self) -> dict[str, float | int | None]:
+        """Achieved plan rate and planner latency (for reports and benchmarks)."""
+        lat = sorted(self.plan_latencies_s)
+        times = self.plan_times_s
+        span = times[-1] - times[0] if len(times) > 1 else 0.0
+
+        def ms(q: float) -> float | None:
+            return round(1000 * lat[min(len(lat) - 1, int(q * len(lat)))], 1) if lat else None
+
+        return {
+            "plans": self.plans,
+            "plan_rate_hz": round((len(times) - 1) / span, 2) if span > 0 else None,
+            "plan_latency_p50_ms": ms(0.5),
+            "plan_latency_p99_ms": ms(0.99),
+            "stale_frames": self.stale_frames,
+            "dropped_frames": self.dropped_frames,
+            "planner_errors": self.planner_errors,
+        }
 
     def _hover(self, now_s: float) -> VelocityCommand:
         self._last_now_s = now_s
