@@ -101,6 +101,7 @@ def build_vlfly_navigator(
         raise ConfigError(f"profile {profile.name!r}: planner 'vint' needs a camera: section")
     params = {
         "close_threshold": config.close_threshold,
+        "goal_threshold": config.goal_threshold,
         "radius": config.radius,
         "waypoint_index": config.waypoint_index,
     }

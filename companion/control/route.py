@@ -7,8 +7,9 @@ is under `close_threshold` we advance one node and follow the next node's waypoi
 
 Difference from the deploy code: it flags arrival as soon as the closest node *becomes* the last
 one; we flag it only when the last node is the best in the window *and* its predicted distance
-is under the threshold, so the vehicle actually flies up to the goal view. A single goal image
-is a route of one node.
+is under `goal_threshold` (default: `close_threshold`), so the vehicle actually flies up to the
+goal view; a tighter goal threshold than the advance threshold lets it close in on the goal
+instead of stopping a node-spacing short. A single goal image is a route of one node.
 """
 
 from __future__ import annotations
@@ -50,6 +51,11 @@ class TopologicalRoute:
     close_threshold: float = 5.0
     radius: int = 2
     waypoint_index: int = 4
+    goal_threshold: float | None = None  # None: close_threshold
+
+    @property
+    def arrival_threshold(self) -> float:
+        return self.close_threshold if self.goal_threshold is None else self.goal_threshold
 
     def __post_init__(self) -> None:
         if not self.images:
@@ -89,9 +95,14 @@ class RouteStep:
 
 
 def decide(
-    window: range, distances: Sequence[float], close_threshold: float, goal_node: int
+    window: range,
+    distances: Sequence[float],
+    close_threshold: float,
+    goal_node: int,
+    goal_threshold: float | None = None,
 ) -> RouteStep:
-    """The deploy code's update, pure: pick the nearest node, advance if it is close enough."""
+    """The deploy code's update, pure: pick the nearest node, advance if it is close enough;
+    arrive when the goal node is the nearest and under ``goal_threshold``."""
     if len(distances) != len(window) or not len(window):
         raise ValueError(f"{len(distances)} distances for a window of {len(window)} nodes")
     offset = int(np.argmin(np.asarray(distances, dtype=np.float64)))
@@ -102,7 +113,9 @@ def decide(
         nxt = min(best + 1, goal_node)
         follow = min(nxt, window.stop - 1)  # next node's waypoints if it was scored
         return RouteStep(nxt, follow, best, best_distance, False)
-    return RouteStep(best, best, best, best_distance, close and best == goal_node)
+    arrive_below = close_threshold if goal_threshold is None else goal_threshold
+    arrived = best == goal_node and best_distance < arrive_below
+    return RouteStep(best, best, best, best_distance, arrived)
 
 
 def natural_key(path: Path) -> tuple[int, str]:
@@ -176,7 +189,8 @@ class RouteFollower:
         if len(outputs) != len(window):
             raise ValueError(f"{len(outputs)} predictions for a window of {len(window)} nodes")
         r = self.route
-        step = decide(window, [o.distance for o in outputs], r.close_threshold, r.goal_node)
+        distances = [o.distance for o in outputs]
+        step = decide(window, distances, r.close_threshold, r.goal_node, r.goal_threshold)
         self.closest_node = step.closest_node
         self.arrived = self.arrived or step.arrived
         self.last_step = step

@@ -3,8 +3,10 @@
 Episode rules: an episode ends on success (within the success radius, the env's own
 termination), on the first collision (a crash: the paper counts it as a failure, so the
 episode stops there by default; ``end_on_collision=False`` keeps flying and only counts
-collision events), or at the time limit (a timeout). Every method flies the same layouts from
-the same start (``seeds.eval_seeds``).
+collision events), at the time limit (a timeout), or when the policy itself declares it has
+arrived (``policy.done``: a camera-only navigator that believes it is at the goal stops there
+and is judged on where it stopped, instead of hovering until the time limit). Every method
+flies the same layouts from the same start (``seeds.eval_seeds``).
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ class EpisodeResult:
     timeout: bool
     sim_time_s: float
     shortest_path_m: float
+    stopped: bool = False  # the policy declared arrival (outside the success radius)
 
     def metrics(self) -> EpisodeMetrics:
         return episode_metrics(
@@ -120,7 +123,7 @@ def run_episode(
         policy = spec.factory()
         policy.reset(layout)
         traj = [info["position_ned"].copy()]
-        crashed = timeout = False
+        crashed = timeout = stopped = False
         while True:
             obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
             traj.append(info["position_ned"].copy())
@@ -131,6 +134,9 @@ def run_episode(
                 break
             if truncated:
                 timeout = True
+                break
+            if getattr(policy, "done", False):
+                stopped = True
                 break
         return EpisodeResult(
             method=name,
@@ -144,6 +150,7 @@ def run_episode(
             timeout=timeout,
             sim_time_s=float(info["sim_time_s"]),
             shortest_path_m=float(layout.shortest_path_m),
+            stopped=stopped,
         )
     finally:
         env.close()
@@ -188,13 +195,21 @@ def summarize(
     for i, (r, m) in enumerate(zip(results, metrics, strict=True)):
         row: dict[str, Any] = {"layout_seed": r.layout_seed, **asdict(m)}
         row["sim_time_s"] = r.sim_time_s
+        row["stopped"] = r.stopped
         if i < keep_trajectories:
             traj = r.trajectory_ned[::3, :2]
             if len(r.trajectory_ned) % 3 != 1:
                 traj = np.vstack([traj, r.trajectory_ned[-1:, :2]])
             row["trajectory_ne"] = np.round(traj, 3).tolist()
         rows.append(row)
-    return {"scenario": scenario, "method": method, **aggregate(metrics), "per_episode": rows}
+    stops = sum(r.stopped for r in results)
+    return {
+        "scenario": scenario,
+        "method": method,
+        **aggregate(metrics),
+        "stops": stops,
+        "per_episode": rows,
+    }
 
 
 def run_eval(

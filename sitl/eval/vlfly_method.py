@@ -37,6 +37,7 @@ if TYPE_CHECKING:
 CHECKPOINT_ENV = "VLFLY_VINT_CHECKPOINT"
 CONTROL_HZ = 15.0  # NavigationEnv's default control rate, which the runner uses
 
+ROUTE_GOAL_RADIUS_M = 0.25  # the recorded route's last image: well inside the 0.5 m success
 DEFAULT_PLAN_HZ = 4.0  # sitl.datagen's recording rate, for checkpoints that do not say
 # One model per (checkpoint path) per process: the runner builds a fresh policy per episode.
 _MODELS: dict[str | None, tuple[ViNT, dict[str, Any]]] = {}
@@ -80,10 +81,15 @@ def record_route(
     """Fly the expert through ``layout``; returns (route images, distance to goal at the last).
 
     One image every ``image_period_s`` of flight from the start, plus the last frame (at the
-    goal when the expert arrived, i.e. within the env's 0.5 m success radius).
+    goal when the expert arrived, i.e. within ``ROUTE_GOAL_RADIUS_M``: a user records the goal
+    view from where the vehicle should end up, not from the edge of the success circle).
     """
     env = NavigationEnv(
-        layout.scenario, camera=camera, control_hz=control_hz, max_episode_s=max_flight_s
+        layout.scenario,
+        camera=camera,
+        control_hz=control_hz,
+        max_episode_s=max_flight_s,
+        success_radius_m=ROUTE_GOAL_RADIUS_M,
     )
     try:
         obs, info = env.reset(seed=layout.seed)
@@ -126,7 +132,8 @@ class VlflyPolicy:
         threads: int = 2,
         close_threshold: float = 5.0,
         radius: int = 2,
-        waypoint_index: int = 4,
+        waypoint_index: int = 2,
+        goal_threshold: float | None = 2.0,
     ) -> None:
         self.checkpoint = checkpoint if checkpoint is not None else os.environ.get(CHECKPOINT_ENV)
         self.camera = camera
@@ -136,6 +143,7 @@ class VlflyPolicy:
             "close_threshold": close_threshold,
             "radius": radius,
             "waypoint_index": waypoint_index,
+            "goal_threshold": goal_threshold,
         }
         self.navigator: VlflyNavigator | None = None
         self.route_images: list[np.ndarray] = []
@@ -164,6 +172,11 @@ class VlflyPolicy:
         plan_hz = float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
         self.navigator = VlflyNavigator(scorer, route, controller, plan_period_s=1.0 / plan_hz)
         self.navigator.reset()
+
+    @property
+    def done(self) -> bool:
+        """The route follower believes it has arrived (the runner then ends the episode)."""
+        return self.navigator is not None and self.navigator.arrived
 
     def act(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
         """Camera frame -> navigator command -> [forward, right, down, yaw_rate].

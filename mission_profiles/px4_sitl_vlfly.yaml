@@ -1,0 +1,56 @@
+# PX4 SITL flown by the VLFly planner (ViNT on the camera stream, no position used to steer).
+# `vlfly demo --profile this` records the route with the simulator's expert first; for `vlfly fly`
+# give planner.route (a folder written by `vlfly route record`).
+name: px4-sitl-box-vlfly
+vehicle:
+  type: px4
+  connection: udpin:0.0.0.0:14540
+  system_id: 1
+limits:
+  max_forward_m_s: 1.0
+  max_lateral_m_s: 0.5
+  max_vertical_m_s: 0.5
+  max_yaw_rate_rad_s: 0.6
+  takeoff_altitude_m: 1.2
+  min_altitude_m: 0.4
+  max_altitude_m: 3.0
+rates:
+  setpoint_hz: 20
+  control_hz: 10
+  stale_command_s: 0.5
+camera:
+  type: rtp
+  port: 5600
+  width: 160
+  height: 120
+mission:
+  success_radius_m: 0.5
+  timeout_s: 120
+sitl:
+  scenario: box
+  seed: 3
+grounding:
+  # instruction: "fly to the coffee cup"   # or pass --instruction on the command line
+  encoder:
+    type: embedding          # embedding | llama_cpp | openai | transformers | none
+    # type: openai
+    # base_url: http://127.0.0.1:11434/v1   # e.g. Ollama; key from VLFLY_LLM_API_KEY
+    # model: llama3:8b-instruct
+  retriever:
+    type: imagenet_conse     # imagenet_conse | open_clip | hf_clip
+    # type: open_clip
+    # model: ViT-B-32
+    # pretrained: /path/to/open_clip_vit_b_32.pt
+  # pool: /path/to/goal/images   # default: models/data/goal_pool
+  min_top1_p: 0.5
+  min_margin: 0.2
+  on_ambiguous: refuse       # refuse | ask
+planner:
+  type: vint
+  # checkpoint: models/planner/checkpoints/vint_lite_sitl.pt   # the default
+  # route: routes/box_3                # from `vlfly route record --scenario box --seed 3 --out routes/box_3`
+  close_threshold: 5.0                 # advance to the next node below this temporal distance
+  goal_threshold: 2.0                  # arrive when the goal image is nearer than this
+  radius: 2                            # nodes scored either side of the closest one
+  waypoint_index: 2                    # which of the 5 predicted waypoints to fly
+  max_frame_age_s: 0.5                 # hover on older camera frames
