@@ -1,8 +1,11 @@
 """Planner step latency (p50 / p99) with and without the observation-encoding cache.
 
 Runs `VintPlanner.step` on random 160x120 RGB frames (preprocessing included) for ViNT
-(EfficientNet-B0, random weights: latency only) and ViNTLite (EfficientNet-Lite0), with a fixed
-torch thread count. Goal: p50 <= 33 ms with the cache (camera rate). The machine is shared, so
+(EfficientNet-B0, random weights: latency only), ViNTLite (EfficientNet-Lite0) and the
+committed trained checkpoint (256-d tokens), with a fixed torch thread count. Goal: p50 <= 33 ms
+with the cache (camera rate). Also the cost of one route-following plan with the committed
+checkpoint: one observation encoding plus the goal fusion of every node in the window
+(radius 2: 5 nodes), which is what `VlflyNavigator` runs per plan. The machine is shared, so
 numbers are upper bounds on what an idle machine does.
 
     python bench/bench_planner.py [--json out.json] [--steps 60] [--warmup 8] [--threads 2]
@@ -52,6 +55,28 @@ def measure(model: ViNT, use_cache: bool, steps: int, warmup: int, threads: int)
     }
 
 
+def measure_route_plan(model: ViNT, nodes: int, steps: int, warmup: int, threads: int) -> dict:
+    from companion.control.vlfly_navigator import VintGoalScorer
+
+    rng = np.random.default_rng(1)
+    frames = rng.integers(0, 256, size=(16, 120, 160, 3), dtype=np.uint8)
+    scorer = VintGoalScorer(VintPlanner(model, threads=threads), list(frames[:nodes]))
+    times_ms = []
+    for i in range(warmup + steps):
+        start = time.perf_counter()
+        scorer(frames[i % len(frames)], list(range(nodes)))
+        if i >= warmup:
+            times_ms.append((time.perf_counter() - start) * 1e3)
+    arr = np.asarray(times_ms)
+    return {
+        "p50_ms": float(np.percentile(arr, 50)),
+        "p99_ms": float(np.percentile(arr, 99)),
+        "mean_ms": float(arr.mean()),
+        "steps": steps,
+        "nodes": nodes,
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", type=Path)
@@ -60,8 +85,15 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
 
+    from companion.app import DEFAULT_PLANNER_CHECKPOINT
+    from models.planner.checkpoint import load_checkpoint
+
     torch.manual_seed(0)
     models = {"vint_b0": ViNT().eval(), "vint_lite0": ViNTLite().eval()}
+    trained = None
+    if DEFAULT_PLANNER_CHECKPOINT.is_file():
+        trained = load_checkpoint(DEFAULT_PLANNER_CHECKPOINT)
+        models["sitl_ckpt"] = trained
     rows = []
     for name, model in models.items():
         for use_cache in (True, False):
@@ -70,6 +102,11 @@ def main() -> int:
             rows.append(row)
             print(f"  {name:11s} cache={use_cache!s:5s} p50 {row['p50_ms']:.1f} ms", flush=True)
 
+    route_plan = None
+    if trained is not None:
+        route_plan = measure_route_plan(trained, 5, args.steps, args.warmup, args.threads)
+        print(f"  route plan, 5 nodes: p50 {route_plan['p50_ms']:.1f} ms", flush=True)
+
     print(f"\nplanner step latency, {args.threads} torch threads, {os.cpu_count()} CPUs")
     print(f"{'model':12s} {'cache':6s} {'p50 ms':>8s} {'p99 ms':>8s} {'mean ms':>8s}  goal")
     for r in rows:
@@ -77,6 +114,11 @@ def main() -> int:
         print(
             f"{r['model']:12s} {r['cache']!s:6s} {r['p50_ms']:8.1f} {r['p99_ms']:8.1f} "
             f"{r['mean_ms']:8.1f}  {verdict}"
+        )
+    if route_plan is not None:
+        print(
+            f"{'route plan':12s} {'5 nod':6s} {route_plan['p50_ms']:8.1f} "
+            f"{route_plan['p99_ms']:8.1f} {route_plan['mean_ms']:8.1f}  (4 Hz plans: < 250 ms)"
         )
     if args.json:
         report = {
@@ -87,6 +129,7 @@ def main() -> int:
             "torch": torch.__version__,
             "goal_p50_ms_cached": GOAL_P50_MS,
             "rows": rows,
+            "route_plan_5_nodes": route_plan,
         }
         args.json.write_text(json.dumps(report, indent=2))
     return 0

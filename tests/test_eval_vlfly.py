@@ -60,7 +60,7 @@ def test_episode_runs_end_to_end_with_random_weights(monkeypatch):
     m = result.metrics()
     for value in (m.ne_m, m.spl, m.path_length_m):
         assert math.isfinite(value)
-    assert result.crashed or result.timeout or result.final_distance_m <= 0.5
+    assert result.crashed or result.timeout or result.stopped or result.final_distance_m <= 0.5
 
 
 def _info(position_ned, yaw, t):
@@ -78,7 +78,7 @@ def _info(position_ned, yaw, t):
 def test_act_never_reads_the_pose_apart_from_altitude(layout, monkeypatch):
     monkeypatch.delenv("VLFLY_VINT_CHECKPOINT", raising=False)
     # never "close" to a node: random weights must not end the flight (hover) after one tick
-    policy = VlflyGoalImagePolicy(close_threshold=-math.inf)
+    policy = VlflyGoalImagePolicy(close_threshold=-math.inf, goal_threshold=-math.inf)
     policy.reset(layout)
     frames = [{"image": img} for img in record_route(layout)[0][:4]]
 
