@@ -131,16 +131,17 @@ def build_vlfly_navigator(
     except ModelUnavailable as exc:
         raise ConfigError(f"planner.checkpoint: {exc}") from None
     lim = profile.limits
+    plan_hz = config.plan_hz or float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
+    # The deploy law's DT is the planner's frame period (waypoints one frame apart).
     controller = WaypointController(
         lim.max_forward_m_s,
         lim.max_yaw_rate_rad_s,
-        profile.rates.control_hz,
+        plan_hz,
         waypoint_spacing_m=meta.get("waypoint_spacing_m"),
         gains=HeadingPidGains(config.heading_kp_per_s, config.heading_ki_per_s2, config.heading_kd),
         altitude_m=lim.takeoff_altitude_m,
         max_vertical_m_s=lim.max_vertical_m_s,
     )
-    plan_hz = config.plan_hz or float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
     planner = VintPlanner(model, model.context_size, threads=config.threads)
     return VlflyNavigator(
         planner,

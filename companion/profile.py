@@ -172,7 +172,7 @@ class VintPlannerConfig(_Strict):
     route: Path | None = None
     goal_image: Path | None = None
     close_threshold: float = Field(default=5.0, gt=0, le=50)
-    goal_threshold: float | None = Field(default=2.0, gt=0, le=50)  # None: close_threshold
+    goal_threshold: float | None = Field(default=0.5, gt=0, le=50)  # None: close_threshold
     radius: int = Field(default=2, ge=0, le=20)
     waypoint_index: int = Field(default=2, ge=0, le=4)
     plan_hz: float | None = Field(default=None, gt=0, le=30)

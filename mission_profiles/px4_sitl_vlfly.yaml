@@ -50,7 +50,7 @@ planner:
   # checkpoint: models/planner/checkpoints/vint_lite_sitl.pt   # the default
   # route: routes/box_3                # from `vlfly route record --scenario box --seed 3 --out routes/box_3`
   close_threshold: 5.0                 # advance to the next node below this temporal distance
-  goal_threshold: 2.0                  # arrive when the goal image is nearer than this
+  goal_threshold: 0.5                  # arrive when the goal image is nearer than this
   radius: 2                            # nodes scored either side of the closest one
   waypoint_index: 2                    # which of the 5 predicted waypoints to fly
   max_frame_age_s: 0.5                 # hover on older camera frames

@@ -46,7 +46,7 @@ def test_register_adds_both_methods():
 
 
 def test_episode_runs_end_to_end_with_random_weights(monkeypatch):
-    monkeypatch.delenv("VLFLY_VINT_CHECKPOINT", raising=False)
+    monkeypatch.setenv("VLFLY_VINT_CHECKPOINT", "")  # random weights
     result = run_episode(
         MethodSpec(VlflyPolicy, needs_camera=True),
         "box",
@@ -76,7 +76,7 @@ def _info(position_ned, yaw, t):
 
 
 def test_act_never_reads_the_pose_apart_from_altitude(layout, monkeypatch):
-    monkeypatch.delenv("VLFLY_VINT_CHECKPOINT", raising=False)
+    monkeypatch.setenv("VLFLY_VINT_CHECKPOINT", "")  # random weights
     # never "close" to a node: random weights must not end the flight (hover) after one tick
     policy = VlflyGoalImagePolicy(close_threshold=-math.inf, goal_threshold=-math.inf)
     policy.reset(layout)

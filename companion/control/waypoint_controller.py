@@ -2,7 +2,10 @@
 
 The deploy code's law: scale the normalised waypoint (x forward, y left) by v_max / f_c, then
 v = dx / DT clipped to [0, v_max] and w = atan(dy / dx) / DT clipped to +-w_max, DT = 1 / f_c.
-That yaw law is a P controller on the heading error with gain 1 / DT = f_c; we keep it as the
+f_c is the rate the planner produces waypoints at (the deploy code's frame rate; its waypoints
+are positions one frame apart), so callers pass the plan rate here even when the controller is
+ticked faster in between plans. That yaw law is a P controller on the heading error with gain
+1 / DT = f_c; we keep it as the
 default (kp = f_c, ki = kd = 0) and expose I and D for tuning. We use atan2 rather than atan so
 a waypoint behind the vehicle turns it the short way instead of flipping sign.
 

@@ -36,6 +36,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="count collisions but keep flying (default: a crash ends the episode)",
     )
+    ap.add_argument(
+        "--self-stop",
+        action="store_true",
+        help="entering the success radius does not end the episode: the method must stop "
+        "itself there (strict: a camera-only navigator has no position fix)",
+    )
     ap.add_argument("--json", help="write all summaries to this file")
     ap.add_argument("--plots", help="write top-down trajectory plots to this folder")
     ap.add_argument("--n-plots", type=int, default=4)
@@ -55,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                 max_episode_s=args.max_episode_s,
                 end_on_collision=not args.continue_on_collision,
                 keep_trajectories=args.n_plots if args.plots else 0,
+                stop_at_goal=not args.self_stop,
             )
             s["wall_s"] = round(time.monotonic() - t0, 2)
             summaries.append(s)

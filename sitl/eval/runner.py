@@ -7,6 +7,10 @@ collision events), at the time limit (a timeout), or when the policy itself decl
 arrived (``policy.done``: a camera-only navigator that believes it is at the goal stops there
 and is judged on where it stopped, instead of hovering until the time limit). Every method
 flies the same layouts from the same start (``seeds.eval_seeds``).
+
+``stop_at_goal=False`` (``vlfly eval --self-stop``) removes the first rule: entering the success
+radius no longer ends the episode, so a method must stop itself (``policy.done``) inside it,
+as a real vehicle with no position fix must; success is still judged on the final position.
 """
 
 from __future__ import annotations
@@ -106,11 +110,14 @@ def run_episode(
     max_episode_s: float = 60.0,
     end_on_collision: bool = True,
     method_name: str | None = None,
+    stop_at_goal: bool = True,
 ) -> EpisodeResult:
     """Fly one episode in lockstep and return its trajectory and outcome."""
     spec = resolve_method(method)
     name = method_name or (method if isinstance(method, str) else "custom")
-    kwargs = {"max_episode_s": max_episode_s, "success_radius_m": SUCCESS_RADIUS_M}
+    # The env terminates within its radius; 0 never triggers (distance is never exactly 0 m).
+    radius = SUCCESS_RADIUS_M if stop_at_goal else 0.0
+    kwargs = {"max_episode_s": max_episode_s, "success_radius_m": radius}
     env = (
         NavigationEnv(scenario, **kwargs)
         if spec.needs_camera
@@ -168,6 +175,7 @@ def run_episodes(
     workers: int = 1,
     max_episode_s: float = 60.0,
     end_on_collision: bool = True,
+    stop_at_goal: bool = True,
 ) -> list[EpisodeResult]:
     """Episodes on ``eval_seeds(scenario, episodes, seed)``, in order, in ``workers``
     spawned processes when > 1 (spawn, not fork: a parent holding a GL context or torch
@@ -175,7 +183,7 @@ def run_episodes(
     spec = resolve_method(method)
     name = method if isinstance(method, str) else "custom"
     jobs = [
-        (spec, scenario, s, max_episode_s, end_on_collision, name)
+        (spec, scenario, s, max_episode_s, end_on_collision, name, stop_at_goal)
         for s in eval_seeds(scenario, episodes, seed)
     ]
     if workers <= 1:
@@ -221,14 +229,17 @@ def run_eval(
     max_episode_s: float = 60.0,
     end_on_collision: bool = True,
     keep_trajectories: int = 0,
+    stop_at_goal: bool = True,
 ) -> dict[str, Any]:
     """Run and summarize: ``{"scenario", "method", "episodes", "NE", "OS", "SR", "SPL",
     "collisions", "episodes_with_collision", "crashes", "timeouts", "per_episode"}``."""
     results = run_episodes(
-        method, scenario, episodes, seed, workers, max_episode_s, end_on_collision
+        method, scenario, episodes, seed, workers, max_episode_s, end_on_collision, stop_at_goal
     )
     name = method if isinstance(method, str) else "custom"
-    return summarize(results, name, scenario, keep_trajectories)
+    summary = summarize(results, name, scenario, keep_trajectories)
+    summary["stop_at_goal"] = stop_at_goal
+    return summary
 
 
 def format_table(summaries: list[dict[str, Any]]) -> str:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import sys
 import warnings
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -35,6 +36,10 @@ if TYPE_CHECKING:
     from models.planner.vint import ViNT
 
 CHECKPOINT_ENV = "VLFLY_VINT_CHECKPOINT"
+# The committed checkpoint (trained on box + furniture training seeds; see its model card).
+DEFAULT_CHECKPOINT = (
+    Path(__file__).resolve().parents[2] / "models" / "planner" / "checkpoints" / "vint_lite_sitl.pt"
+)
 CONTROL_HZ = 15.0  # NavigationEnv's default control rate, which the runner uses
 
 ROUTE_GOAL_RADIUS_M = 0.25  # the recorded route's last image: well inside the 0.5 m success
@@ -116,9 +121,10 @@ class VlflyPolicy:
     """ViNT route following (the paper's VLFly planner + controller) as a runner ``Policy``.
 
     Picklable: only plain settings live on the instance until ``reset``; the model is loaded in
-    the worker process. ``checkpoint`` None reads ``$VLFLY_VINT_CHECKPOINT``; unset or empty
-    means random weights (warned). The route parameters are the deploy code's
-    (``TopologicalRoute``).
+    the worker process. ``checkpoint`` None reads ``$VLFLY_VINT_CHECKPOINT``, else the committed
+    checkpoint; an empty value means random weights (warned). One torch thread by default:
+    evaluation runs episodes in parallel worker processes. The route parameters are the deploy
+    code's (``TopologicalRoute``).
     """
 
     needs_camera = True
@@ -129,13 +135,17 @@ class VlflyPolicy:
         checkpoint: str | None = None,
         camera: CameraConfig = DEFAULT_CAMERA,
         waypoint_spacing_m: float | None = None,
-        threads: int = 2,
+        threads: int = 1,
         close_threshold: float = 5.0,
         radius: int = 2,
         waypoint_index: int = 2,
-        goal_threshold: float | None = 2.0,
+        goal_threshold: float | None = 0.5,
     ) -> None:
-        self.checkpoint = checkpoint if checkpoint is not None else os.environ.get(CHECKPOINT_ENV)
+        if checkpoint is None:
+            checkpoint = os.environ.get(CHECKPOINT_ENV)
+        if checkpoint is None and DEFAULT_CHECKPOINT.is_file():
+            checkpoint = str(DEFAULT_CHECKPOINT)
+        self.checkpoint = checkpoint
         self.camera = camera
         self.waypoint_spacing_m = waypoint_spacing_m
         self.threads = threads
@@ -161,15 +171,17 @@ class VlflyPolicy:
         model, meta = load_model(self.checkpoint)
         planner = VintPlanner(model, model.context_size, threads=self.threads)
         spacing = self.waypoint_spacing_m or meta.get("waypoint_spacing_m")
+        plan_hz = float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
+        # The deploy law's DT is the planner's frame period (waypoints are positions one frame
+        # apart), not the faster control loop's: v = dx / DT, yaw gain 1 / DT.
         controller = WaypointController(
             MAX_SPEED_M_S,
             MAX_YAW_RATE_RAD_S,
-            CONTROL_HZ,
+            plan_hz,
             waypoint_spacing_m=spacing,
             altitude_m=ALTITUDE_M,
         )
         scorer = VintGoalScorer(planner, route.images)
-        plan_hz = float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
         self.navigator = VlflyNavigator(scorer, route, controller, plan_period_s=1.0 / plan_hz)
         self.navigator.reset()
 
