@@ -14,6 +14,7 @@ BENCHES = (
     "bench_instruction.py",
     "bench_retrieval.py",
     "bench_planner.py",
+    "bench_closed_loop.py",
 )
 
 

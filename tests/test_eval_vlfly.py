@@ -103,3 +103,36 @@ def test_act_never_reads_the_pose_apart_from_altitude(layout, monkeypatch):
     c = fly([np.array([0.0, 0.0, -1.6])] * len(frames), [0.0] * len(frames))
     assert np.all(c[:, 2] > 0)
     np.testing.assert_array_equal(a[:, [0, 1, 3]], c[:, [0, 1, 3]])
+
+
+# A short box layout (3.7 m) that the committed checkpoint flies in `vlfly eval` (see the
+# model card's per-episode results); the episode must succeed by the camera alone.
+CLOSED_LOOP_SEED = 100003
+
+
+def test_committed_checkpoint_loads_with_its_training_metadata():
+    from models.planner.checkpoint import load_checkpoint, read_meta
+    from sitl.eval.vlfly_method import DEFAULT_CHECKPOINT
+
+    assert DEFAULT_CHECKPOINT.is_file()
+    assert DEFAULT_CHECKPOINT.stat().st_size < 20 * 2**20  # small enough to commit
+    model = load_checkpoint(DEFAULT_CHECKPOINT)
+    meta = read_meta(DEFAULT_CHECKPOINT)
+    assert model.config.obs_encoder == "efficientnet-lite0" and model.config.context_size == 5
+    assert meta["frame_rate_hz"] == 4.0 and meta["waypoint_spacing_m"] == 0.25
+    assert meta["step"] == meta["train_config"]["steps"]
+
+
+def test_closed_loop_episode_with_the_committed_checkpoint_reaches_the_goal(monkeypatch):
+    monkeypatch.delenv("VLFLY_VINT_CHECKPOINT", raising=False)
+    result = run_episode(
+        MethodSpec(VlflyPolicy, needs_camera=True),
+        "box",
+        CLOSED_LOOP_SEED,
+        max_episode_s=30.0,
+        method_name="vlfly",
+    )
+    m = result.metrics()
+    assert not result.crashed and result.collisions == 0
+    assert m.success and result.final_distance_m <= 0.5, result
+    assert m.spl > 0.6

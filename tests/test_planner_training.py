@@ -194,3 +194,13 @@ def test_freeze_needs_the_pretrained_lite_model() -> None:
         train_mod.load_config(None, {"freeze_obs_encoder": True, "model": "vint"})
     with pytest.raises(ValueError, match="checkpoint_dtype"):
         train_mod.load_config(None, {"checkpoint_dtype": "int8"})
+
+
+def test_lr_schedule_is_constant_then_cosine_and_resumable() -> None:
+    cfg = train_mod.load_config(None, {"lr": 1e-3, "steps": 100, "lr_decay_start": 60})
+    assert train_mod.lr_at(0, cfg) == train_mod.lr_at(59, cfg) == 1e-3
+    assert train_mod.lr_at(80, cfg) == pytest.approx(1e-3 * (0.1 + 0.9 * 0.5))
+    assert train_mod.lr_at(100, cfg) == pytest.approx(1e-4)
+    values = [train_mod.lr_at(s, cfg) for s in range(60, 101)]
+    assert values == sorted(values, reverse=True)
+    assert train_mod.lr_at(50, train_mod.load_config(None, {"lr": 1e-3})) == 1e-3  # no decay

@@ -68,6 +68,8 @@ DEFAULTS: dict[str, Any] = {
     "encoding_size": 512,
     "freeze_obs_encoder": False,
     "checkpoint_dtype": "float32",
+    "lr_decay_start": None,
+    "lr_final_fraction": 0.1,
 }
 DTYPES = {"float32": torch.float32, "float16": torch.float16}
 MODELS = {"vint_lite": LITE0, "vint": B0}
@@ -171,6 +173,18 @@ def _batches(loader: DataLoader, dataset: ViNTDataset, epoch: int) -> Iterator[d
             loader.sampler.generator.manual_seed(dataset.seed * 100_003 + epoch)
         yield from loader
         epoch += 1
+
+
+def lr_at(step: int, cfg: dict[str, Any]) -> float:
+    """Constant ``lr`` until ``lr_decay_start`` (None: never), then a cosine down to
+    ``lr * lr_final_fraction`` at ``steps``. A function of the step alone, so a resumed run
+    continues the same schedule without any scheduler state."""
+    base, start, total = float(cfg["lr"]), cfg["lr_decay_start"], int(cfg["steps"])
+    if start is None or step < int(start) or total <= int(start):
+        return base
+    progress = min(1.0, (step - int(start)) / (total - int(start)))
+    final = float(cfg["lr_final_fraction"])
+    return base * (final + (1 - final) * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
 def plot_losses(losses: list[list[float]], path: Path) -> None:
@@ -319,6 +333,8 @@ def train(
     started = time.monotonic()
     while step < total_steps:
         batch = {k: v.to(device, non_blocking=True) for k, v in next(batches).items()}
+        for group in optimizer.param_groups:
+            group["lr"] = lr_at(step, cfg)
         if frozen:
             dist_pred, action_pred = net(batch["obs_ids"], batch["obs_img"], batch["goal_img"])
         else:

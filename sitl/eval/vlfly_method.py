@@ -140,6 +140,7 @@ class VlflyPolicy:
         radius: int = 2,
         waypoint_index: int = 2,
         goal_threshold: float | None = 0.5,
+        max_speed_m_s: float = MAX_SPEED_M_S,
     ) -> None:
         if checkpoint is None:
             checkpoint = os.environ.get(CHECKPOINT_ENV)
@@ -149,6 +150,7 @@ class VlflyPolicy:
         self.camera = camera
         self.waypoint_spacing_m = waypoint_spacing_m
         self.threads = threads
+        self.max_speed_m_s = max_speed_m_s
         self.route_params = {
             "close_threshold": close_threshold,
             "radius": radius,
@@ -175,7 +177,7 @@ class VlflyPolicy:
         # The deploy law's DT is the planner's frame period (waypoints are positions one frame
         # apart), not the faster control loop's: v = dx / DT, yaw gain 1 / DT.
         controller = WaypointController(
-            MAX_SPEED_M_S,
+            self.max_speed_m_s,
             MAX_YAW_RATE_RAD_S,
             plan_hz,
             waypoint_spacing_m=spacing,
