@@ -77,6 +77,28 @@ def test_demo_takes_off_flies_to_the_goal_lands_and_reports(tmp_path, profile, s
     assert summary["collisions"] == 0 and len(summary["track_world"]) > 50
 
 
+def test_demo_with_the_vlfly_planner_flies_by_camera_at_the_plan_rate(tmp_path):
+    """`vlfly demo --planner vint`: route recorded by the expert, flown with the committed
+    checkpoint over the real RTP stream; the planner keeps its rate and never faults."""
+    report_path = tmp_path / "report.json"
+    profile = profile_on_free_ports(tmp_path, "px4_sitl_vlfly.yaml")
+    done = vlfly("demo", "--profile", str(profile), "--out", str(tmp_path / "out"),
+                 "--json", str(report_path), "--scenario", "box", "--seed", "3",
+                 "--gcs-port", str(free_udp_port()))  # fmt: skip
+    report = json.loads(report_path.read_text())
+    assert done.returncode in (0, 1), done.stdout + done.stderr
+    assert "following a recorded route" in done.stdout
+    planner = report["planner"]
+    assert planner["type"] == "vint" and planner["route_nodes"] >= 3
+    assert planner["plans"] >= 8 and planner["planner_errors"] == 0
+    assert 2.5 <= planner["plan_rate_hz"] <= 4.5  # the checkpoint's 4 Hz, on a loaded machine
+    assert report["setpoint_rate_hz"] == pytest.approx(20, rel=0.1)
+    # Judged on the simulator's truth, not on the navigator's own arrival flag.
+    assert report["reached_goal"] == (
+        report["outcome"] == "reached" and report["final_distance_m"] <= 0.5
+    )
+
+
 def test_wrong_profile_fails_before_anything_flies(tmp_path):
     bad = tmp_path / "bad.yaml"
     data = yaml.safe_load((REPO / "mission_profiles" / "px4_sitl.yaml").read_text())
