@@ -1,5 +1,6 @@
 # Two commands do all set-up on a fresh Debian/Ubuntu machine with Python 3.11:
-#   make demo   fly the SITL mission end to end (simulator process + companion process)
+#   make demo   fly the SITL mission end to end from a sentence (simulator process + companion
+#               process: instruction -> goal image -> ViNT route following by camera -> PX4)
 #   make test   lint + the whole test suite
 SHELL := /bin/bash
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
@@ -7,6 +8,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out/demo
+INSTRUCTION ?= fly where I can get my morning caffeine
 # llama-cpp-python compiles from source: a native (-march=native) build crashed on these CPUs,
 # a portable AVX2 build works. Built wheels are cached by pip, so this costs minutes once.
 export CMAKE_ARGS ?= -DGGML_NATIVE=OFF -DGGML_AVX=ON -DGGML_AVX2=ON -DGGML_FMA=ON -DGGML_F16C=ON
@@ -24,7 +26,8 @@ $(STAMP): requirements.txt setup.cfg pyproject.toml scripts/ensure_system_deps.s
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m companion.cli demo --profile mission_profiles/px4_sitl.yaml --out $(OUT)
+	$(PY) -m companion.cli demo --profile mission_profiles/px4_sitl_vlfly.yaml --out $(OUT) \
+		--instruction "$(INSTRUCTION)"
 
 test: $(STAMP)
 	$(PY) -m ruff check .
