@@ -85,14 +85,13 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
 
-    from companion.app import DEFAULT_PLANNER_CHECKPOINT
-    from models.planner.checkpoint import load_checkpoint
+    from models.planner.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
 
     torch.manual_seed(0)
     models = {"vint_b0": ViNT().eval(), "vint_lite0": ViNTLite().eval()}
     trained = None
-    if DEFAULT_PLANNER_CHECKPOINT.is_file():
-        trained = load_checkpoint(DEFAULT_PLANNER_CHECKPOINT)
+    if DEFAULT_CHECKPOINT.is_file():
+        trained = load_checkpoint(DEFAULT_CHECKPOINT)
         models["sitl_ckpt"] = trained
     rows = []
     for name, model in models.items():

@@ -21,16 +21,6 @@ from companion.mission import MissionResult, MissionRunner
 from companion.profile import MissionProfile, VintPlannerConfig
 from companion.vehicle.base import Vehicle
 
-# The checkpoint trained in the simulator and committed with its model card.
-DEFAULT_PLANNER_CHECKPOINT = (
-    Path(__file__).resolve().parent.parent
-    / "models"
-    / "planner"
-    / "checkpoints"
-    / "vint_lite_sitl.pt"
-)
-DEFAULT_PLAN_HZ = 4.0  # sitl.datagen's recording rate, for checkpoints that do not record one
-
 log = logging.getLogger(__name__)
 
 
@@ -90,7 +80,7 @@ def build_vlfly_navigator(
 ) -> Navigator:
     """ViNT route following for `planner: {type: vint}`; `route_images` overrides the profile's
     route (e.g. the route folder the grounding step chose)."""
-    from companion.control.route import TopologicalRoute, load_route
+    from companion.control.route import TopologicalRoute, load_route, load_route_image
     from companion.control.vlfly_navigator import VlflyNavigator
     from companion.control.waypoint_controller import HeadingPidGains, WaypointController
 
@@ -122,10 +112,15 @@ def build_vlfly_navigator(
             f"profile {profile.name!r}: planner 'vint' needs planner.route (a folder from "
             "`vlfly route record`) or planner.goal_image"
         )
-    from models.planner.checkpoint import load_checkpoint, read_meta
+    from models.planner.checkpoint import (
+        DEFAULT_CHECKPOINT,
+        DEFAULT_PLAN_HZ,
+        load_checkpoint,
+        read_meta,
+    )
     from models.planner.inference import VintPlanner
 
-    checkpoint = config.checkpoint or DEFAULT_PLANNER_CHECKPOINT
+    checkpoint = config.checkpoint or DEFAULT_CHECKPOINT
     try:
         model, meta = load_checkpoint(checkpoint), read_meta(checkpoint)
     except ModelUnavailable as exc:
@@ -150,19 +145,6 @@ def build_vlfly_navigator(
         plan_period_s=1.0 / plan_hz,
         max_frame_age_s=config.max_frame_age_s,
     )
-
-
-def load_route_image(path: Path, **params: float):
-    """A single goal image as a one-node route."""
-    import cv2
-    import numpy as np
-
-    from companion.control.route import TopologicalRoute
-
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError(f"cannot read image {path}")
-    return TopologicalRoute.single_goal(np.ascontiguousarray(bgr[..., ::-1]), **params)
 
 
 def build_navigator(profile: MissionProfile) -> Navigator:

@@ -111,8 +111,7 @@ CLOSED_LOOP_SEED = 100003
 
 
 def test_committed_checkpoint_loads_with_its_training_metadata():
-    from models.planner.checkpoint import load_checkpoint, read_meta
-    from sitl.eval.vlfly_method import DEFAULT_CHECKPOINT
+    from models.planner.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, read_meta
 
     assert DEFAULT_CHECKPOINT.is_file()
     assert DEFAULT_CHECKPOINT.stat().st_size < 20 * 2**20  # small enough to commit

@@ -126,21 +126,28 @@ def natural_key(path: Path) -> tuple[int, str]:
 
 def load_route(folder: str | Path, **params: float) -> TopologicalRoute:
     """Read 0.jpg, 1.jpg, ..., 10.jpg (natural order) from `folder` as a route."""
-    import cv2  # imported here: only loading from disk needs it
-
     folder = Path(folder)
     paths = sorted(
         (p for p in folder.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES), key=natural_key
     )
     if not paths:
         raise FileNotFoundError(f"no route images ({', '.join(_IMAGE_SUFFIXES)}) in {folder}")
-    images = []
-    for p in paths:
-        bgr = cv2.imread(str(p), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise ValueError(f"cannot decode route image {p}")
-        images.append(np.ascontiguousarray(bgr[..., ::-1]))
-    return TopologicalRoute(images, **params)  # type: ignore[arg-type]
+    return TopologicalRoute([read_rgb(p) for p in paths], **params)  # type: ignore[arg-type]
+
+
+def load_route_image(path: str | Path, **params: float) -> TopologicalRoute:
+    """Single-goal-image mode from a file: a route of one node."""
+    return TopologicalRoute.single_goal(read_rgb(Path(path)), **params)
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """An image file as RGB uint8 [H, W, 3]; a clear error if it cannot be decoded."""
+    import cv2  # imported here: only loading from disk needs it
+
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"cannot decode image {path}")
+    return np.ascontiguousarray(bgr[..., ::-1])
 
 
 def save_route(images: Sequence[np.ndarray], folder: str | Path, meta: dict | None = None) -> Path:

@@ -35,6 +35,9 @@ from companion.errors import ModelUnavailable
 from models.planner.vint import ViNT, ViNTConfig, build_vint
 
 FORMAT = "vlfly-vint-1"
+# The checkpoint trained in the simulator and committed with its model card.
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "vint_lite_sitl.pt"
+DEFAULT_PLAN_HZ = 4.0  # sitl.datagen's recording rate, for checkpoints that do not record one
 
 # Upstream's layout moved between releases (vint_train/models/vint.py ->
 # vint_train/models/vint/vint.py); both spellings are accepted. The released vint.pth's exact

@@ -17,7 +17,6 @@ from __future__ import annotations
 import os
 import sys
 import warnings
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -36,14 +35,9 @@ if TYPE_CHECKING:
     from models.planner.vint import ViNT
 
 CHECKPOINT_ENV = "VLFLY_VINT_CHECKPOINT"
-# The committed checkpoint (trained on box + furniture training seeds; see its model card).
-DEFAULT_CHECKPOINT = (
-    Path(__file__).resolve().parents[2] / "models" / "planner" / "checkpoints" / "vint_lite_sitl.pt"
-)
 CONTROL_HZ = 15.0  # NavigationEnv's default control rate, which the runner uses
 
 ROUTE_GOAL_RADIUS_M = 0.25  # the recorded route's last image: well inside the 0.5 m success
-DEFAULT_PLAN_HZ = 4.0  # sitl.datagen's recording rate, for checkpoints that do not say
 # One model per (checkpoint path) per process: the runner builds a fresh policy per episode.
 _MODELS: dict[str | None, tuple[ViNT, dict[str, Any]]] = {}
 
@@ -144,8 +138,10 @@ class VlflyPolicy:
     ) -> None:
         if checkpoint is None:
             checkpoint = os.environ.get(CHECKPOINT_ENV)
-        if checkpoint is None and DEFAULT_CHECKPOINT.is_file():
-            checkpoint = str(DEFAULT_CHECKPOINT)
+        if checkpoint is None:
+            from models.planner.checkpoint import DEFAULT_CHECKPOINT
+
+            checkpoint = str(DEFAULT_CHECKPOINT) if DEFAULT_CHECKPOINT.is_file() else None
         self.checkpoint = checkpoint
         self.camera = camera
         self.waypoint_spacing_m = waypoint_spacing_m
@@ -165,6 +161,7 @@ class VlflyPolicy:
         from companion.control.route import TopologicalRoute
         from companion.control.vlfly_navigator import VintGoalScorer, VlflyNavigator
         from companion.control.waypoint_controller import WaypointController
+        from models.planner.checkpoint import DEFAULT_PLAN_HZ
         from models.planner.inference import VintPlanner
 
         images, self.route_goal_distance_m = record_route(layout, self.camera)
