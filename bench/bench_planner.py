@@ -40,10 +40,15 @@ def measure(model: ViNT, use_cache: bool, steps: int, warmup: int, threads: int)
     frames = rng.integers(0, 256, size=(16, 120, 160, 3), dtype=np.uint8)
     planner = VintPlanner(model, threads=threads, use_cache=use_cache)
     planner.set_goal(frames[0])
+    return time_calls(lambda i: planner.step(frames[i % len(frames)]), steps, warmup)
+
+
+def time_calls(call, steps: int, warmup: int) -> dict:
+    """p50 / p99 / mean wall time of ``call(i)`` over ``steps`` calls after ``warmup``."""
     times_ms = []
     for i in range(warmup + steps):
         start = time.perf_counter()
-        planner.step(frames[i % len(frames)])
+        call(i)
         if i >= warmup:
             times_ms.append((time.perf_counter() - start) * 1e3)
     arr = np.asarray(times_ms)
@@ -61,20 +66,9 @@ def measure_route_plan(model: ViNT, nodes: int, steps: int, warmup: int, threads
     rng = np.random.default_rng(1)
     frames = rng.integers(0, 256, size=(16, 120, 160, 3), dtype=np.uint8)
     scorer = VintGoalScorer(VintPlanner(model, threads=threads), list(frames[:nodes]))
-    times_ms = []
-    for i in range(warmup + steps):
-        start = time.perf_counter()
-        scorer(frames[i % len(frames)], list(range(nodes)))
-        if i >= warmup:
-            times_ms.append((time.perf_counter() - start) * 1e3)
-    arr = np.asarray(times_ms)
-    return {
-        "p50_ms": float(np.percentile(arr, 50)),
-        "p99_ms": float(np.percentile(arr, 99)),
-        "mean_ms": float(arr.mean()),
-        "steps": steps,
-        "nodes": nodes,
-    }
+    window = list(range(nodes))
+    stats = time_calls(lambda i: scorer(frames[i % len(frames)], window), steps, warmup)
+    return {**stats, "nodes": nodes}
 
 
 def main() -> int:

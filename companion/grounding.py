@@ -69,16 +69,7 @@ class GroundingOutcome:
                 "fell_back": self.encoder.fell_back,
                 "note": self.encoder.note,
             },
-            "ranking": [
-                {
-                    "image": str(e.path),
-                    "route": e.route,
-                    "label": e.label,
-                    "p": e.p,
-                    "score": e.score,
-                }
-                for e in entries
-            ],
+            "ranking": [e.as_dict() for e in entries],
             "goal_image": str(self.ranking.best.path),
             "ambiguous": self.ambiguous,
             "ambiguous_reason": self.ranking.reason,

@@ -28,6 +28,16 @@ class RankedImage:
     p: float  # softmax probability over the pool
     score: float  # cosine similarity (the logit is score * logit_scale)
 
+    def as_dict(self) -> dict:
+        """One ranking row as `vlfly ground --json` writes it."""
+        return {
+            "image": str(self.path),
+            "route": self.route,
+            "label": self.label,
+            "p": self.p,
+            "score": self.score,
+        }
+
 
 @dataclass(frozen=True)
 class Ranking:
@@ -45,16 +55,7 @@ class Ranking:
         """JSON-ready form (the `vlfly ground --json` shape: ranking of {image, p, ...})."""
         return {
             "prompt": self.prompt,
-            "ranking": [
-                {
-                    "image": str(e.path),
-                    "route": e.route,
-                    "label": e.label,
-                    "p": e.p,
-                    "score": e.score,
-                }
-                for e in self.entries
-            ],
+            "ranking": [e.as_dict() for e in self.entries],
             "ambiguous": self.ambiguous,
             "reason": self.reason,
             "latency_ms": self.latency_ms,
