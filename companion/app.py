@@ -115,14 +115,13 @@ def build_vlfly_navigator(
     from models.planner.checkpoint import (
         DEFAULT_CHECKPOINT,
         DEFAULT_PLAN_HZ,
-        load_checkpoint,
-        read_meta,
+        load_checkpoint_with_meta,
     )
     from models.planner.inference import VintPlanner
 
     checkpoint = config.checkpoint or DEFAULT_CHECKPOINT
     try:
-        model, meta = load_checkpoint(checkpoint), read_meta(checkpoint)
+        model, meta = load_checkpoint_with_meta(checkpoint)
     except ModelUnavailable as exc:
         raise ConfigError(f"planner.checkpoint: {exc}") from None
     lim = profile.limits

@@ -351,13 +351,18 @@ def read_meta(path: str | Path) -> dict[str, Any]:
 
 def load_checkpoint(path: str | Path) -> ViNT:
     """Load our format, or fall back to the upstream `vint.pth` layout; eval mode."""
+    return load_checkpoint_with_meta(path)[0]
+
+
+def load_checkpoint_with_meta(path: str | Path) -> tuple[ViNT, dict[str, Any]]:
+    """(model in eval mode, our ``meta`` dict or {} for upstream files), reading the file once."""
     path_str = str(path)
     if not Path(path_str).is_file():
         raise ModelUnavailable(f"planner checkpoint {path_str} not found")
     try:
         blob = torch.load(path_str, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:
-        return load_upstream_checkpoint(path_str)  # has globals: maybe upstream's layout
+        return load_upstream_checkpoint(path_str), {}  # has globals: maybe upstream's layout
     except Exception as exc:
         raise ModelUnavailable(f"{path_str}: not a readable checkpoint ({exc})") from exc
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
@@ -371,4 +376,5 @@ def load_checkpoint(path: str | Path) -> ViNT:
     model = build_vint(config, pretrained=bool(blob.get("shipped")))
     state = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
     load_state_dict_strict(model, state, path_str, omitted)
-    return model.eval()
+    meta = blob.get("meta")
+    return model.eval(), dict(meta) if isinstance(meta, dict) else {}

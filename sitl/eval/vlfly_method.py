@@ -50,10 +50,9 @@ def load_model(checkpoint: str | None) -> tuple[ViNT, dict[str, Any]]:
 
     meta: dict[str, Any] = {}
     if checkpoint:
-        from models.planner.checkpoint import load_checkpoint, read_meta
+        from models.planner.checkpoint import load_checkpoint_with_meta
 
-        model = load_checkpoint(checkpoint)
-        meta = read_meta(checkpoint)
+        model, meta = load_checkpoint_with_meta(checkpoint)
     else:
         from models.planner.vint import ViNTLite
 
