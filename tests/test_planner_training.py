@@ -117,6 +117,30 @@ def test_dataset_labels_on_known_trajectory(tmp_path: Path) -> None:
     torch.testing.assert_close(ds[4]["dist_label"], ds[4]["dist_label"])
 
 
+def test_frame_cache_serves_the_same_samples_as_decoding(tmp_path: Path) -> None:
+    from models.planner.vint import resize_frames
+
+    T = 9
+    _synthetic_traj(tmp_path / "a", np.stack([0.25 * np.arange(T), np.zeros(T)], 1), np.zeros(T))
+    _synthetic_traj(tmp_path / "b", np.stack([np.zeros(T), 0.25 * np.arange(T)], 1), np.zeros(T))
+    decoded = ViNTDataset(tmp_path, p_negative=0.5, waypoint_spacing_m=0.25)
+    cached = ViNTDataset(tmp_path, p_negative=0.5, waypoint_spacing_m=0.25)
+    frames = resize_frames(
+        np.stack([np.asarray(Image.open(p).convert("RGB")) for p in cached.frame_paths()])
+    )
+    cached.attach_frames(frames)
+    # One byte of rounding after the resize (upstream's PIL resize rounds too), over ImageNet std.
+    for i in range(len(decoded)):
+        want, got = decoded[i], cached[i]
+        for key in ("obs_img", "goal_img"):
+            torch.testing.assert_close(got[key], want[key], atol=0.6 / 255 / 0.224, rtol=0)
+        torch.testing.assert_close(got["dist_label"], want["dist_label"])
+    with pytest.raises(ValueError, match="expected uint8"):
+        cached.attach_frames(frames[:-1])
+    with pytest.raises(ValueError, match="expected uint8"):
+        cached.attach_frames(frames.float())
+
+
 @pytest.mark.render
 def test_training_steps_checkpoint_and_resume(expert_data: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"

@@ -306,7 +306,7 @@ def save_checkpoint(
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     blob: dict[str, Any] = {"format": FORMAT, "config": model.config.to_dict()}
     if omit_shipped_obs_encoder:
         if not model.config.obs_encoder.startswith("efficientnet-lite0"):

@@ -28,7 +28,7 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
-from models.planner.vint import preprocess
+from models.planner.vint import IMAGE_SIZE_WH, normalize_frames, preprocess
 
 DEFAULT_WAYPOINT_SPACING_M = 0.25  # 1 m/s expert at 4 Hz (sitl.datagen's defaults)
 
@@ -140,6 +140,7 @@ class ViNTDataset(Dataset):
         self.p_negative, self.negative_distance = p_negative, negative_distance
         self.seed, self.epoch = seed, 0
         self.context_images = context_images
+        self.frame_cache: torch.Tensor | None = None
         self.trajectories = [_Trajectory(f, *load_traj_data(f / "traj_data.pkl")) for f in folders]
         lengths = [len(tr) for tr in self.trajectories]
         self.frame_offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
@@ -162,7 +163,23 @@ class ViNTDataset(Dataset):
         """Every frame of every trajectory, in the order `obs_ids` index."""
         return [tr.folder / f"{i}.jpg" for tr in self.trajectories for i in range(len(tr))]
 
-    def _frames(self, traj: _Trajectory, indices: list[int]) -> torch.Tensor:
+    def attach_frames(self, frames: torch.Tensor) -> None:
+        """Serve images from `frames` (uint8 [N, 3, 64, 85] in `frame_paths()` order, as
+        `models.planner.vint.resize_frames` makes them) instead of decoding JPEGs per sample:
+        decoding was a fifth of a training step on 2 cores."""
+        width, height = IMAGE_SIZE_WH
+        expected = (len(self.frame_paths()), 3, height, width)
+        if frames.dtype != torch.uint8 or tuple(frames.shape) != expected:
+            raise ValueError(
+                f"frame cache is {frames.dtype} {tuple(frames.shape)}, expected uint8 {expected}"
+            )
+        self.frame_cache = frames
+
+    def _frames(self, k: int, indices: list[int]) -> torch.Tensor:
+        """Preprocessed frames `indices` of trajectory `k`."""
+        if self.frame_cache is not None:
+            return normalize_frames(self.frame_cache[self.frame_offsets[k] + np.asarray(indices)])
+        traj = self.trajectories[k]
         images = np.stack(
             [np.asarray(Image.open(traj.folder / f"{i}.jpg").convert("RGB")) for i in indices]
         )
@@ -174,18 +191,17 @@ class ViNTDataset(Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, i])
         negative = len(self.trajectories) > 1 and rng.random() < self.p_negative
         if negative:
-            other = int(rng.integers(len(self.trajectories) - 1))
-            other += other >= k
-            goal_traj = self.trajectories[other]
-            goal_t = int(rng.integers(len(goal_traj)))
+            goal_k = int(rng.integers(len(self.trajectories) - 1))
+            goal_k += goal_k >= k
+            goal_t = int(rng.integers(len(self.trajectories[goal_k])))
             dist = self.negative_distance
         else:
-            goal_traj = traj
+            goal_k = k
             d = int(rng.integers(self.min_dist, min(self.max_dist, len(traj) - 1 - t) + 1))
             goal_t, dist = t + d, float(d)
         context = np.arange(t - self.context_size, t + 1)
-        obs = self._frames(traj, list(context) if self.context_images else [t])
-        goal = self._frames(goal_traj, [goal_t])[0]
+        obs = self._frames(k, list(context) if self.context_images else [t])
+        goal = self._frames(goal_k, [goal_t])[0]
         actions = action_label(
             traj.positions, traj.yaws, t, self.len_traj_pred, self.waypoint_spacing_m
         )

@@ -97,23 +97,25 @@ def load_config(path: Path | None, overrides: dict[str, Any] | None = None) -> d
 @torch.no_grad()
 def encode_dataset_frames(
     model: ViNT, dataset: ViNTDataset, device: torch.device, batch_size: int = 256
-) -> torch.Tensor:
-    """Pooled observation-encoder features [N frames, F] for every frame of the dataset."""
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(pooled observation-encoder features [N frames, F], the frames themselves as uint8
+    [N, 3, 64, 85]) for every frame of the dataset, decoded once for both."""
     import numpy as np
     from PIL import Image
 
-    from models.planner.vint import pool_features, preprocess
+    from models.planner.vint import normalize_frames, pool_features, resize_frames
 
     encoder = model.obs_encoder.eval()
     paths = dataset.frame_paths()
-    chunks = []
+    features, frames = [], []
     for start in range(0, len(paths), batch_size):
         images = np.stack(
             [np.asarray(Image.open(p).convert("RGB")) for p in paths[start : start + batch_size]]
         )
-        x = preprocess(images).to(device)
-        chunks.append(pool_features(encoder, x))
-    return torch.cat(chunks)
+        frames.append(resize_frames(images))
+        x = normalize_frames(frames[-1]).to(device)
+        features.append(pool_features(encoder, x.contiguous(memory_format=torch.channels_last)))
+    return torch.cat(features), torch.cat(frames)
 
 
 class CachedObsViNT(nn.Module):
@@ -248,7 +250,8 @@ def train(
     model: ViNT = build_vint(
         vint_config, pretrained=bool(cfg["pretrained"]) and cfg["model"] != "vint"
     )
-    model.to(device)
+    # channels_last: a quarter faster convolutions on the CPU (oneDNN), faster on GPUs too.
+    model.to(device, memory_format=torch.channels_last)
     # Kept only for upstream state_dict parity, never in the forward pass: frozen, so DDP does
     # not wait for their gradients and AdamW's weight decay leaves them as loaded.
     for unused in (model.obs_encoder._fc, model.goal_encoder._fc, model.decoder.sa_layer):
@@ -282,7 +285,8 @@ def train(
     net: nn.Module = model
     if frozen:
         t0 = time.monotonic()
-        features = encode_dataset_frames(model, dataset, device)
+        features, frames = encode_dataset_frames(model, dataset, device)
+        dataset.attach_frames(frames)
         if rank == 0:
             print(
                 f"cached frozen encoder features of {len(features)} frames "

@@ -7,8 +7,8 @@ checkpoint_dtype: float16 # the written model file (training itself is float32)
 lr: 2.0e-4                # AdamW (upstream config/vint.yaml: 5e-4 at batch 256)
 weight_decay: 1.0e-2
 batch_size: 32
-steps: 6000
-lr_decay_start: 4000      # constant lr until here, then cosine down to lr * lr_final_fraction
+steps: 10000
+lr_decay_start: 6500      # constant lr until here, then cosine down to lr * lr_final_fraction
 lr_final_fraction: 0.1
 context: 5                # past frames besides the current one
 len_traj_pred: 5

@@ -292,6 +292,23 @@ def preprocess(images_uint8: np.ndarray | torch.Tensor) -> torch.Tensor:
     scale to [0, 1], ImageNet mean/std. Resizing uses torch's antialiased bilinear filter (close
     to PIL's, which upstream uses) so no extra image library is needed on this path.
     """
+    return _normalize(_crop_resize(images_uint8))
+
+
+def resize_frames(images_uint8: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """RGB uint8 [N, H, W, 3] -> uint8 [N, 3, 64, 85]: `preprocess` without the normalisation,
+    rounded back to bytes as upstream's PIL resize is. A quarter of the float size, so training
+    can hold every frame of a dataset in memory instead of decoding JPEGs per sample."""
+    return _crop_resize(images_uint8).mul_(255.0).round_().clamp_(0, 255).to(torch.uint8)
+
+
+def normalize_frames(frames_uint8: torch.Tensor) -> torch.Tensor:
+    """`resize_frames` output [N, 3, 64, 85] uint8 -> the normalised model input."""
+    return _normalize(frames_uint8.float().div_(255.0))
+
+
+def _crop_resize(images_uint8: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """Validated uint8 RGB -> float [N, 3, 64, 85] in [0, 1], centre-cropped to 4:3."""
     x = torch.as_tensor(images_uint8)
     if x.dtype != torch.uint8:
         raise ValueError(f"expected uint8 RGB images, got {x.dtype}")
@@ -310,6 +327,10 @@ def preprocess(images_uint8: np.ndarray | torch.Tensor) -> torch.Tensor:
         x = F.interpolate(
             x, size=(out_h, out_w), mode="bilinear", antialias=True, align_corners=False
         )
+    return x
+
+
+def _normalize(x: torch.Tensor) -> torch.Tensor:
     mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
     return ((x - mean) / std).contiguous()
