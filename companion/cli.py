@@ -167,6 +167,10 @@ PASSTHROUGH = {"sim": _cmd_sim, "eval": _cmd_eval, "train": _cmd_train, "route":
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from typing import get_args
+
+    from companion.profile import SimScenario
+
     parser = argparse.ArgumentParser(prog="vlfly", description="VLFly companion computer app")
     parser.add_argument("-v", "--verbose", action="count", default=0)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -175,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--profile", type=Path, default=Path("mission_profiles/px4_sitl.yaml"))
     demo.add_argument("--out", type=Path, default=Path("out/demo"), help="plots and reports")
     demo.add_argument("--json", type=Path, default=None, help="also write the report here")
-    demo.add_argument("--scenario", choices=("box", "furniture", "barrier"), default=None)
+    demo.add_argument("--scenario", choices=get_args(SimScenario), default=None)
     demo.add_argument("--seed", type=int, default=None)
     demo.add_argument("--gcs-port", type=int, default=14550, help="where the sim's GCS link sends")
     demo.add_argument("--planner", choices=("goal_seeker", "vint"), default=None,

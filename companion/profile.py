@@ -113,10 +113,15 @@ class MissionConfig(_Strict):
     land_at_goal: bool = True
 
 
+#: The simulator's scenario families (``sitl.world.SCENARIOS``, which the companion does not
+#: import; a test keeps the two equal). ``partition`` is a training family, flyable here too.
+SimScenario = Literal["box", "furniture", "barrier", "partition"]
+
+
 class SitlConfig(_Strict):
     """Which simulated world the SITL process builds (used by `vlfly sim` and `vlfly demo`)."""
 
-    scenario: Literal["box", "furniture", "barrier"] = "box"
+    scenario: SimScenario = "box"
     seed: int = Field(default=3, ge=0)
     camera_width: int = Field(default=160, gt=0, le=1920)
     camera_height: int = Field(default=120, gt=0, le=1080)

@@ -122,3 +122,12 @@ def test_vint_planner_build_errors_name_the_field(tmp_path):
     data["camera"] = {"type": "none"}
     with pytest.raises(ConfigError, match="needs a camera"):
         build_navigator(load_profile(write(tmp_path, data)))
+
+
+def test_sim_scenarios_match_the_simulator():
+    from typing import get_args
+
+    from companion.profile import SimScenario
+    from sitl.world import SCENARIOS
+
+    assert get_args(SimScenario) == tuple(SCENARIOS)
