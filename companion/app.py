@@ -92,7 +92,6 @@ def build_vlfly_navigator(
     params = {
         "close_threshold": config.close_threshold,
         "goal_threshold": config.goal_threshold,
-        "arrival_confirmations": config.arrival_confirmations,
         "radius": config.radius,
         "waypoint_index": config.waypoint_index,
     }

@@ -165,12 +165,11 @@ class GoalSeekerPlannerConfig(_Strict):
 class VintPlannerConfig(_Strict):
     """The VLFly waypoint planner: ViNT following a recorded route, or one goal image.
 
-    `route` is a folder of `0.jpg, 1.jpg, ...` as `vlfly route record` writes; `goal_image` a
-    single image (single-goal-image mode). `close_threshold`, `radius` and `waypoint_index` are
-    the deploy code's route parameters (distances in planner steps); arrival needs the goal node
-    under `goal_threshold` for `arrival_confirmations` consecutive plans. `plan_hz` defaults to
-    the rate the checkpoint was trained at; a camera frame older than `max_frame_age_s` makes
-    the vehicle hover.
+        `route` is a folder of `0.jpg, 1.jpg, ...` as `vlfly route record` writes; `goal_image` a
+        single image (single-goal-image mode). `close_threshold`, `radius` and `waypoint_index` are
+        the deploy code's route parameters (distances in planner steps), and arrival needs the goal
+    node under `goal_threshold`; `plan_hz` defaults to the rate the checkpoint was
+        trained at; a camera frame older than `max_frame_age_s` makes the vehicle hover.
     """
 
     type: Literal["vint"]
@@ -179,7 +178,6 @@ class VintPlannerConfig(_Strict):
     goal_image: Path | None = None
     close_threshold: float = Field(default=5.0, gt=0, le=50)
     goal_threshold: float | None = Field(default=0.5, gt=0, le=50)  # None: close_threshold
-    arrival_confirmations: int = Field(default=1, ge=1, le=30)
     radius: int = Field(default=2, ge=0, le=20)
     waypoint_index: int = Field(default=2, ge=0, le=4)
     plan_hz: float | None = Field(default=None, gt=0, le=30)

@@ -132,23 +132,6 @@ def test_follower_walks_the_route_and_follows_the_next_nodes_waypoints() -> None
         follower.update([_plan(1)])  # wrong number of predictions for the window
 
 
-def test_arrival_needs_consecutive_confirmations() -> None:
-    route = TopologicalRoute(_images(1), goal_threshold=0.5, arrival_confirmations=3)
-    follower = RouteFollower(route)
-    for distance in (0.3, 0.2, 0.9, 0.4, 0.1):  # a miss in between restarts the count
-        _, wp = follower.update([_plan(distance, x=0.5)])
-        assert not follower.arrived and wp[0] == pytest.approx(0.5)  # still flying to the goal
-    assert follower.arrival_streak == 2
-    follower.update([_plan(0.2)])
-    assert follower.arrived
-    follower.update([_plan(3.0)])
-    assert follower.arrived  # arrival is latched, as with one confirmation
-    follower.reset()
-    assert not follower.arrived and follower.arrival_streak == 0
-    with pytest.raises(ValueError, match="arrival_confirmations"):
-        TopologicalRoute(_images(1), arrival_confirmations=0)
-
-
 def test_load_route_natural_order(tmp_path) -> None:
     for i in (10, 2, 0, 1):
         img = np.zeros((8, 8, 3), dtype=np.uint8)

@@ -9,10 +9,7 @@ Difference from the deploy code: it flags arrival as soon as the closest node *b
 one; we flag it only when the last node is the best in the window *and* its predicted distance
 is under `goal_threshold` (default: `close_threshold`), so the vehicle actually flies up to the
 goal view; a tighter goal threshold than the advance threshold lets it close in on the goal
-instead of stopping a node-spacing short; and with `arrival_confirmations` > 1 that decision must
-hold for that many consecutive plans (the vehicle keeps flying the goal node's waypoints
-meanwhile), so one optimistic distance estimate at the edge of the goal does not end the flight.
-A single goal image is a route of one node.
+instead of stopping a node-spacing short. A single goal image is a route of one node.
 """
 
 from __future__ import annotations
@@ -55,7 +52,6 @@ class TopologicalRoute:
     radius: int = 2
     waypoint_index: int = 4
     goal_threshold: float | None = None  # None: close_threshold
-    arrival_confirmations: int = 1  # consecutive arrival decisions before arrived
 
     @property
     def arrival_threshold(self) -> float:
@@ -66,10 +62,6 @@ class TopologicalRoute:
             raise ValueError("a route needs at least one image (the goal)")
         if self.radius < 0:
             raise ValueError(f"radius must be >= 0, got {self.radius}")
-        if self.arrival_confirmations < 1:
-            raise ValueError(
-                f"arrival_confirmations must be >= 1, got {self.arrival_confirmations}"
-            )
         for i, image in enumerate(self.images):
             if image.dtype != np.uint8 or image.ndim != 3 or image.shape[-1] != 3:
                 raise ValueError(f"route image {i} is not RGB uint8 [H, W, 3]: {image.shape}")
@@ -188,13 +180,11 @@ class RouteFollower:
         self.route = route
         self.closest_node = 0
         self.arrived = False
-        self.arrival_streak = 0  # consecutive ticks whose decision was arrival
         self.last_step: RouteStep | None = None
 
     def reset(self) -> None:
         self.closest_node = 0
         self.arrived = False
-        self.arrival_streak = 0
         self.last_step = None
 
     def candidates(self) -> range:
@@ -209,8 +199,7 @@ class RouteFollower:
         distances = [o.distance for o in outputs]
         step = decide(window, distances, r.close_threshold, r.goal_node, r.goal_threshold)
         self.closest_node = step.closest_node
-        self.arrival_streak = self.arrival_streak + 1 if step.arrived else 0
-        self.arrived = self.arrived or self.arrival_streak >= r.arrival_confirmations
+        self.arrived = self.arrived or step.arrived
         self.last_step = step
         waypoints = outputs[step.follow_node - window.start].waypoints
         index = min(r.waypoint_index, len(waypoints) - 1)

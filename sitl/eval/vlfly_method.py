@@ -133,7 +133,6 @@ class VlflyPolicy:
         radius: int = 2,
         waypoint_index: int = 2,
         goal_threshold: float | None = 0.5,
-        arrival_confirmations: int = 1,
         max_speed_m_s: float = MAX_SPEED_M_S,
     ) -> None:
         if checkpoint is None:
@@ -152,7 +151,6 @@ class VlflyPolicy:
             "radius": radius,
             "waypoint_index": waypoint_index,
             "goal_threshold": goal_threshold,
-            "arrival_confirmations": arrival_confirmations,
         }
         self.navigator: VlflyNavigator | None = None
         self.route_images: list[np.ndarray] = []
