@@ -120,9 +120,10 @@ def test_dataset_labels_on_known_trajectory(tmp_path: Path) -> None:
 def test_frame_cache_serves_the_same_samples_as_decoding(tmp_path: Path) -> None:
     from models.planner.vint import resize_frames
 
-    T = 9
+    # Different lengths, so the two trajectories' random images differ (seeded by length).
+    T, U = 9, 11
     _synthetic_traj(tmp_path / "a", np.stack([0.25 * np.arange(T), np.zeros(T)], 1), np.zeros(T))
-    _synthetic_traj(tmp_path / "b", np.stack([np.zeros(T), 0.25 * np.arange(T)], 1), np.zeros(T))
+    _synthetic_traj(tmp_path / "b", np.stack([np.zeros(U), 0.25 * np.arange(U)], 1), np.zeros(U))
     decoded = ViNTDataset(tmp_path, p_negative=0.5, waypoint_spacing_m=0.25)
     cached = ViNTDataset(tmp_path, p_negative=0.5, waypoint_spacing_m=0.25)
     frames = resize_frames(

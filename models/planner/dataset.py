@@ -166,7 +166,7 @@ class ViNTDataset(Dataset):
     def attach_frames(self, frames: torch.Tensor) -> None:
         """Serve images from `frames` (uint8 [N, 3, 64, 85] in `frame_paths()` order, as
         `models.planner.vint.resize_frames` makes them) instead of decoding JPEGs per sample:
-        decoding was a fifth of a training step on 2 cores."""
+        decoding took about 70 ms of a 475 ms training step on 2 cores."""
         width, height = IMAGE_SIZE_WH
         expected = (len(self.frame_paths()), 3, height, width)
         if frames.dtype != torch.uint8 or tuple(frames.shape) != expected:
