@@ -13,7 +13,7 @@ from PIL import Image
 
 from models.planner import train as train_mod
 from models.planner.checkpoint import load_checkpoint
-from models.planner.dataset import ViNTDataset, action_label
+from models.planner.dataset import ViNTDataset, action_label, decode_frames
 from sitl import datagen
 
 
@@ -126,20 +126,15 @@ def test_frame_cache_serves_the_same_samples_as_decoding(tmp_path: Path) -> None
     _synthetic_traj(tmp_path / "b", np.stack([np.zeros(U), 0.25 * np.arange(U)], 1), np.zeros(U))
     decoded = ViNTDataset(tmp_path, p_negative=0.5, waypoint_spacing_m=0.25)
     cached = ViNTDataset(tmp_path, p_negative=0.5, waypoint_spacing_m=0.25)
-    frames = resize_frames(
-        np.stack([np.asarray(Image.open(p).convert("RGB")) for p in cached.frame_paths()])
-    )
-    cached.attach_frames(frames)
+    frames = cached.load_frames_into_memory(chunk=4)  # chunks that do not divide the frames
+    assert frames.shape == (T + U, 3, 64, 85) and frames.dtype == torch.uint8
+    torch.testing.assert_close(frames[T], resize_frames(decode_frames([tmp_path / "b/0.jpg"]))[0])
     # One byte of rounding after the resize (upstream's PIL resize rounds too), over ImageNet std.
     for i in range(len(decoded)):
         want, got = decoded[i], cached[i]
         for key in ("obs_img", "goal_img"):
             torch.testing.assert_close(got[key], want[key], atol=0.6 / 255 / 0.224, rtol=0)
         torch.testing.assert_close(got["dist_label"], want["dist_label"])
-    with pytest.raises(ValueError, match="expected uint8"):
-        cached.attach_frames(frames[:-1])
-    with pytest.raises(ValueError, match="expected uint8"):
-        cached.attach_frames(frames.float())
 
 
 @pytest.mark.render

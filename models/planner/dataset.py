@@ -28,7 +28,7 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
-from models.planner.vint import IMAGE_SIZE_WH, normalize_frames, preprocess
+from models.planner.vint import IMAGE_SIZE_WH, normalize_frames, preprocess, resize_frames
 
 DEFAULT_WAYPOINT_SPACING_M = 0.25  # 1 m/s expert at 4 Hz (sitl.datagen's defaults)
 
@@ -41,6 +41,11 @@ _ALLOWED_GLOBALS = {
     ("numpy._core.multiarray", "scalar"),
     ("collections", "OrderedDict"),
 }
+
+
+def decode_frames(paths: list[Path]) -> np.ndarray:
+    """RGB uint8 [N, H, W, 3] from image files (all of one size)."""
+    return np.stack([np.asarray(Image.open(p).convert("RGB")) for p in paths])
 
 
 class _ArrayUnpickler(pickle.Unpickler):
@@ -163,27 +168,26 @@ class ViNTDataset(Dataset):
         """Every frame of every trajectory, in the order `obs_ids` index."""
         return [tr.folder / f"{i}.jpg" for tr in self.trajectories for i in range(len(tr))]
 
-    def attach_frames(self, frames: torch.Tensor) -> None:
-        """Serve images from `frames` (uint8 [N, 3, 64, 85] in `frame_paths()` order, as
-        `models.planner.vint.resize_frames` makes them) instead of decoding JPEGs per sample:
-        decoding took about 70 ms of a 475 ms training step on 2 cores."""
+    def load_frames_into_memory(self, chunk: int = 256) -> torch.Tensor:
+        """Decode every frame once and serve samples from memory from then on (uint8
+        [N, 3, 64, 85] in `frame_paths()` order, `models.planner.vint.resize_frames`' format):
+        decoding JPEGs per sample took about 70 ms of a 475 ms training step on 2 cores.
+        Returns the frames (the trainer encodes them for its feature cache)."""
+        paths = self.frame_paths()
         width, height = IMAGE_SIZE_WH
-        expected = (len(self.frame_paths()), 3, height, width)
-        if frames.dtype != torch.uint8 or tuple(frames.shape) != expected:
-            raise ValueError(
-                f"frame cache is {frames.dtype} {tuple(frames.shape)}, expected uint8 {expected}"
-            )
+        frames = torch.empty((len(paths), 3, height, width), dtype=torch.uint8)
+        for start in range(0, len(paths), chunk):
+            batch = resize_frames(decode_frames(paths[start : start + chunk]))
+            frames[start : start + len(batch)] = batch
         self.frame_cache = frames
+        return frames
 
     def _frames(self, k: int, indices: list[int]) -> torch.Tensor:
         """Preprocessed frames `indices` of trajectory `k`."""
         if self.frame_cache is not None:
             return normalize_frames(self.frame_cache[self.frame_offsets[k] + np.asarray(indices)])
-        traj = self.trajectories[k]
-        images = np.stack(
-            [np.asarray(Image.open(traj.folder / f"{i}.jpg").convert("RGB")) for i in indices]
-        )
-        return preprocess(images)
+        folder = self.trajectories[k].folder
+        return preprocess(decode_frames([folder / f"{i}.jpg" for i in indices]))
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         k, t = self.index[i]

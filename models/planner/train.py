@@ -13,9 +13,10 @@
 
 ``freeze_obs_encoder: true`` (the default config, ViNTLite only) keeps the observation encoder
 at its shipped ImageNet weights. Its pooled features never change, so they are computed once
-per dataset frame before training (`encode_dataset_frames`) and each step trains only the
-compression layer, the goal-fusion encoder and the transformer: 6 of the 7 EfficientNet passes
-per sample disappear, which is what makes training fit in an hour on 2 CPU cores. The written
+per dataset frame before training (`encode_dataset_frames`, on the frames the dataset then
+serves from memory) and each step trains only the compression layer, the goal-fusion encoder
+and the transformer: 6 of the 7 EfficientNet passes per sample disappear, which is what makes
+training fit in an hour on 2 CPU cores. The written
 checkpoint then omits the frozen encoder (it is rebuilt from the package at load time, checked
 by hash), which with ``checkpoint_dtype: float16`` keeps the file small enough to commit.
 
@@ -96,26 +97,19 @@ def load_config(path: Path | None, overrides: dict[str, Any] | None = None) -> d
 
 @torch.no_grad()
 def encode_dataset_frames(
-    model: ViNT, dataset: ViNTDataset, device: torch.device, batch_size: int = 256
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """(pooled observation-encoder features [N frames, F], the frames themselves as uint8
-    [N, 3, 64, 85]) for every frame of the dataset, decoded once for both."""
-    import numpy as np
-    from PIL import Image
-
-    from models.planner.vint import normalize_frames, pool_features, resize_frames
+    model: ViNT, frames: torch.Tensor, device: torch.device, batch_size: int = 256
+) -> torch.Tensor:
+    """Pooled observation-encoder features [N frames, F] of the dataset's in-memory frames
+    (`ViNTDataset.load_frames_into_memory`)."""
+    from models.planner.vint import normalize_frames, pool_features
 
     encoder = model.obs_encoder.eval()
-    paths = dataset.frame_paths()
-    features, frames = [], []
-    for start in range(0, len(paths), batch_size):
-        images = np.stack(
-            [np.asarray(Image.open(p).convert("RGB")) for p in paths[start : start + batch_size]]
-        )
-        frames.append(resize_frames(images))
-        x = normalize_frames(frames[-1]).to(device)
-        features.append(pool_features(encoder, x.contiguous(memory_format=torch.channels_last)))
-    return torch.cat(features), torch.cat(frames)
+    return torch.cat(
+        [
+            pool_features(encoder, normalize_frames(frames[start : start + batch_size]).to(device))
+            for start in range(0, len(frames), batch_size)
+        ]
+    )
 
 
 class CachedObsViNT(nn.Module):
@@ -285,8 +279,7 @@ def train(
     net: nn.Module = model
     if frozen:
         t0 = time.monotonic()
-        features, frames = encode_dataset_frames(model, dataset, device)
-        dataset.attach_frames(frames)
+        features = encode_dataset_frames(model, dataset.load_frames_into_memory(), device)
         if rank == 0:
             print(
                 f"cached frozen encoder features of {len(features)} frames "
