@@ -157,31 +157,6 @@ def test_training_steps_checkpoint_and_resume(expert_data: Path, tmp_path: Path)
     assert moved  # the resumed step trained the loaded weights further
 
 
-def test_unfrozen_training_honours_frames_in_memory(
-    expert_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """The unfrozen path loads the frame cache only when asked (that the cache serves the same
-    samples as decoding is the frame-cache test above) and trains either way."""
-    loads = []
-    real_load = ViNTDataset.load_frames_into_memory
-
-    def counting_load(self: ViNTDataset, chunk: int = 256) -> torch.Tensor:
-        loads.append(len(self.frame_paths()))
-        return real_load(self, chunk)
-
-    monkeypatch.setattr(ViNTDataset, "load_frames_into_memory", counting_load)
-    for in_memory in (False, True):
-        cfg = train_mod.load_config(
-            None, {"steps": 2, "batch_size": 2, "frames_in_memory": in_memory}
-        )
-        assert not cfg["freeze_obs_encoder"]
-        result = train_mod.train(cfg, expert_data, tmp_path / f"run_{in_memory}")
-        assert len(result["losses"]) == 2
-        assert all(math.isfinite(v) for row in result["losses"] for v in row)
-        assert len(loads) == int(in_memory)
-    assert loads[0] > 0
-
-
 def test_vint_loss_masks_negative_actions() -> None:
     dist = torch.tensor([[1.0], [3.0]])
     actions = torch.zeros(2, 5, 4)

@@ -16,9 +16,7 @@ at its shipped ImageNet weights. Its pooled features never change, so they are c
 per dataset frame before training (`encode_dataset_frames`, on the frames the dataset then
 serves from memory) and each step trains only the compression layer, the goal-fusion encoder
 and the transformer: 6 of the 7 EfficientNet passes per sample disappear, which is what makes
-training fit in an hour on 2 CPU cores. ``frames_in_memory: true`` (the default) serves the
-unfrozen path from the same in-memory frames (800 MB for 49,153 frames; set it false for a
-dataset that does not fit in RAM, and frames are decoded per sample). The written
+training fit in an hour on 2 CPU cores. The written
 checkpoint then omits the frozen encoder (it is rebuilt from the package at load time, checked
 by hash), which with ``checkpoint_dtype: float16`` keeps the file small enough to commit.
 
@@ -70,7 +68,6 @@ DEFAULTS: dict[str, Any] = {
     "checkpoint_every": 250,
     "encoding_size": 512,
     "freeze_obs_encoder": False,
-    "frames_in_memory": True,
     "checkpoint_dtype": "float32",
     "lr_decay_start": None,
     "lr_final_fraction": 0.1,
@@ -280,13 +277,9 @@ def train(
         context_images=not frozen,
     )
     net: nn.Module = model
-    if frozen or cfg["frames_in_memory"]:
-        # Decoded once (85x64 bytes per frame) instead of a JPEG decode per sample and step;
-        # the frozen path needs them anyway to encode them.
-        frames = dataset.load_frames_into_memory()
     if frozen:
         t0 = time.monotonic()
-        features = encode_dataset_frames(model, frames, device)
+        features = encode_dataset_frames(model, dataset.load_frames_into_memory(), device)
         if rank == 0:
             print(
                 f"cached frozen encoder features of {len(features)} frames "

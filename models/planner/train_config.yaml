@@ -2,7 +2,6 @@
 model: vint_lite          # vint_lite (EfficientNet-Lite0, ImageNet init) or vint (B0, scratch)
 pretrained: true          # ImageNet encoder weights (vint_lite only)
 freeze_obs_encoder: true  # observation encoder stays ImageNet; its features are cached once
-frames_in_memory: true    # frames decoded once into RAM (the frozen encoder always does this)
 encoding_size: 256        # token width (upstream 512); 256 keeps the committed file small
 checkpoint_dtype: float16 # the written model file (training itself is float32)
 lr: 2.0e-4                # AdamW (upstream config/vint.yaml: 5e-4 at batch 256)
