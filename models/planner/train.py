@@ -36,6 +36,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 import yaml
@@ -191,14 +192,27 @@ def plot_losses(losses: list[list[float]], path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 4))
     if losses:
-        steps = [row[0] for row in losses]
+        table = np.asarray(losses, dtype=float)
+        # Per-step losses of batch 32 scatter over an order of magnitude: draw them faint and
+        # a running mean over 1 % of the run on top, so trends are readable at 10,000+ steps.
+        window = max(1, len(table) // 100)
+        kernel = np.ones(window) / window
         for col, label in ((1, "total"), (2, "distance MSE x alpha*1e-2"), (3, "action MSE")):
-            ax.plot(steps, [row[col] for row in losses], label=label)
+            (raw,) = ax.plot(table[:, 0], table[:, col], alpha=0.25, linewidth=0.5)
+            if len(table) >= window:
+                mean = np.convolve(table[:, col], kernel, mode="valid")
+                ax.plot(table[window - 1 :, 0], mean, color=raw.get_color(), label=label)
+            else:
+                raw.set_label(label)
+        if window > 1:
+            ax.set_title(f"ViNT training (lines: running mean over {window} steps)")
     ax.set_xlabel("step")
     ax.set_ylabel("loss")
     ax.set_yscale("log")
-    ax.legend()
-    ax.set_title("ViNT training")
+    if losses:
+        ax.legend()
+    if not ax.get_title():
+        ax.set_title("ViNT training")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
