@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 from PIL import Image
 
 from models.planner import train as train_mod
@@ -155,6 +156,50 @@ def test_training_steps_checkpoint_and_resume(expert_data: Path, tmp_path: Path)
     assert resumed["losses"][:2] == state["losses"]
     moved = any(not torch.equal(resumed["model"][k], state["model"][k]) for k in state["model"])
     assert moved  # the resumed step trained the loaded weights further
+
+
+def test_init_starts_a_new_run_from_a_model_file(expert_data: Path, tmp_path: Path) -> None:
+    """--init copies a model file's weights (step 0, fresh optimizer); lr 0 keeps them, so the
+    new run's parameters are the file's. A file of another shape is refused by name."""
+    first = tmp_path / "first"
+    argv = ["--data", str(expert_data), "--batch-size", "2", "--steps", "2"]
+    assert train_mod.main([*argv, "--out", str(first)]) == 0
+    stored = torch.load(first / "vint_lite.pt", map_location="cpu", weights_only=True)
+    source = {  # the trained parameters the file holds (unused templates are rebuilt at random)
+        k: v
+        for k, v in load_checkpoint(first / "vint_lite.pt").named_parameters()
+        if k in stored["state_dict"]
+    }
+    assert any(k.startswith("goal_encoder.") for k in source)
+
+    default = yaml.safe_load(Path(train_mod.__file__).with_name("train_config.yaml").read_text())
+    frozen_lr = tmp_path / "lr0.yaml"
+    frozen_lr.write_text(yaml.safe_dump({**default, "lr": 0.0, "weight_decay": 0.0}))
+    second = tmp_path / "second"
+    init = ["--init", str(first / "vint_lite.pt")]
+    assert train_mod.main([*argv, "--config", str(frozen_lr), "--out", str(second), *init]) == 0
+    state = torch.load(second / "last.pt", map_location="cpu", weights_only=True)
+    assert state["step"] == 2 and [r[0] for r in state["losses"]] == [1, 2]
+    for key, value in source.items():  # parameters: BatchNorm statistics move in any forward
+        torch.testing.assert_close(state["model"][key], value.detach())
+
+    narrow = tmp_path / "narrow.yaml"
+    narrow.write_text(yaml.safe_dump({**default, "encoding_size": 128}))
+    with pytest.raises(ValueError, match=r"vint_lite\.pt: does not fit the configured model"):
+        train_mod.train(
+            train_mod.load_config(narrow, {"steps": 1, "batch_size": 2}),
+            expert_data,
+            tmp_path / "third",
+            init=first / "vint_lite.pt",
+        )
+    with pytest.raises(ValueError, match="not both"):
+        train_mod.train(
+            train_mod.load_config(None, {"steps": 1}),
+            expert_data,
+            tmp_path / "fourth",
+            resume=first / "last.pt",
+            init=first / "vint_lite.pt",
+        )
 
 
 def test_vint_loss_masks_negative_actions() -> None:

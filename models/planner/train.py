@@ -1,7 +1,7 @@
 """Train the ViNT planner on trajectory folders (``python -m models.planner.train``).
 
 ``python -m models.planner.train --config models/planner/train_config.yaml --data DIR --out DIR
-[--resume CKPT] [--steps N]`` optimises upstream ViNT's objective
+[--resume CKPT | --init MODEL] [--steps N]`` optimises upstream ViNT's objective
 ``alpha * 1e-2 * dist_MSE + (1 - alpha) * masked action_MSE`` with AdamW and writes to ``--out``:
 
 - ``last.pt``: resumable state ``{"step", "model", "optimizer", "losses", "train_config"}``
@@ -43,7 +43,7 @@ import yaml
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
-from models.planner.checkpoint import save_checkpoint
+from models.planner.checkpoint import ModelUnavailable, load_checkpoint, save_checkpoint
 from models.planner.dataset import ViNTDataset
 from models.planner.vint import B0, LITE0, ViNT, ViNTConfig, build_vint
 
@@ -236,10 +236,33 @@ def frame_rate_of(data: Path | list[Path]) -> float | None:
     return float(json.loads(first.read_text()).get("rate_hz", 0)) or None
 
 
+def _load_initial_weights(model: ViNT, path: Path) -> None:
+    """Copy a model file's weights into ``model``; a file of another shape (context, token
+    width, encoder) is refused by name rather than half loaded."""
+    source = load_checkpoint(path)
+    try:
+        model.load_state_dict(source.state_dict())
+    except RuntimeError as exc:
+        # torch's message opens with a header line; the next names the first mismatch
+        lines = [line.strip() for line in str(exc).strip().splitlines()]
+        detail = " ".join(lines[:2])[:300]
+        raise ValueError(f"{path}: does not fit the configured model ({detail})") from exc
+
+
 def train(
-    cfg: dict[str, Any], data: Path | list[Path], out: Path, resume: Path | None = None
+    cfg: dict[str, Any],
+    data: Path | list[Path],
+    out: Path,
+    resume: Path | None = None,
+    init: Path | None = None,
 ) -> dict[str, Any]:
-    """Run training; returns ``{"step", "losses", "final", "last"}`` (paths on rank 0)."""
+    """Run training; returns ``{"step", "losses", "final", "last"}`` (paths on rank 0).
+
+    ``resume``: a ``last.pt`` (weights, optimizer, step). ``init``: a model file that
+    ``load_checkpoint`` reads (ours, or upstream's ``vint.pth``) whose weights start a new run
+    (step 0, fresh optimizer): fine-tuning, e.g. with the observation encoder unfrozen."""
+    if resume is not None and init is not None:
+        raise ValueError("give --resume or --init, not both")
     rank, world, local_rank = _distributed()
     if torch.cuda.is_available():
         device = torch.device("cuda", local_rank)
@@ -273,6 +296,8 @@ def train(
         weight_decay=float(cfg["weight_decay"]),
     )
     step, losses = 0, []
+    if init is not None:
+        _load_initial_weights(model, init)
     if resume is not None:
         state = torch.load(resume, map_location=device, weights_only=True)
         model.load_state_dict(state["model"])
@@ -414,6 +439,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--resume", type=Path, help="a last.pt to continue from")
+    ap.add_argument(
+        "--init", type=Path, help="a model file whose weights start a new run (fine-tuning)"
+    )
     ap.add_argument("--steps", type=int, help="override the config's total steps")
     ap.add_argument("--batch-size", type=int, help="override the config's batch size")
     args = ap.parse_args(argv)
@@ -423,7 +451,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"train: {exc}", file=sys.stderr)
         return 2
     data = args.data[0] if len(args.data) == 1 else list(args.data)
-    result = train(cfg, data, args.out, args.resume)
+    try:
+        result = train(cfg, data, args.out, args.resume, args.init)
+    except (ModelUnavailable, ValueError) as exc:
+        print(f"train: {exc}", file=sys.stderr)
+        return 2
     if result["losses"] and os.environ.get("RANK", "0") == "0":
         print(f"step {result['step']}: loss {result['losses'][-1][1]:.4f}; wrote {result['final']}")
     return 0
