@@ -183,6 +183,7 @@ def test_init_starts_a_new_run_from_a_model_file(expert_data: Path, tmp_path: Pa
     for key, value in source.items():  # parameters: BatchNorm statistics move in any forward
         torch.testing.assert_close(state["model"][key], value.detach())
 
+    (tmp_path / "none.yaml").write_text("{}\n")
     narrow = tmp_path / "narrow.yaml"
     narrow.write_text(yaml.safe_dump({**default, "encoding_size": 128}))
     with pytest.raises(ValueError, match=r"vint_lite\.pt: does not fit the configured model"):
@@ -191,6 +192,18 @@ def test_init_starts_a_new_run_from_a_model_file(expert_data: Path, tmp_path: Pa
             expert_data,
             tmp_path / "third",
             init=first / "vint_lite.pt",
+        )
+    unfrozen = tmp_path / "unfrozen"  # DEFAULTS: the observation encoder trains
+    assert (
+        train_mod.main([*argv, "--config", str(tmp_path / "none.yaml"), "--out", str(unfrozen)])
+        == 0
+    )
+    with pytest.raises(ValueError, match="not the shipped ImageNet one"):
+        train_mod.train(
+            train_mod.load_config(None, {"steps": 1, "batch_size": 2, "freeze_obs_encoder": True}),
+            expert_data,
+            tmp_path / "refrozen",
+            init=unfrozen / "vint_lite.pt",
         )
     with pytest.raises(ValueError, match="not both"):
         train_mod.train(

@@ -45,7 +45,7 @@ from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
 from models.planner.checkpoint import ModelUnavailable, load_checkpoint, save_checkpoint
 from models.planner.dataset import ViNTDataset
-from models.planner.vint import B0, LITE0, ViNT, ViNTConfig, build_vint
+from models.planner.vint import B0, LITE0, ViNT, ViNTConfig, build_vint, lite0_imagenet_state_dict
 
 DEFAULTS: dict[str, Any] = {
     "model": "vint_lite",
@@ -236,9 +236,11 @@ def frame_rate_of(data: Path | list[Path]) -> float | None:
     return float(json.loads(first.read_text()).get("rate_hz", 0)) or None
 
 
-def _load_initial_weights(model: ViNT, path: Path) -> None:
+def _load_initial_weights(model: ViNT, path: Path, frozen: bool) -> None:
     """Copy a model file's weights into ``model``; a file of another shape (context, token
-    width, encoder) is refused by name rather than half loaded."""
+    width, encoder) is refused by name rather than half loaded. With the encoder frozen the
+    file's observation encoder must be the shipped ImageNet one: the written checkpoint leaves
+    it out and rebuilds it from the package, which would silently swap a fine-tuned one."""
     source = load_checkpoint(path)
     try:
         model.load_state_dict(source.state_dict())
@@ -247,6 +249,14 @@ def _load_initial_weights(model: ViNT, path: Path) -> None:
         lines = [line.strip() for line in str(exc).strip().splitlines()]
         detail = " ".join(lines[:2])[:300]
         raise ValueError(f"{path}: does not fit the configured model ({detail})") from exc
+    if frozen:
+        shipped = lite0_imagenet_state_dict()
+        for key, value in model.obs_encoder.state_dict().items():
+            if key in shipped and not torch.equal(value.cpu(), shipped[key].to(value.dtype)):
+                raise ValueError(
+                    f"{path}: its observation encoder is not the shipped ImageNet one "
+                    f"({key} differs); fine-tune it with freeze_obs_encoder: false"
+                )
 
 
 def train(
@@ -297,7 +307,7 @@ def train(
     )
     step, losses = 0, []
     if init is not None:
-        _load_initial_weights(model, init)
+        _load_initial_weights(model, init, frozen)
     if resume is not None:
         state = torch.load(resume, map_location=device, weights_only=True)
         model.load_state_dict(state["model"])
