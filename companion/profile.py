@@ -165,11 +165,11 @@ class GoalSeekerPlannerConfig(_Strict):
 class VintPlannerConfig(_Strict):
     """The VLFly waypoint planner: ViNT following a recorded route, or one goal image.
 
-        `route` is a folder of `0.jpg, 1.jpg, ...` as `vlfly route record` writes; `goal_image` a
-        single image (single-goal-image mode). `close_threshold`, `radius` and `waypoint_index` are
-        the deploy code's route parameters (distances in planner steps), and arrival needs the goal
-    node under `goal_threshold`; `plan_hz` defaults to the rate the checkpoint was
-        trained at; a camera frame older than `max_frame_age_s` makes the vehicle hover.
+    `route` is a folder of `0.jpg, 1.jpg, ...` as `vlfly route record` writes; `goal_image` a
+    single image (single-goal-image mode). `close_threshold`, `radius` and `waypoint_index` are
+    the deploy code's route parameters (distances in planner steps), and arrival needs the goal
+    node under `goal_threshold`; `plan_hz` defaults to the rate the checkpoint was trained at; a
+    camera frame older than `max_frame_age_s` makes the vehicle hover.
     """
 
     type: Literal["vint"]

@@ -45,7 +45,7 @@ from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
 from models.planner.checkpoint import ModelUnavailable, load_checkpoint, save_checkpoint
 from models.planner.dataset import ViNTDataset
-from models.planner.vint import B0, LITE0, ViNT, ViNTConfig, build_vint, lite0_imagenet_state_dict
+from models.planner.vint import B0, LITE0, ViNT, ViNTConfig, build_vint
 
 DEFAULTS: dict[str, Any] = {
     "model": "vint_lite",
@@ -195,24 +195,19 @@ def plot_losses(losses: list[list[float]], path: Path) -> None:
         table = np.asarray(losses, dtype=float)
         # Per-step losses of batch 32 scatter over an order of magnitude: draw them faint and
         # a running mean over 1 % of the run on top, so trends are readable at 10,000+ steps.
-        window = max(1, len(table) // 100)
+        window = max(1, len(table) // 100)  # <= len(table), so the mean has >= 1 point
         kernel = np.ones(window) / window
         for col, label in ((1, "total"), (2, "distance MSE x alpha*1e-2"), (3, "action MSE")):
             (raw,) = ax.plot(table[:, 0], table[:, col], alpha=0.25, linewidth=0.5)
-            if len(table) >= window:
-                mean = np.convolve(table[:, col], kernel, mode="valid")
-                ax.plot(table[window - 1 :, 0], mean, color=raw.get_color(), label=label)
-            else:
-                raw.set_label(label)
-        if window > 1:
-            ax.set_title(f"ViNT training (lines: running mean over {window} steps)")
+            mean = np.convolve(table[:, col], kernel, mode="valid")
+            ax.plot(table[window - 1 :, 0], mean, color=raw.get_color(), label=label)
+        ax.legend()
+        ax.set_title(f"ViNT training (lines: running mean over {window} steps)")
+    else:
+        ax.set_title("ViNT training")
     ax.set_xlabel("step")
     ax.set_ylabel("loss")
     ax.set_yscale("log")
-    if losses:
-        ax.legend()
-    if not ax.get_title():
-        ax.set_title("ViNT training")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -241,6 +236,8 @@ def _load_initial_weights(model: ViNT, path: Path, frozen: bool) -> None:
     width, encoder) is refused by name rather than half loaded. With the encoder frozen the
     file's observation encoder must be the shipped ImageNet one: the written checkpoint leaves
     it out and rebuilds it from the package, which would silently swap a fine-tuned one."""
+    # frozen implies the pretrained Lite0 build: the model holds the shipped weights right now
+    shipped = {k: v.clone() for k, v in model.obs_encoder.state_dict().items()} if frozen else {}
     source = load_checkpoint(path)
     try:
         model.load_state_dict(source.state_dict())
@@ -249,14 +246,12 @@ def _load_initial_weights(model: ViNT, path: Path, frozen: bool) -> None:
         lines = [line.strip() for line in str(exc).strip().splitlines()]
         detail = " ".join(lines[:2])[:300]
         raise ValueError(f"{path}: does not fit the configured model ({detail})") from exc
-    if frozen:
-        shipped = lite0_imagenet_state_dict()
-        for key, value in model.obs_encoder.state_dict().items():
-            if key in shipped and not torch.equal(value.cpu(), shipped[key].to(value.dtype)):
-                raise ValueError(
-                    f"{path}: its observation encoder is not the shipped ImageNet one "
-                    f"({key} differs); fine-tune it with freeze_obs_encoder: false"
-                )
+    for key, value in model.obs_encoder.state_dict().items():
+        if key in shipped and not torch.equal(value, shipped[key]):
+            raise ValueError(
+                f"{path}: its observation encoder is not the shipped ImageNet one "
+                f"({key} differs); fine-tune it with freeze_obs_encoder: false"
+            )
 
 
 def train(
