@@ -32,6 +32,7 @@ from PIL import Image
 from sitl.env import NavigationEnv
 from sitl.eval.baselines import MAX_SPEED_M_S, ExpertPolicy
 from sitl.eval.seeds import HELD_OUT_SCENARIOS, TRAIN_SEED_END, train_seeds
+from sitl.recovery import fly_recovery_episode
 from sitl.world import SCENARIOS, CameraConfig
 
 NOMINAL_CONTROL_HZ = 15.0
@@ -140,14 +141,27 @@ def generate(
     max_episode_s: float = 60.0,
     allow_held_out: bool = False,
     noise: float = 0.0,
+    learner_checkpoint: str | None = None,
 ) -> list[EpisodeRecord]:
-    """Fly ``episodes`` layouts per scenario (training seeds ``seed .. seed+episodes-1``)."""
+    """Fly ``episodes`` layouts per scenario (training seeds ``seed .. seed+episodes-1``).
+
+    With ``learner_checkpoint``, each episode is a recovery demonstration instead
+    (`sitl.recovery`): VLFly with that checkpoint flies until the expert takes over.
+    """
     if rate_hz <= 0:
         raise ValueError("rate must be positive")
     camera = camera or CameraConfig()
     records: list[EpisodeRecord] = []
     out.mkdir(parents=True, exist_ok=True)
     control_hz = control_hz_for(rate_hz)
+    hand_overs: dict[str, dict[str, object]] = {}
+    learner = None
+    if learner_checkpoint is not None:
+        if noise:
+            raise ValueError("--noise and --learner do not combine: the learner flies undisturbed")
+        from sitl.eval.vlfly_method import VlflyPolicy
+
+        learner = VlflyPolicy(checkpoint=learner_checkpoint, camera=camera)
     for scenario in scenarios:
         if scenario in HELD_OUT_SCENARIOS:
             if not allow_held_out:
@@ -163,7 +177,13 @@ def generate(
         env = NavigationEnv(scenario, camera, control_hz=control_hz, max_episode_s=max_episode_s)
         try:
             for layout_seed in seeds:
-                ok, frames, pos, yaw = fly_episode(env, layout_seed, rate_hz, noise)
+                if learner is None:
+                    ok, frames, pos, yaw = fly_episode(env, layout_seed, rate_hz, noise)
+                else:
+                    ok, frames, pos, yaw, why = fly_recovery_episode(
+                        env, layout_seed, rate_hz, learner
+                    )
+                    hand_overs[f"{scenario}_{layout_seed}"] = why
                 path = None
                 if ok and len(frames) >= 2:
                     path = out / f"{scenario}_{layout_seed}"
@@ -177,6 +197,8 @@ def generate(
         "control_hz": control_hz,
         "metric_waypoint_spacing_m": MAX_SPEED_M_S / rate_hz,
         "command_noise": noise,
+        "learner_checkpoint": learner_checkpoint,
+        "hand_overs": hand_overs,
         "camera": {"width": camera.width, "height": camera.height, "fov_deg": camera.fov_deg},
         "frame": "position=[north, -east] m, yaw=-yaw_ned rad (x forward, y left labels)",
         "trajectories": [
@@ -206,6 +228,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument(
         "--noise", type=float, default=0.0, help="command disturbance scale (0: clean expert)"
     )
+    ap.add_argument(
+        "--learner",
+        metavar="CHECKPOINT",
+        help="recovery demonstrations: VLFly with this planner checkpoint flies until the "
+        "expert takes over (HG-DAgger, sitl/recovery.py); only the expert's part is labelled",
+    )
     args = ap.parse_args(argv)
     try:
         records = generate(
@@ -218,6 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.max_seconds,
             args.allow_held_out,
             args.noise,
+            args.learner,
         )
     except ValueError as exc:
         print(f"datagen: {exc}", file=sys.stderr)

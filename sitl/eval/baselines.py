@@ -148,6 +148,27 @@ def _rect_offset(ob: Obstacle, p: np.ndarray) -> tuple[float, np.ndarray]:
     return dist, away
 
 
+def obstacle_offsets(
+    layout: Layout, p: np.ndarray, obstacles: tuple[Obstacle, ...] | None = None
+) -> list[tuple[float, np.ndarray]]:
+    """(distance, unit vector away) from point p to every obstacle footprint (default: the
+    layout's, goal panel included) and each of the four room walls."""
+    obstacles = layout.all_obstacles() if obstacles is None else obstacles
+    items = [_rect_offset(ob, p) for ob in obstacles]
+    items += [
+        (layout.room_half_north_m - p[0], np.array([-1.0, 0.0])),
+        (layout.room_half_north_m + p[0], np.array([1.0, 0.0])),
+        (layout.room_half_east_m - p[1], np.array([0.0, -1.0])),
+        (layout.room_half_east_m + p[1], np.array([0.0, 1.0])),
+    ]
+    return items
+
+
+def clearance_m(layout: Layout, p: np.ndarray) -> float:
+    """Distance from point p (north, east) to the nearest obstacle footprint or room wall."""
+    return min(dist for dist, _ in obstacle_offsets(layout, np.asarray(p, float)))
+
+
 class HybridApfPolicy:
     """Artificial potential field with privileged obstacle footprints (the paper's classical
     baseline, Hybrid-APF after Pan et al. 2021).
@@ -191,16 +212,8 @@ class HybridApfPolicy:
         self._escapes = 0
 
     def _repulsion(self, p: np.ndarray) -> np.ndarray:
-        lay = self._layout
-        items: list[tuple[float, np.ndarray]] = [_rect_offset(ob, p) for ob in self._obstacles]
-        items += [
-            (lay.room_half_north_m - p[0], np.array([-1.0, 0.0])),
-            (lay.room_half_north_m + p[0], np.array([1.0, 0.0])),
-            (lay.room_half_east_m - p[1], np.array([0.0, -1.0])),
-            (lay.room_half_east_m + p[1], np.array([0.0, 1.0])),
-        ]
         force = np.zeros(2)
-        for dist, away in items:
+        for dist, away in obstacle_offsets(self._layout, p, self._obstacles):
             rho = max(dist - HULL_RADIUS_M, 0.03)
             if rho < self.influence_m:
                 force += self.eta * (1.0 / rho - 1.0 / self.influence_m) / rho**2 * away

@@ -14,6 +14,7 @@ from sitl.world.layout import (
     generate_layout,
     line_blocked,
     path_length_m,
+    plan_expert_paths,
     plan_path,
 )
 from sitl.world.scene import CameraConfig, build_mjcf
@@ -38,5 +39,6 @@ __all__ = [
     "line_blocked",
     "path_length_m",
     "photo",
+    "plan_expert_paths",
     "plan_path",
 ]

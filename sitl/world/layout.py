@@ -457,6 +457,24 @@ def plan_reference_path(
     return None
 
 
+def plan_expert_paths(
+    half_n: float,
+    half_e: float,
+    obstacles: tuple[Obstacle, ...],
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    inflate_m: float = VEHICLE_RADIUS_M + PATH_MARGIN_M,
+) -> tuple[float, list[tuple[float, float]]] | None:
+    """(length of the shortest path at clearance ``inflate_m``, the expert's reference path),
+    or None when no path exists at that clearance."""
+    path = plan_path(OccupancyGrid(half_n, half_e, obstacles, inflate_m), start, goal)
+    if path is None:
+        return None
+    shortest_m = path_length_m(path)
+    reference = plan_reference_path(half_n, half_e, obstacles, start, goal, shortest_m)
+    return shortest_m, reference or path
+
+
 def _attempt(scenario: str, seed: int, attempt: int) -> Layout | None:
     family_index = SCENARIOS.index(scenario)
     rng = np.random.default_rng(np.random.SeedSequence([seed, family_index, attempt]))
@@ -531,12 +549,10 @@ def _attempt(scenario: str, seed: int, attempt: int) -> Layout | None:
         for p in (start, goal)
     ):
         return None
-    grid = OccupancyGrid(half_n, half_e, all_obs, VEHICLE_RADIUS_M + PATH_MARGIN_M)
-    path = plan_path(grid, start, goal)
-    if path is None:
+    planned = plan_expert_paths(half_n, half_e, all_obs, start, goal)
+    if planned is None:
         return None
-    shortest_m = path_length_m(path)
-    reference = plan_reference_path(half_n, half_e, all_obs, start, goal, shortest_m) or path
+    shortest_m, reference = planned
     items = sorted(GOAL_ITEMS)
     item = items[int(rng.integers(len(items)))]
     posters = []

@@ -1,0 +1,115 @@
+"""Recovery demonstrations (HG-DAgger): hand-over rules, replanning, what gets labelled."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl import datagen
+from sitl.env import NavigationEnv
+from sitl.eval.baselines import HULL_RADIUS_M, ExpertPolicy, StraightLinePolicy, clearance_m
+from sitl.recovery import HandOver, distance_to_path_m, fly_recovery_episode, replan_from
+from sitl.world import CameraConfig, generate_layout, line_blocked
+
+SMALL_CAMERA = CameraConfig(width=85, height=64)
+
+
+def test_distance_to_path_on_known_points() -> None:
+    path = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    assert distance_to_path_m(path, np.array([1.0, 0.5])) == pytest.approx(0.5)
+    assert distance_to_path_m(path, np.array([3.0, 1.0])) == pytest.approx(1.0)
+    assert distance_to_path_m(path, np.array([-3.0, 4.0])) == pytest.approx(5.0)  # past the start
+    assert distance_to_path_m(path[:1], np.array([3.0, 4.0])) == pytest.approx(5.0)
+
+
+def test_clearance_counts_obstacles_and_room_walls() -> None:
+    layout = generate_layout("partition", 3)
+    wall = layout.obstacles[0]
+    # The wall's centre is inside its footprint: zero clearance.
+    assert clearance_m(layout, np.array([wall.north_m, wall.east_m])) == 0.0
+    near_room_wall = np.array([layout.room_half_north_m - 0.3, 0.0])
+    assert clearance_m(layout, near_room_wall) <= 0.3 + 1e-9
+
+
+def test_replan_from_a_point_near_a_wall_reaches_the_goal_clear_of_everything() -> None:
+    layout = generate_layout("partition", 3)
+    wall = layout.obstacles[0]
+    c, s = math.cos(wall.yaw_rad), math.sin(wall.yaw_rad)
+    # 0.3 m off the wall's long face (closer than the usual planning clearance of 0.35 m).
+    if wall.half_x_m >= wall.half_y_m:
+        off = np.array([-s, c]) * (wall.half_y_m + 0.3)
+    else:
+        off = np.array([c, s]) * (wall.half_x_m + 0.3)
+    start = np.array([wall.north_m, wall.east_m]) + off
+    if clearance_m(layout, start) < 0.25:  # the other side of the wall is nearer something else
+        start = np.array([wall.north_m, wall.east_m]) - off
+    replanned = replan_from(layout, start)
+    assert replanned is not None
+    path = replanned.reference_path_ned
+    assert path[0] == pytest.approx(tuple(start)) and path[-1] == pytest.approx(layout.goal_ne)
+    obstacles = layout.all_obstacles()
+    assert not any(line_blocked(obstacles, a, b) for a, b in itertools.pairwise(path))
+    assert layout.reference_path_ned != path  # the original layout is untouched
+
+
+@pytest.mark.render
+def test_hand_over_when_the_learner_heads_into_a_wall_and_only_the_expert_is_labelled() -> None:
+    env = NavigationEnv("partition", SMALL_CAMERA, control_hz=16.0, max_episode_s=60.0)
+    try:
+        rule = HandOver(random_fraction=(50.0, 51.0))  # no random hand-over: trouble only
+        ok, frames, positions, yaws, why = fly_recovery_episode(
+            env, 3, 4.0, StraightLinePolicy(), rule
+        )
+        assert env.world is not None
+        layout = env.world.layout
+    finally:
+        env.close()
+    # The straight line to the goal is blocked by a partition wall (by construction).
+    assert ok and why["why"] in ("clearance", "deviation")
+    assert len(frames) == len(positions) == len(yaws)
+    first_sample = why["hand_over_frame"]
+    assert first_sample <= rule.context  # at most `context` learner frames, kept as context
+    assert len(frames) - first_sample >= 2
+    # From the hand-over on the expert flies clear: every labelled position keeps the hull off.
+    north_east = np.stack([positions[:, 0], -positions[:, 1]], axis=1)  # ViNT frame -> NED
+    assert min(clearance_m(layout, p) for p in north_east[first_sample:]) > HULL_RADIUS_M
+    assert math.dist(north_east[-1], layout.goal_ne) <= 0.5 + 0.1
+
+
+@pytest.mark.render
+def test_a_learner_that_needs_no_help_yields_no_demonstration() -> None:
+    env = NavigationEnv("box", SMALL_CAMERA, control_hz=16.0, max_episode_s=60.0)
+    try:
+        rule = HandOver(random_fraction=(50.0, 51.0))
+        ok, frames, _, _, why = fly_recovery_episode(env, 0, 4.0, ExpertPolicy(), rule)
+    finally:
+        env.close()
+    assert not ok and frames == [] and why["why"] == "never"
+
+
+@pytest.mark.render
+def test_datagen_with_the_committed_checkpoint_as_learner(tmp_path: Path) -> None:
+    from models.planner.checkpoint import DEFAULT_CHECKPOINT
+    from models.planner.dataset import ViNTDataset
+
+    records = datagen.generate(
+        tmp_path, ["partition"], 2, seed=7, learner_checkpoint=str(DEFAULT_CHECKPOINT)
+    )
+    meta = json.loads((tmp_path / "dataset.json").read_text())
+    assert meta["learner_checkpoint"] == str(DEFAULT_CHECKPOINT)
+    assert set(meta["hand_overs"]) == {"partition_7", "partition_8"}
+    written = [r for r in records if r.path is not None]
+    assert written, meta["hand_overs"]
+    # Every sample is an expert frame: the first is the hand-over (frame `context`) or later.
+    data = ViNTDataset(tmp_path)
+    assert len(data) > 0 and min(t for _, t in data.index) == 5
+
+
+def test_datagen_refuses_noise_with_a_learner(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="--noise and --learner"):
+        datagen.generate(tmp_path, ["box"], 1, noise=1.0, learner_checkpoint="x.pt")
