@@ -13,7 +13,7 @@ import yaml
 from PIL import Image
 
 from models.planner import train as train_mod
-from models.planner.checkpoint import load_checkpoint
+from models.planner.checkpoint import load_checkpoint, read_meta
 from models.planner.dataset import ViNTDataset, action_label, decode_frames
 from sitl import datagen
 
@@ -182,6 +182,16 @@ def test_init_starts_a_new_run_from_a_model_file(expert_data: Path, tmp_path: Pa
     assert state["step"] == 2 and [r[0] for r in state["losses"]] == [1, 2]
     for key, value in source.items():  # parameters: BatchNorm statistics move in any forward
         torch.testing.assert_close(state["model"][key], value.detach())
+    # The new file records where its weights came from; a resumed fine-tune keeps that.
+    lineage = {"file": str(first / "vint_lite.pt"), "step": 2, "data": str(expert_data)}
+    lineage["trajectories"] = 2
+    assert read_meta(second / "vint_lite.pt")["init"] == lineage
+    assert (
+        train_mod.main([*argv[:-1], "3", "--out", str(second), "--resume", str(second / "last.pt")])
+        == 0
+    )
+    assert read_meta(second / "vint_lite.pt")["init"] == lineage
+    assert "init" not in read_meta(first / "vint_lite.pt")
 
     (tmp_path / "none.yaml").write_text("{}\n")
     narrow = tmp_path / "narrow.yaml"

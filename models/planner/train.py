@@ -43,7 +43,11 @@ import yaml
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
-from models.planner.checkpoint import ModelUnavailable, load_checkpoint, save_checkpoint
+from models.planner.checkpoint import (
+    ModelUnavailable,
+    load_checkpoint_with_meta,
+    save_checkpoint,
+)
 from models.planner.dataset import ViNTDataset
 from models.planner.vint import B0, LITE0, ViNT, ViNTConfig, build_vint
 
@@ -231,14 +235,17 @@ def frame_rate_of(data: Path | list[Path]) -> float | None:
     return float(json.loads(first.read_text()).get("rate_hz", 0)) or None
 
 
-def _load_initial_weights(model: ViNT, path: Path, frozen: bool) -> None:
+def _load_initial_weights(model: ViNT, path: Path, frozen: bool) -> dict[str, Any]:
     """Copy a model file's weights into ``model``; a file of another shape (context, token
     width, encoder) is refused by name rather than half loaded. With the encoder frozen the
     file's observation encoder must be the shipped ImageNet one: the written checkpoint leaves
-    it out and rebuilds it from the package, which would silently swap a fine-tuned one."""
+    it out and rebuilds it from the package, which would silently swap a fine-tuned one.
+
+    Returns the file's lineage for the new checkpoint's meta: its path and, for our files, the
+    steps, data and lineage it was trained with (so a chain of fine-tunes stays traceable)."""
     # frozen implies the pretrained Lite0 build: the model holds the shipped weights right now
     shipped = {k: v.clone() for k, v in model.obs_encoder.state_dict().items()} if frozen else {}
-    source = load_checkpoint(path)
+    source, source_meta = load_checkpoint_with_meta(path)
     try:
         model.load_state_dict(source.state_dict())
     except RuntimeError as exc:
@@ -252,6 +259,8 @@ def _load_initial_weights(model: ViNT, path: Path, frozen: bool) -> None:
                 f"{path}: its observation encoder is not the shipped ImageNet one "
                 f"({key} differs); fine-tune it with freeze_obs_encoder: false"
             )
+    lineage = ("step", "data", "trajectories", "init")
+    return {"file": str(path), **{k: source_meta[k] for k in lineage if k in source_meta}}
 
 
 def train(
@@ -301,13 +310,13 @@ def train(
         weight_decay=float(cfg["weight_decay"]),
     )
     step, losses = 0, []
-    if init is not None:
-        _load_initial_weights(model, init, frozen)
+    init_lineage = None if init is None else _load_initial_weights(model, init, frozen)
     if resume is not None:
         state = torch.load(resume, map_location=device, weights_only=True)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         step, losses = int(state["step"]), [list(r) for r in state["losses"]]
+        init_lineage = state.get("init")  # a resumed fine-tune keeps its lineage
     dataset = ViNTDataset(
         data,
         context_size=vint_config.context_size,
@@ -365,6 +374,7 @@ def train(
                     "optimizer": optimizer.state_dict(),
                     "losses": losses,
                     "train_config": {k: v for k, v in cfg.items()},
+                    "init": init_lineage,
                 },
                 last,
             )
@@ -424,6 +434,7 @@ def train(
                 "trajectories": len(dataset.trajectories),
                 "samples": len(dataset),
                 "wall_s_this_run": round(time.monotonic() - started, 1),
+                **({} if init_lineage is None else {"init": init_lineage}),
             },
         )
     if world > 1:
