@@ -292,3 +292,13 @@ def test_lr_schedule_is_constant_then_cosine_and_resumable() -> None:
     values = [train_mod.lr_at(s, cfg) for s in range(60, 101)]
     assert values == sorted(values, reverse=True)
     assert train_mod.lr_at(50, train_mod.load_config(None, {"lr": 1e-3})) == 1e-3  # no decay
+
+
+def test_finetune_config_is_the_training_config_with_a_shorter_lower_schedule() -> None:
+    """The shipped fine-tune config (README, model card) loads and changes only the schedule."""
+    here = Path(train_mod.__file__).parent
+    base = train_mod.load_config(here / "train_config.yaml")
+    fine = train_mod.load_config(here / "finetune_config.yaml")
+    changed = {k for k in base if base[k] != fine[k]}
+    assert changed == {"lr", "steps", "lr_decay_start"}
+    assert fine["lr"] < base["lr"] and fine["lr_decay_start"] < fine["steps"] < base["steps"]
