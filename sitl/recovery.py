@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.env import NavigationEnv
-from sitl.eval.baselines import HULL_RADIUS_M, MAX_SPEED_M_S, ExpertPolicy, clearance_m
+from sitl.eval.baselines import HULL_RADIUS_M, MAX_SPEED_M_S, ExpertPolicy, Policy, clearance_m
 from sitl.world import Layout, plan_expert_paths
 from sitl.world.layout import VEHICLE_RADIUS_M
 
@@ -81,7 +81,7 @@ def fly_recovery_episode(
     env: NavigationEnv,
     layout_seed: int,
     rate_hz: float,
-    learner: object,
+    learner: Policy,
     rule: HandOver = HandOver(),
 ) -> tuple[bool, list[np.ndarray], np.ndarray, np.ndarray, dict[str, object]]:
     """Learner until hand-over, then the expert to the goal; (reached, frames, poses, yaws, why).
@@ -97,7 +97,7 @@ def fly_recovery_episode(
     obs, info = env.reset(seed=layout_seed)
     assert env.world is not None
     layout = env.world.layout
-    learner.reset(layout)  # type: ignore[attr-defined]
+    learner.reset(layout)
     reference = np.array(layout.reference_path_ned or (layout.start_ned[:2], layout.goal_ne))
     rng = np.random.default_rng([layout_seed, 4391])
     path_s = float(np.sum(np.hypot(*np.diff(reference, axis=0).T))) / MAX_SPEED_M_S
@@ -132,8 +132,8 @@ def fly_recovery_episode(
                     hand_over_s = float(info["sim_time_s"])
         if terminated or truncated:
             break
-        policy = learner if expert is None else expert
-        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))  # type: ignore[attr-defined]
+        policy: Policy = learner if expert is None else expert
+        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
         step += 1
         if info["collided"]:
             return False, [], np.zeros((0, 2)), np.zeros(0), {"why": why, "collided": True}
