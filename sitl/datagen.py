@@ -159,8 +159,13 @@ def generate(
     if learner_checkpoint is not None:
         if noise:
             raise ValueError("--noise and --learner do not combine: the learner flies undisturbed")
-        from sitl.eval.vlfly_method import VlflyPolicy
+        from companion.errors import ModelUnavailable
+        from sitl.eval.vlfly_method import VlflyPolicy, load_model
 
+        try:  # a missing or unreadable file fails now, not at the first layout
+            load_model(learner_checkpoint)
+        except ModelUnavailable as exc:
+            raise ValueError(f"--learner: {exc}") from exc
         learner = VlflyPolicy(checkpoint=learner_checkpoint, camera=camera)
     for scenario in scenarios:
         if scenario in HELD_OUT_SCENARIOS:

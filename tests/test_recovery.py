@@ -113,3 +113,13 @@ def test_datagen_with_the_committed_checkpoint_as_learner(tmp_path: Path) -> Non
 def test_datagen_refuses_noise_with_a_learner(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="--noise and --learner"):
         datagen.generate(tmp_path, ["box"], 1, noise=1.0, learner_checkpoint="x.pt")
+
+
+def test_datagen_names_a_learner_checkpoint_it_cannot_load(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = tmp_path / "nope.pt"
+    argv = ["--out", str(tmp_path / "out"), "--scenario", "box", "--episodes", "1"]
+    assert datagen.main([*argv, "--learner", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert str(missing) in err and "not found" in err and "Traceback" not in err
