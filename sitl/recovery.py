@@ -30,7 +30,7 @@ import numpy as np
 
 from sitl.env import NavigationEnv
 from sitl.eval.baselines import HULL_RADIUS_M, MAX_SPEED_M_S, ExpertPolicy, Policy, clearance_m
-from sitl.world import Layout, plan_expert_paths
+from sitl.world import Layout, path_length_m, plan_expert_paths
 from sitl.world.layout import VEHICLE_RADIUS_M
 
 
@@ -77,6 +77,11 @@ def replan_from(layout: Layout, position_ne: np.ndarray) -> Layout | None:
     return None
 
 
+def _nothing(why: dict[str, object]) -> tuple[bool, list[np.ndarray], np.ndarray, np.ndarray, dict]:
+    """An episode that yields no demonstration."""
+    return False, [], np.zeros((0, 2)), np.zeros(0), why
+
+
 def fly_recovery_episode(
     env: NavigationEnv,
     layout_seed: int,
@@ -100,7 +105,7 @@ def fly_recovery_episode(
     learner.reset(layout)
     reference = np.array(layout.reference_path_ned or (layout.start_ned[:2], layout.goal_ne))
     rng = np.random.default_rng([layout_seed, 4391])
-    path_s = float(np.sum(np.hypot(*np.diff(reference, axis=0).T))) / MAX_SPEED_M_S
+    path_s = path_length_m([tuple(p) for p in reference]) / MAX_SPEED_M_S
     hand_over_at_s = float(rng.uniform(*rule.random_fraction)) * path_s
     frames: list[np.ndarray] = []
     positions: list[np.ndarray] = []
@@ -125,7 +130,7 @@ def fly_recovery_episode(
                 if why != "never":
                     replanned = replan_from(layout, here)
                     if replanned is None:
-                        return False, [], np.zeros((0, 2)), np.zeros(0), {"why": "no path"}
+                        return _nothing({"why": "no path"})
                     expert = ExpertPolicy()
                     expert.reset(replanned)
                     hand_over_frame = len(frames) - 1
@@ -136,9 +141,9 @@ def fly_recovery_episode(
         obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
         step += 1
         if info["collided"]:
-            return False, [], np.zeros((0, 2)), np.zeros(0), {"why": why, "collided": True}
+            return _nothing({"why": why, "collided": True})
     if expert is None:
-        return False, [], np.zeros((0, 2)), np.zeros(0), {"why": why}
+        return _nothing({"why": why})
     first = max(0, hand_over_frame - rule.context)
     meta = {"why": why, "hand_over_frame": hand_over_frame - first, "hand_over_s": hand_over_s}
     return (
