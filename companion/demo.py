@@ -138,7 +138,14 @@ def _planner_report(navigator: Navigator) -> dict[str, Any]:
     stats = getattr(navigator, "planning_stats", None)
     if stats is None:
         return {"type": "goal_seeker"}
-    return {"type": "vint", "route_nodes": len(navigator.route), **stats()}
+    route, trace = navigator.route, getattr(navigator, "route_trace", [])
+    return {
+        "type": "vint",
+        "route_nodes": len(route),
+        "goal_threshold": route.arrival_threshold,
+        **stats(),
+        "route_trace": trace,
+    }
 
 
 def run_demo(
@@ -254,7 +261,9 @@ def _format_planner(planner: dict[str, Any]) -> str:
     return (
         f"vint: {planner['plans']} plans at {planner['plan_rate_hz']} Hz (latency p50 "
         f"{planner['plan_latency_p50_ms']} ms) over {planner['route_nodes']} route images, "
-        f"{planner['stale_frames']} stale frames, {planner['planner_errors']} errors"
+        f"{planner['stale_frames']} stale frames, {planner['planner_errors']} errors; goal "
+        f"image's nearest predicted distance {planner.get('min_goal_distance')} (arrival below "
+        f"{planner.get('goal_threshold')})"
     )
 
 

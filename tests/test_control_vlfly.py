@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -269,3 +270,59 @@ def test_stale_frames_and_planner_faults_hover_and_are_counted() -> None:
     assert faulty.command(tel, 0.0, image).is_hover
     assert faulty.command(tel, 0.1, image).is_hover
     assert faulty.planner_errors == 2 and faulty.plans == 0
+
+
+def test_carry_waypoint_turns_it_with_the_commanded_yaw() -> None:
+    from companion.types import VelocityCommand
+
+    ctl = _controller()
+    # A quarter turn to the left (NED yaw rate negative): the point on the left is now ahead,
+    # and the predicted heading (straight ahead before) now points right.
+    left_turn = VelocityCommand(0.0, 0.0, 0.0, -math.pi / 2, 0.0)
+    carried = ctl.carry_waypoint([0.0, 2.0, 1.0, 0.0], left_turn, 1.0)
+    np.testing.assert_allclose(carried, [2.0, 0.0, 0.0, -1.0], atol=1e-12)
+    right_turn = VelocityCommand(MAX_V, 0.0, 0.0, 0.1, 0.0)  # 0.1 rad in 1 s, to the right
+    carried = ctl.carry_waypoint([1.0, 0.0], right_turn, 1.0)
+    np.testing.assert_allclose(carried, [math.cos(0.1), math.sin(0.1)])  # now a bit left
+    # Translation is not carried (the vehicle would pass a waypoint one DT ahead).
+    forward = VelocityCommand(MAX_V, 0.0, 0.0, 0.0, 0.0)
+    assert ctl.carry_waypoint([1.0, 0.5], forward, 0.1).tolist() == [1.0, 0.5]
+    assert ctl.carry_waypoint([1.0, 0.5], left_turn, 0.0).tolist() == [1.0, 0.5]
+
+
+def test_carried_waypoint_lets_the_heading_error_decay_between_plans() -> None:
+    route = TopologicalRoute(_images(2), radius=1, close_threshold=-1.0)  # never advances
+    image = np.zeros((24, 32, 3), dtype=np.uint8)
+    tel = Telemetry(position_ned=PositionNed(0, 0, -1.5))
+    ctl = _controller(gains=HeadingPidGains(kp_per_s=2.0))  # unsaturated: |w| < MAX_W
+
+    def yaw_rates(carry: bool) -> list[float]:
+        nav = VlflyNavigator(
+            ScriptedPlanner([{0: 8}]), route, ctl, plan_period_s=1.0, carry_waypoint=carry
+        )
+        return [nav.command(tel, 0.1 * t, image).yaw_rate_rad_s for t in range(5)]
+
+    held, carried = yaw_rates(False), yaw_rates(True)
+    assert held == pytest.approx([held[0]] * 5) and held[0] < 0  # one plan, turning left
+    assert carried[0] == pytest.approx(held[0])
+    assert all(b > a for a, b in itertools.pairwise(carried))  # error decays
+    assert all(r < 0 for r in carried)
+
+
+def test_route_trace_records_each_plan_and_the_goal_nodes_distance() -> None:
+    route = TopologicalRoute(_images(3), radius=1, goal_threshold=1.5)
+    planner = ScriptedPlanner([{0: 8}, {0: 3}, {1: 2}, {2: 2.5}, {2: 1}])
+    nav = VlflyNavigator(planner, route, _controller(), PositionNed(5, 0, -1.5))
+    tel = Telemetry(position_ned=PositionNed(1, 0, -1.5))
+    frame = np.zeros((24, 32, 3), dtype=np.uint8)
+    for i in range(5):
+        nav.command(tel, 0.1 * i, frame)
+    trace = nav.route_trace
+    assert [row["closest_node"] for row in trace] == [0, 1, 2, 2, 2]
+    # The goal node (2) is scored from the third plan on (window [0, 2]).
+    assert [row["goal_distance"] for row in trace] == [None, None, 20.0, 2.5, 1.0]
+    assert [row["arrived"] for row in trace] == [False] * 4 + [True]
+    assert {row["true_goal_distance_m"] for row in trace} == {4.0}
+    assert nav.planning_stats()["min_goal_distance"] == 1.0
+    nav.reset()
+    assert nav.route_trace == []

@@ -92,6 +92,7 @@ class RouteStep:
     best_node: int  # smallest predicted distance in the window
     best_distance: float
     arrived: bool
+    goal_distance: float | None = None  # the goal node's prediction, when it was scored
 
 
 def decide(
@@ -108,14 +109,15 @@ def decide(
     offset = int(np.argmin(np.asarray(distances, dtype=np.float64)))
     best = window.start + offset
     best_distance = float(distances[offset])
+    goal = float(distances[goal_node - window.start]) if goal_node in window else None
     close = best_distance < close_threshold
     if close and best < goal_node:
         nxt = min(best + 1, goal_node)
         follow = min(nxt, window.stop - 1)  # next node's waypoints if it was scored
-        return RouteStep(nxt, follow, best, best_distance, False)
+        return RouteStep(nxt, follow, best, best_distance, False, goal)
     arrive_below = close_threshold if goal_threshold is None else goal_threshold
     arrived = best == goal_node and best_distance < arrive_below
-    return RouteStep(best, best, best, best_distance, arrived)
+    return RouteStep(best, best, best, best_distance, arrived, goal)
 
 
 def natural_key(path: Path) -> tuple[int, str]:

@@ -104,6 +104,7 @@ class VlflyNavigator:
         plan_period_s: float = 0.0,
         max_frame_age_s: float | None = None,
         wall_clock: Any = time.time,
+        carry_waypoint: bool = False,
     ) -> None:
         self.route = route
         self.follower = RouteFollower(route)
@@ -118,12 +119,16 @@ class VlflyNavigator:
         self.plan_period_s = plan_period_s
         self.max_frame_age_s = max_frame_age_s
         self.wall_clock = wall_clock
+        self.carry_waypoint = carry_waypoint  # dead-reckon the waypoint between plans
+        self._last_command: VelocityCommand | None = None
         self.dropped_frames = 0  # not an RGB image
         self.stale_frames = 0  # older than max_frame_age_s
         self.planner_errors = 0
         self.plans = 0
         self.plan_latencies_s: list[float] = []  # wall time of each planner call
         self.plan_times_s: list[float] = []  # mission clock at each plan
+        # One row per plan: what the route follower saw (why it did or did not arrive).
+        self.route_trace: list[dict[str, float | int | bool | None]] = []
         self.last_step: RouteStep | None = None
         self.last_waypoint: np.ndarray | None = None
         self._last_now_s: float | None = None
@@ -142,8 +147,10 @@ class VlflyNavigator:
         self._last_now_s = None
         self._last_plan_s = None
         self._last_sequence = None
+        self._last_command = None
         self.plan_latencies_s.clear()
         self.plan_times_s.clear()
+        self.route_trace.clear()
 
     @property
     def arrived(self) -> bool:
@@ -188,20 +195,48 @@ class VlflyNavigator:
             self._last_plan_s = now_s
             self._last_sequence = getattr(frame, "sequence", None)
             self.last_step, self.last_waypoint = step, waypoint
+            self._trace(now_s, step, telemetry)
             if step.arrived:
                 return self._hover(now_s)
+        elif self.carry_waypoint and self._last_command is not None:
+            assert self.last_waypoint is not None and self._last_now_s is not None
+            self.last_waypoint = self.controller.carry_waypoint(
+                self.last_waypoint, self._last_command, now_s - self._last_now_s
+            )
         assert self.last_waypoint is not None
         dt = None if self._last_now_s is None else now_s - self._last_now_s
         self._last_now_s = now_s
         position = telemetry.position_ned
         altitude = None if position is None else -position.down_m
-        return self.controller.command(self.last_waypoint, altitude, now_s, dt)
+        command = self.controller.command(self.last_waypoint, altitude, now_s, dt)
+        self._last_command = command
+        return command
+
+    def _trace(self, now_s: float, step: RouteStep, telemetry: Telemetry) -> None:
+        true = math.nan
+        if telemetry.position_ned is not None:
+            true = self.distance_to_goal_m(telemetry.position_ned)
+        self.route_trace.append(
+            {
+                "t_s": round(now_s, 3),
+                "closest_node": step.closest_node,
+                "best_node": step.best_node,
+                "best_distance": round(step.best_distance, 3),
+                "goal_distance": None
+                if step.goal_distance is None
+                else round(step.goal_distance, 3),
+                "arrived": step.arrived,
+                # Privileged (simulation only, NaN -> None otherwise): for the report, not steering.
+                "true_goal_distance_m": None if math.isnan(true) else round(true, 3),
+            }
+        )
 
     def planning_stats(self) -> dict[str, float | int | None]:
         """Achieved plan rate and planner latency (for reports and benchmarks)."""
         lat = sorted(self.plan_latencies_s)
         times = self.plan_times_s
         span = times[-1] - times[0] if len(times) > 1 else 0.0
+        goals = [g for row in self.route_trace if (g := row["goal_distance"]) is not None]
 
         def ms(q: float) -> float | None:
             return round(1000 * lat[min(len(lat) - 1, int(q * len(lat)))], 1) if lat else None
@@ -214,11 +249,13 @@ class VlflyNavigator:
             "stale_frames": self.stale_frames,
             "dropped_frames": self.dropped_frames,
             "planner_errors": self.planner_errors,
+            "min_goal_distance": min(goals) if goals else None,
         }
 
     def _hover(self, now_s: float) -> VelocityCommand:
         self._last_now_s = now_s
-        return VelocityCommand.hover(now_s)
+        self._last_command = VelocityCommand.hover(now_s)
+        return self._last_command
 
     def reached(self, position: PositionNed) -> bool:
         """The route's arrival flag (vision-only: `position` is not used)."""

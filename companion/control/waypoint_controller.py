@@ -90,6 +90,31 @@ class WaypointController:
             return 0.0, error
         return dx, math.atan2(dy, dx)
 
+    def carry_waypoint(
+        self, waypoint: Sequence[float] | np.ndarray, command: VelocityCommand, dt_s: float
+    ) -> np.ndarray:
+        """`waypoint` (normalised, body frame at plan time) turned by the yaw `command` flew
+        for `dt_s`: dead reckoning from our own commands, no position fix.
+
+        Between two plans the controller is ticked several times on the same waypoint; held
+        still in the body frame, its heading error never shrinks while the vehicle turns
+        towards it, so the P law keeps turning for the whole plan period and overshoots (a
+        wiggle along the route). Turning the waypoint with the vehicle lets the error decay.
+        Only the rotation is carried: the deploy law sets v = dx / DT, so the vehicle reaches
+        the waypoint's distance in about one plan period, and a translated waypoint would be
+        passed (dx < 0: a sudden large heading error) whenever a plan comes late.
+        """
+        wp = np.asarray(waypoint, dtype=np.float64).reshape(-1).copy()
+        if wp.size < 2 or dt_s <= 0 or not np.all(np.isfinite(wp[:2])):
+            return wp
+        turned_left = -command.yaw_rate_rad_s * dt_s  # NED yaw rate is clockwise positive
+        c, s = math.cos(turned_left), math.sin(turned_left)
+        # Points (x, y) and the predicted heading (cos, sin) turn the same way.
+        for i in (0, 2) if wp.size >= 4 else (0,):
+            x, y = wp[i], wp[i + 1]
+            wp[i], wp[i + 1] = c * x + s * y, -s * x + c * y
+        return wp
+
     def command(
         self,
         waypoint_xy_normalised: Sequence[float] | np.ndarray,

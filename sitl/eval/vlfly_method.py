@@ -134,6 +134,7 @@ class VlflyPolicy:
         waypoint_index: int = 2,
         goal_threshold: float | None = 0.5,
         max_speed_m_s: float = MAX_SPEED_M_S,
+        carry_waypoint: bool = False,
     ) -> None:
         if checkpoint is None:
             checkpoint = os.environ.get(CHECKPOINT_ENV)
@@ -146,6 +147,7 @@ class VlflyPolicy:
         self.waypoint_spacing_m = waypoint_spacing_m
         self.threads = threads
         self.max_speed_m_s = max_speed_m_s
+        self.carry_waypoint = carry_waypoint
         self.route_params = {
             "close_threshold": close_threshold,
             "radius": radius,
@@ -180,7 +182,13 @@ class VlflyPolicy:
             altitude_m=ALTITUDE_M,
         )
         scorer = VintGoalScorer(planner, route.images)
-        self.navigator = VlflyNavigator(scorer, route, controller, plan_period_s=1.0 / plan_hz)
+        self.navigator = VlflyNavigator(
+            scorer,
+            route,
+            controller,
+            plan_period_s=1.0 / plan_hz,
+            carry_waypoint=self.carry_waypoint,
+        )
         self.navigator.reset()
 
     @property
