@@ -92,6 +92,8 @@ def build_vlfly_navigator(
     params = {
         "close_threshold": config.close_threshold,
         "goal_threshold": config.goal_threshold,
+        "goal_stop_waypoint": config.goal_stop_waypoint,
+        "goal_stop_plans": config.goal_stop_plans,
         "radius": config.radius,
         "waypoint_index": config.waypoint_index,
     }
@@ -143,6 +145,7 @@ def build_vlfly_navigator(
         controller,
         plan_period_s=1.0 / plan_hz,
         max_frame_age_s=config.max_frame_age_s,
+        carry_waypoint=config.carry_waypoint,
     )
 
 

@@ -168,8 +168,10 @@ class VintPlannerConfig(_Strict):
     `route` is a folder of `0.jpg, 1.jpg, ...` as `vlfly route record` writes; `goal_image` a
     single image (single-goal-image mode). `close_threshold`, `radius` and `waypoint_index` are
     the deploy code's route parameters (distances in planner steps), and arrival needs the goal
-    node under `goal_threshold`; `plan_hz` defaults to the rate the checkpoint was trained at; a
-    camera frame older than `max_frame_age_s` makes the vehicle hover.
+    node under `goal_threshold`, or (`goal_stop_waypoint`) the planner stopped at the goal node
+    for `goal_stop_plans` plans; `plan_hz` defaults to the rate the checkpoint was trained at; a
+    camera frame older than `max_frame_age_s` makes the vehicle hover; `carry_waypoint` turns
+    the last waypoint with the commanded yaw between plans (see `WaypointController`).
     """
 
     type: Literal["vint"]
@@ -178,6 +180,9 @@ class VintPlannerConfig(_Strict):
     goal_image: Path | None = None
     close_threshold: float = Field(default=5.0, gt=0, le=50)
     goal_threshold: float | None = Field(default=0.5, gt=0, le=50)  # None: close_threshold
+    goal_stop_waypoint: float | None = Field(default=None, gt=0, le=5)  # None: no stop test
+    goal_stop_plans: int = Field(default=2, ge=1, le=20)
+    carry_waypoint: bool = False
     radius: int = Field(default=2, ge=0, le=20)
     waypoint_index: int = Field(default=2, ge=0, le=4)
     plan_hz: float | None = Field(default=None, gt=0, le=30)

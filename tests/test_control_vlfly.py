@@ -133,6 +133,33 @@ def test_follower_walks_the_route_and_follows_the_next_nodes_waypoints() -> None
         follower.update([_plan(1)])  # wrong number of predictions for the window
 
 
+def test_follower_arrives_when_the_planner_stops_at_the_goal_node() -> None:
+    route = TopologicalRoute(_images(3), radius=1, goal_stop_waypoint=0.3, goal_stop_plans=2)
+    follower = RouteFollower(route)
+    follower.update([_plan(9, x=0.1), _plan(12, x=0.1)])  # stopped, but at node 0: no
+    follower.update([_plan(3), _plan(9)])  # advance to node 1
+    follower.update([_plan(9), _plan(3), _plan(12)])  # advance to 2, the goal
+    assert follower.closest_node == 2 and follower.stopped_plans == 0
+    # At the goal node the distance is far above goal_threshold (0.5): only the stop counts.
+    step, _ = follower.update([_plan(19, x=0.1), _plan(14, x=0.2, y=0.1)])
+    assert not step.arrived and follower.stopped_plans == 1
+    step, _ = follower.update([_plan(19, x=0.1), _plan(16, x=1.0)])  # moving again: restart
+    assert not step.arrived and follower.stopped_plans == 0
+    follower.update([_plan(19), _plan(15, x=0.1)])
+    step, _ = follower.update([_plan(9), _plan(17, x=0.0, y=0.2)])  # node 1 nearer: closest
+    assert not step.arrived and follower.closest_node == 1 and follower.stopped_plans == 0
+    follower.update([_plan(19), _plan(18), _plan(15, x=0.1)])  # back at the goal node
+    step, _ = follower.update([_plan(19), _plan(17, x=0.0, y=0.2)])
+    assert step.arrived and follower.arrived and step.goal_distance == 17
+    # Off by default: the same plans never arrive.
+    plain = RouteFollower(TopologicalRoute(_images(1)))
+    for _ in range(5):
+        plain.update([_plan(9, x=0.0)])
+    assert not plain.arrived
+    with pytest.raises(ValueError, match="goal_stop_plans"):
+        TopologicalRoute(_images(2), goal_stop_plans=0)
+
+
 def test_load_route_natural_order(tmp_path) -> None:
     for i in (10, 2, 0, 1):
         img = np.zeros((8, 8, 3), dtype=np.uint8)

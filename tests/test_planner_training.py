@@ -118,6 +118,39 @@ def test_dataset_labels_on_known_trajectory(tmp_path: Path) -> None:
     torch.testing.assert_close(ds[4]["dist_label"], ds[4]["dist_label"])
 
 
+def test_static_context_samples_look_like_hovering_and_keep_their_labels(tmp_path: Path) -> None:
+    from models.planner.dataset import hovered_context
+
+    assert hovered_context(np.arange(10, 16), 2).tolist() == [10, 11, 12, 15, 15, 15]
+    assert hovered_context(np.arange(10, 16), 5).tolist() == [15] * 6
+    assert hovered_context(np.arange(10, 16), 9).tolist() == [15] * 6  # clipped
+    T = 14
+    _synthetic_traj(tmp_path / "a", np.stack([0.25 * np.arange(T), np.zeros(T)], 1), np.zeros(T))
+    plain = ViNTDataset(tmp_path, p_negative=0.0, waypoint_spacing_m=0.25)
+    hover = ViNTDataset(tmp_path, p_negative=0.0, waypoint_spacing_m=0.25, p_static_context=1.0)
+    for i in range(len(plain)):
+        want, got = plain[i], hover[i]
+        ids = got["obs_ids"].tolist()
+        assert ids[-1] == want["obs_ids"][-1] and ids != want["obs_ids"].tolist()
+        k = ids.index(ids[-1])  # the hover starts here and lasts to the current frame
+        assert ids[:k] == want["obs_ids"].tolist()[:k] and set(ids[k:]) == {ids[-1]}
+        current = got["obs_img"][-3:]
+        for j in range(k, 6):  # hovered context frames are the current image
+            torch.testing.assert_close(got["obs_img"][3 * j : 3 * j + 3], current)
+        for key in ("goal_img", "dist_label", "action_label", "action_mask"):
+            torch.testing.assert_close(got[key], want[key])
+    # A share of 0 draws nothing new: the samples are those from before the option existed.
+    zero = ViNTDataset(tmp_path, p_negative=0.3, waypoint_spacing_m=0.25, p_static_context=0.0)
+    some = ViNTDataset(tmp_path, p_negative=0.3, waypoint_spacing_m=0.25, p_static_context=0.5)
+    hovered = 0
+    for i in range(len(zero)):
+        torch.testing.assert_close(zero[i]["dist_label"], some[i]["dist_label"])
+        hovered += zero[i]["obs_ids"].tolist() != some[i]["obs_ids"].tolist()
+    assert 0 < hovered < len(zero)
+    with pytest.raises(ValueError, match="p_static_context"):
+        ViNTDataset(tmp_path, p_static_context=1.5)
+
+
 def test_frame_cache_serves_the_same_samples_as_decoding(tmp_path: Path) -> None:
     from models.planner.vint import resize_frames
 

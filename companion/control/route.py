@@ -10,10 +10,19 @@ one; we flag it only when the last node is the best in the window *and* its pred
 is under `goal_threshold` (default: `close_threshold`), so the vehicle actually flies up to the
 goal view; a tighter goal threshold than the advance threshold lets it close in on the goal
 instead of stopping a node-spacing short. A single goal image is a route of one node.
+
+A second arrival test (`goal_stop_waypoint`, off by default): with the goal node the closest,
+the planner's chosen waypoint shorter than that (in frame spacings) for `goal_stop_plans` plans
+in a row. The planner was trained on demonstrations that end at the goal, so it brings the
+vehicle to a stop there; once stopped, its distance to the goal image is the least reliable
+output it has (its context is a row of identical frames), and a distance test alone can miss
+the goal and let the vehicle wander off it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -52,6 +61,8 @@ class TopologicalRoute:
     radius: int = 2
     waypoint_index: int = 4
     goal_threshold: float | None = None  # None: close_threshold
+    goal_stop_waypoint: float | None = None  # None: no stop test
+    goal_stop_plans: int = 2
 
     @property
     def arrival_threshold(self) -> float:
@@ -62,6 +73,8 @@ class TopologicalRoute:
             raise ValueError("a route needs at least one image (the goal)")
         if self.radius < 0:
             raise ValueError(f"radius must be >= 0, got {self.radius}")
+        if self.goal_stop_plans < 1:
+            raise ValueError(f"goal_stop_plans must be >= 1, got {self.goal_stop_plans}")
         for i, image in enumerate(self.images):
             if image.dtype != np.uint8 or image.ndim != 3 or image.shape[-1] != 3:
                 raise ValueError(f"route image {i} is not RGB uint8 [H, W, 3]: {image.shape}")
@@ -183,11 +196,23 @@ class RouteFollower:
         self.closest_node = 0
         self.arrived = False
         self.last_step: RouteStep | None = None
+        self.stopped_plans = 0  # consecutive plans stopped at the goal node
 
     def reset(self) -> None:
         self.closest_node = 0
         self.arrived = False
         self.last_step = None
+        self.stopped_plans = 0
+
+    def _stopped_at_goal(self, step: RouteStep, waypoint: np.ndarray) -> bool:
+        """The stop test of the module docstring, counted across plans."""
+        r = self.route
+        if r.goal_stop_waypoint is None:
+            return False
+        still = math.hypot(float(waypoint[0]), float(waypoint[1])) < r.goal_stop_waypoint
+        at_goal = step.closest_node == r.goal_node
+        self.stopped_plans = self.stopped_plans + 1 if still and at_goal else 0
+        return self.stopped_plans >= r.goal_stop_plans
 
     def candidates(self) -> range:
         return self.route.window(self.closest_node)
@@ -200,12 +225,15 @@ class RouteFollower:
         r = self.route
         distances = [o.distance for o in outputs]
         step = decide(window, distances, r.close_threshold, r.goal_node, r.goal_threshold)
+        waypoints = outputs[step.follow_node - window.start].waypoints
+        index = min(r.waypoint_index, len(waypoints) - 1)
+        waypoint = np.asarray(waypoints[index], dtype=np.float64)
+        if self._stopped_at_goal(step, waypoint) and not step.arrived:
+            step = dataclasses.replace(step, arrived=True)
         self.closest_node = step.closest_node
         self.arrived = self.arrived or step.arrived
         self.last_step = step
-        waypoints = outputs[step.follow_node - window.start].waypoints
-        index = min(r.waypoint_index, len(waypoints) - 1)
-        return step, np.asarray(waypoints[index], dtype=np.float64)
+        return step, waypoint
 
     def step(self, frame: np.ndarray, predict: PredictNodes) -> tuple[RouteStep, np.ndarray]:
         """Score the window on `frame` with `predict` and update."""

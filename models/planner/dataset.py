@@ -109,6 +109,21 @@ def waypoint_spacing_from(root: Path) -> float:
     return DEFAULT_WAYPOINT_SPACING_M
 
 
+def hovered_context(context: np.ndarray, frames: int) -> np.ndarray:
+    """The context as if the vehicle had hovered for the last ``frames`` frames: those are
+    replaced by the current (last) one.
+
+    Why: expert demonstrations never stand still, but a vehicle slowing down at the goal (or
+    hovering for a stale frame) fills its context with near-identical frames; without such
+    samples the trained planner's distances swing from 0 to "unreachable" while it hovers on
+    the goal, and route following never declares arrival. Labels are unchanged: the current
+    frame, its goal distance and its future path are the same.
+    """
+    out = context.copy()
+    out[max(len(out) - 1 - frames, 0) : -1] = out[-1]
+    return out
+
+
 class ViNTDataset(Dataset):
     """Samples over every (trajectory, t >= context_size) pair of the given folders.
 
@@ -118,6 +133,7 @@ class ViNTDataset(Dataset):
     ``obs_ids`` [C+1] int64: the context frames' indices into `frame_paths()` (for training
     with a cache of frozen-encoder features). With ``context_images=False`` the context images
     are not decoded at all and ``obs_img`` holds only the current frame [3, 64, 85].
+    ``p_static_context`` is the share of samples whose context is `hovered_context`.
     """
 
     def __init__(
@@ -132,12 +148,15 @@ class ViNTDataset(Dataset):
         waypoint_spacing_m: float | None = None,
         seed: int = 0,
         context_images: bool = True,
+        p_static_context: float = 0.0,
     ) -> None:
         folders = find_trajectories(roots)
         if not folders:
             raise FileNotFoundError(f"no <traj>/traj_data.pkl under {roots}")
         if not 0 <= min_dist <= max_dist:
             raise ValueError("need 0 <= min_dist <= max_dist")
+        if not 0.0 <= p_static_context <= 1.0:
+            raise ValueError(f"p_static_context must be in [0, 1], got {p_static_context}")
         first_root = roots if isinstance(roots, str | Path) else roots[0]
         self.waypoint_spacing_m = waypoint_spacing_m or waypoint_spacing_from(Path(first_root))
         self.context_size, self.len_traj_pred = context_size, len_traj_pred
@@ -145,6 +164,7 @@ class ViNTDataset(Dataset):
         self.p_negative, self.negative_distance = p_negative, negative_distance
         self.seed, self.epoch = seed, 0
         self.context_images = context_images
+        self.p_static_context = p_static_context
         self.frame_cache: torch.Tensor | None = None
         self.trajectories = [_Trajectory(f, *load_traj_data(f / "traj_data.pkl")) for f in folders]
         lengths = [len(tr) for tr in self.trajectories]
@@ -204,6 +224,9 @@ class ViNTDataset(Dataset):
             d = int(rng.integers(self.min_dist, min(self.max_dist, len(traj) - 1 - t) + 1))
             goal_t, dist = t + d, float(d)
         context = np.arange(t - self.context_size, t + 1)
+        # Drawn last, so samples without it are the same as before it existed.
+        if self.context_size and rng.random() < self.p_static_context:
+            context = hovered_context(context, int(rng.integers(1, self.context_size + 1)))
         obs = self._frames(k, list(context) if self.context_images else [t])
         goal = self._frames(goal_k, [goal_t])[0]
         actions = action_label(

@@ -76,6 +76,7 @@ DEFAULTS: dict[str, Any] = {
     "checkpoint_dtype": "float32",
     "lr_decay_start": None,
     "lr_final_fraction": 0.1,
+    "p_static_context": 0.0,
 }
 DTYPES = {"float32": torch.float32, "float16": torch.float16}
 MODELS = {"vint_lite": LITE0, "vint": B0}
@@ -328,6 +329,7 @@ def train(
         waypoint_spacing_m=cfg["waypoint_spacing_m"],
         seed=int(cfg["seed"]),
         context_images=not frozen,
+        p_static_context=float(cfg["p_static_context"]),
     )
     net: nn.Module = model
     if frozen:

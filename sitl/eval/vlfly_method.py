@@ -133,6 +133,8 @@ class VlflyPolicy:
         radius: int = 2,
         waypoint_index: int = 2,
         goal_threshold: float | None = 0.5,
+        goal_stop_waypoint: float | None = None,
+        goal_stop_plans: int = 2,
         max_speed_m_s: float = MAX_SPEED_M_S,
         carry_waypoint: bool = False,
     ) -> None:
@@ -153,6 +155,8 @@ class VlflyPolicy:
             "radius": radius,
             "waypoint_index": waypoint_index,
             "goal_threshold": goal_threshold,
+            "goal_stop_waypoint": goal_stop_waypoint,
+            "goal_stop_plans": goal_stop_plans,
         }
         self.navigator: VlflyNavigator | None = None
         self.route_images: list[np.ndarray] = []
