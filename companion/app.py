@@ -89,14 +89,7 @@ def build_vlfly_navigator(
         raise ConfigError(f"profile {profile.name!r}: planner.type is not 'vint'")
     if profile.camera.type == "none":
         raise ConfigError(f"profile {profile.name!r}: planner 'vint' needs a camera: section")
-    params = {
-        "close_threshold": config.close_threshold,
-        "goal_threshold": config.goal_threshold,
-        "goal_stop_waypoint": config.goal_stop_waypoint,
-        "goal_stop_plans": config.goal_stop_plans,
-        "radius": config.radius,
-        "waypoint_index": config.waypoint_index,
-    }
+    params = config.route_params()
     if route_images is not None:
         route = TopologicalRoute(list(route_images), **params)
     elif config.route is not None:

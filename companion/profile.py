@@ -192,6 +192,17 @@ class VintPlannerConfig(_Strict):
     heading_ki_per_s2: float = Field(default=0.0, ge=0)
     heading_kd: float = Field(default=0.0, ge=0)
 
+    def route_params(self) -> dict[str, float | int | None]:
+        """The `TopologicalRoute` parameters (one place: the app and `vlfly eval` use it)."""
+        return {
+            "close_threshold": self.close_threshold,
+            "goal_threshold": self.goal_threshold,
+            "goal_stop_waypoint": self.goal_stop_waypoint,
+            "goal_stop_plans": self.goal_stop_plans,
+            "radius": self.radius,
+            "waypoint_index": self.waypoint_index,
+        }
+
     @model_validator(mode="after")
     def _one_goal_source(self) -> VintPlannerConfig:
         if self.route is not None and self.goal_image is not None:

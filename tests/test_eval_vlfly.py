@@ -45,6 +45,20 @@ def test_register_adds_both_methods():
     assert runner.METHODS["vlfly"].needs_camera and runner.METHODS["vlfly_goal"].needs_camera
 
 
+def test_policy_takes_the_mission_profiles_planner_defaults_and_overrides():
+    from companion.profile import VintPlannerConfig
+
+    profile = VintPlannerConfig(type="vint")
+    assert VlflyPolicy(checkpoint="").route_params == profile.route_params()
+    tuned = VlflyPolicy(checkpoint="", goal_stop_waypoint=0.4, carry_waypoint=True, radius=3)
+    assert tuned.route_params["goal_stop_waypoint"] == 0.4 and tuned.route_params["radius"] == 3
+    assert tuned.carry_waypoint and not VlflyPolicy(checkpoint="").carry_waypoint
+    with pytest.raises(ValueError, match="radius"):
+        VlflyPolicy(checkpoint="", radius=-1)  # validated as in a profile
+    with pytest.raises(ValueError, match="set by evaluation"):
+        VlflyPolicy(checkpoint="", route="routes/box_3")
+
+
 def _fly_vlfly(seed: int, max_episode_s: float) -> runner.EpisodeResult:
     """One lockstep `vlfly` episode on a box layout."""
     spec = MethodSpec(VlflyPolicy, needs_camera=True)

@@ -38,6 +38,9 @@ CHECKPOINT_ENV = "VLFLY_VINT_CHECKPOINT"
 CONTROL_HZ = 15.0  # NavigationEnv's default control rate, which the runner uses
 
 ROUTE_GOAL_RADIUS_M = 0.25  # the recorded route's last image: well inside the 0.5 m success
+# Profile `planner:` fields evaluation decides itself (checkpoint, threads: constructor
+# arguments; the route is recorded per layout; lockstep frames are never stale).
+_NOT_FROM_PROFILE = {"type", "checkpoint", "route", "goal_image", "threads", "max_frame_age_s"}
 # One model per (checkpoint path) per process: the runner builds a fresh policy per episode.
 _MODELS: dict[str | None, tuple[ViNT, dict[str, Any]]] = {}
 
@@ -116,8 +119,9 @@ class VlflyPolicy:
     Picklable: only plain settings live on the instance until ``reset``; the model is loaded in
     the worker process. ``checkpoint`` None reads ``$VLFLY_VINT_CHECKPOINT``, else the committed
     checkpoint; an empty value means random weights (warned). One torch thread by default:
-    evaluation runs episodes in parallel worker processes. The route parameters are the deploy
-    code's (``TopologicalRoute``).
+    evaluation runs episodes in parallel worker processes. ``planner`` overrides fields of a
+    mission profile's `planner:` section (`VintPlannerConfig`: route and arrival parameters,
+    `carry_waypoint`), so evaluation flies with the same defaults as `vlfly demo` / `fly`.
     """
 
     needs_camera = True
@@ -129,15 +133,15 @@ class VlflyPolicy:
         camera: CameraConfig = DEFAULT_CAMERA,
         waypoint_spacing_m: float | None = None,
         threads: int = 1,
-        close_threshold: float = 5.0,
-        radius: int = 2,
-        waypoint_index: int = 2,
-        goal_threshold: float | None = 0.5,
-        goal_stop_waypoint: float | None = None,
-        goal_stop_plans: int = 2,
         max_speed_m_s: float = MAX_SPEED_M_S,
-        carry_waypoint: bool = False,
+        **planner: Any,
     ) -> None:
+        from companion.profile import VintPlannerConfig
+
+        unused = sorted(set(planner) & _NOT_FROM_PROFILE)
+        if unused:
+            raise ValueError(f"VlflyPolicy: {unused} are set by evaluation itself")
+        config = VintPlannerConfig(type="vint", **planner)  # validated, the profile's defaults
         if checkpoint is None:
             checkpoint = os.environ.get(CHECKPOINT_ENV)
         if checkpoint is None:
@@ -149,15 +153,10 @@ class VlflyPolicy:
         self.waypoint_spacing_m = waypoint_spacing_m
         self.threads = threads
         self.max_speed_m_s = max_speed_m_s
-        self.carry_waypoint = carry_waypoint
-        self.route_params = {
-            "close_threshold": close_threshold,
-            "radius": radius,
-            "waypoint_index": waypoint_index,
-            "goal_threshold": goal_threshold,
-            "goal_stop_waypoint": goal_stop_waypoint,
-            "goal_stop_plans": goal_stop_plans,
-        }
+        self.carry_waypoint = config.carry_waypoint
+        self.route_params = config.route_params()
+        self.heading_gains = (config.heading_kp_per_s, config.heading_ki_per_s2, config.heading_kd)
+        self.plan_hz = config.plan_hz
         self.navigator: VlflyNavigator | None = None
         self.route_images: list[np.ndarray] = []
         self.route_goal_distance_m = float("nan")
@@ -165,7 +164,7 @@ class VlflyPolicy:
     def reset(self, layout: Layout) -> None:
         from companion.control.route import TopologicalRoute
         from companion.control.vlfly_navigator import VintGoalScorer, VlflyNavigator
-        from companion.control.waypoint_controller import WaypointController
+        from companion.control.waypoint_controller import HeadingPidGains, WaypointController
         from models.planner.checkpoint import DEFAULT_PLAN_HZ
         from models.planner.inference import VintPlanner
 
@@ -175,7 +174,7 @@ class VlflyPolicy:
         model, meta = load_model(self.checkpoint)
         planner = VintPlanner(model, model.context_size, threads=self.threads)
         spacing = self.waypoint_spacing_m or meta.get("waypoint_spacing_m")
-        plan_hz = float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
+        plan_hz = self.plan_hz or float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
         # The deploy law's DT is the planner's frame period (waypoints are positions one frame
         # apart), not the faster control loop's: v = dx / DT, yaw gain 1 / DT.
         controller = WaypointController(
@@ -183,6 +182,7 @@ class VlflyPolicy:
             MAX_YAW_RATE_RAD_S,
             plan_hz,
             waypoint_spacing_m=spacing,
+            gains=HeadingPidGains(*self.heading_gains),
             altitude_m=ALTITUDE_M,
         )
         scorer = VintGoalScorer(planner, route.images)
