@@ -263,7 +263,7 @@ def _format_planner(planner: dict[str, Any]) -> str:
         f"{planner['plan_latency_p50_ms']} ms) over {planner['route_nodes']} route images, "
         f"{planner['stale_frames']} stale frames, {planner['planner_errors']} errors; goal "
         f"image's nearest predicted distance {planner.get('min_goal_distance')} (arrival below "
-        f"{planner.get('goal_threshold')})"
+        f"{planner.get('goal_threshold')}); arrival: {planner.get('arrival') or 'none'}"
     )
 
 

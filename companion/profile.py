@@ -180,8 +180,9 @@ class VintPlannerConfig(_Strict):
     goal_image: Path | None = None
     close_threshold: float = Field(default=5.0, gt=0, le=50)
     goal_threshold: float | None = Field(default=0.5, gt=0, le=50)  # None: close_threshold
-    goal_stop_waypoint: float | None = Field(default=None, gt=0, le=5)  # None: no stop test
-    goal_stop_plans: int = Field(default=2, ge=1, le=20)
+    # Chosen on validation layouts 9000+ (box, furniture; see the model card); None: no stop test.
+    goal_stop_waypoint: float | None = Field(default=0.3, gt=0, le=5)
+    goal_stop_plans: int = Field(default=1, ge=1, le=20)
     carry_waypoint: bool = False
     radius: int = Field(default=2, ge=0, le=20)
     waypoint_index: int = Field(default=2, ge=0, le=4)

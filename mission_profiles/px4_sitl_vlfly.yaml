@@ -51,6 +51,9 @@ planner:
   # route: routes/box_3                # from `vlfly route record --scenario box --seed 3 --out routes/box_3`
   close_threshold: 5.0                 # advance to the next node below this temporal distance
   goal_threshold: 0.5                  # arrive when the goal image is nearer than this
+  goal_stop_waypoint: 0.3              # ... or when the planner stops (waypoint < 0.3 frame
+  goal_stop_plans: 1                   #     spacings) with the goal node closest, this many plans
+  # carry_waypoint: false              # turn the last waypoint with the commanded yaw between plans
   radius: 2                            # nodes scored either side of the closest one
   waypoint_index: 2                    # which of the 5 predicted waypoints to fly
   max_frame_age_s: 0.5                 # hover on older camera frames

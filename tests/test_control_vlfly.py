@@ -151,6 +151,7 @@ def test_follower_arrives_when_the_planner_stops_at_the_goal_node() -> None:
     follower.update([_plan(19), _plan(18), _plan(15, x=0.1)])  # back at the goal node
     step, _ = follower.update([_plan(19), _plan(17, x=0.0, y=0.2)])
     assert step.arrived and follower.arrived and step.goal_distance == 17
+    assert follower.arrival_reason == "planner_stopped"
     # Off by default: the same plans never arrive.
     plain = RouteFollower(TopologicalRoute(_images(1)))
     for _ in range(5):
@@ -337,7 +338,7 @@ def test_carried_waypoint_lets_the_heading_error_decay_between_plans() -> None:
 
 
 def test_route_trace_records_each_plan_and_the_goal_nodes_distance() -> None:
-    route = TopologicalRoute(_images(3), radius=1, goal_threshold=1.5)
+    route = TopologicalRoute(_images(3), radius=1, goal_threshold=1.5, goal_stop_waypoint=None)
     planner = ScriptedPlanner([{0: 8}, {0: 3}, {1: 2}, {2: 2.5}, {2: 1}])
     nav = VlflyNavigator(planner, route, _controller(), PositionNed(5, 0, -1.5))
     tel = Telemetry(position_ned=PositionNed(1, 0, -1.5))
@@ -351,5 +352,6 @@ def test_route_trace_records_each_plan_and_the_goal_nodes_distance() -> None:
     assert [row["arrived"] for row in trace] == [False] * 4 + [True]
     assert {row["true_goal_distance_m"] for row in trace} == {4.0}
     assert nav.planning_stats()["min_goal_distance"] == 1.0
+    assert nav.planning_stats()["arrival"] == "goal_distance"
     nav.reset()
     assert nav.route_trace == []

@@ -92,7 +92,11 @@ def _info(position_ned, yaw, t):
 def test_act_never_reads_the_pose_apart_from_altitude(layout, monkeypatch):
     monkeypatch.setenv("VLFLY_VINT_CHECKPOINT", "")  # random weights
     # never "close" to a node: random weights must not end the flight (hover) after one tick
-    policy = VlflyGoalImagePolicy(close_threshold=-math.inf, goal_threshold=-math.inf)
+    # (past the profile's validation, which wants thresholds > 0: set on the plain dict)
+    policy = VlflyGoalImagePolicy()
+    policy.route_params.update(
+        close_threshold=-math.inf, goal_threshold=-math.inf, goal_stop_waypoint=None
+    )
     policy.reset(layout)
     frames = [{"image": img} for img in record_route(layout)[0][:4]]
 

@@ -197,12 +197,14 @@ class RouteFollower:
         self.arrived = False
         self.last_step: RouteStep | None = None
         self.stopped_plans = 0  # consecutive plans stopped at the goal node
+        self.arrival_reason: str | None = None  # "goal_distance" or "planner_stopped"
 
     def reset(self) -> None:
         self.closest_node = 0
         self.arrived = False
         self.last_step = None
         self.stopped_plans = 0
+        self.arrival_reason = None
 
     def _stopped_at_goal(self, step: RouteStep, waypoint: np.ndarray) -> bool:
         """The stop test of the module docstring, counted across plans."""
@@ -228,7 +230,10 @@ class RouteFollower:
         waypoints = outputs[step.follow_node - window.start].waypoints
         index = min(r.waypoint_index, len(waypoints) - 1)
         waypoint = np.asarray(waypoints[index], dtype=np.float64)
-        if self._stopped_at_goal(step, waypoint) and not step.arrived:
+        stopped = self._stopped_at_goal(step, waypoint)
+        if not self.arrived and (step.arrived or stopped):
+            self.arrival_reason = "goal_distance" if step.arrived else "planner_stopped"
+        if stopped and not step.arrived:
             step = dataclasses.replace(step, arrived=True)
         self.closest_node = step.closest_node
         self.arrived = self.arrived or step.arrived

@@ -250,6 +250,7 @@ class VlflyNavigator:
             "dropped_frames": self.dropped_frames,
             "planner_errors": self.planner_errors,
             "min_goal_distance": min(goals) if goals else None,
+            "arrival": self.follower.arrival_reason,
         }
 
     def _hover(self, now_s: float) -> VelocityCommand:
