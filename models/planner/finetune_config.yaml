@@ -7,13 +7,14 @@ checkpoint_dtype: float16 # the written model file (training itself is float32)
 lr: 1.0e-4                # half of training's: the weights are trained already
 weight_decay: 1.0e-2
 batch_size: 32
-steps: 4000               # round 1 of the committed checkpoint: 5000, decay from 1500
+steps: 4000               # fine-tunes 2 and 3 (fine-tune 1: 5000, decay from 1500)
 lr_decay_start: 1000      # constant lr until here, then cosine down to lr * lr_final_fraction
 lr_final_fraction: 0.1
 context: 5                # past frames besides the current one
 len_traj_pred: 5
 min_dist: 0
 max_dist: 20              # goal frames ahead, positives
+p_static_context: 0.15    # share of samples whose last context frames repeat the current one
 p_negative: 0.1           # goal from another trajectory: distance 20, actions masked
 negative_distance: 20
 alpha: 0.5                # loss = alpha*1e-2*dist_MSE + (1-alpha)*action_MSE
