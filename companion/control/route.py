@@ -11,12 +11,13 @@ is under `goal_threshold` (default: `close_threshold`), so the vehicle actually 
 goal view; a tighter goal threshold than the advance threshold lets it close in on the goal
 instead of stopping a node-spacing short. A single goal image is a route of one node.
 
-A second arrival test (`goal_stop_waypoint`, off by default): with the goal node the closest,
-the planner's chosen waypoint shorter than that (in frame spacings) for `goal_stop_plans` plans
-in a row. The planner was trained on demonstrations that end at the goal, so it brings the
-vehicle to a stop there; once stopped, its distance to the goal image is the least reliable
-output it has (its context is a row of identical frames), and a distance test alone can miss
-the goal and let the vehicle wander off it.
+A second arrival test (`goal_stop_waypoint`; off here, on in the mission profile's defaults):
+with the goal node the closest, the planner's chosen waypoint shorter than that (in frame
+spacings) for `goal_stop_plans` plans in a row. The planner was trained on demonstrations that
+end at the goal, so it brings the vehicle to a stop there; once stopped, its distance to the
+goal image is the least reliable output it has (logged in simulation: 0.5 frames while
+approaching, then 5-18 at a standstill on the goal), and a distance test alone can miss the
+goal and let the vehicle wander off it.
 """
 
 from __future__ import annotations

@@ -119,7 +119,7 @@ class VlflyNavigator:
         self.plan_period_s = plan_period_s
         self.max_frame_age_s = max_frame_age_s
         self.wall_clock = wall_clock
-        self.carry_waypoint = carry_waypoint  # dead-reckon the waypoint between plans
+        self.carry_waypoint = carry_waypoint  # turn the waypoint with our yaw between plans
         self._last_command: VelocityCommand | None = None
         self.dropped_frames = 0  # not an RGB image
         self.stale_frames = 0  # older than max_frame_age_s

@@ -114,10 +114,11 @@ def hovered_context(context: np.ndarray, frames: int) -> np.ndarray:
     replaced by the current (last) one.
 
     Why: expert demonstrations never stand still, but a vehicle slowing down at the goal (or
-    hovering for a stale frame) fills its context with near-identical frames; without such
-    samples the trained planner's distances swing from 0 to "unreachable" while it hovers on
-    the goal, and route following never declares arrival. Labels are unchanged: the current
-    frame, its goal distance and its future path are the same.
+    hovering on a stale frame) fills its context with near-identical frames, which training
+    never showed. The planner's goal distance swings from 0.5 to 5-18 frames while it hovers on
+    the goal; this augmentation was a guess at that cause and did not remove the swings
+    (model card), so arrival also has a stop test (`companion.control.route`). Labels are
+    unchanged: the current frame, its goal distance and its future path are the same.
     """
     out = context.copy()
     out[max(len(out) - 1 - frames, 0) : -1] = out[-1]
