@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from sitl.eval.__main__ import main
-from sitl.eval.baselines import MAX_SPEED_M_S, MAX_YAW_RATE_RAD_S, HybridApfPolicy
+from sitl.eval.baselines import (
+    MAX_SPEED_M_S,
+    MAX_YAW_RATE_RAD_S,
+    HybridApfPolicy,
+    PlainApfPolicy,
+)
 from sitl.eval.runner import format_table, plot_trajectories, run_episode, run_eval
 from sitl.eval.seeds import eval_seeds
 from sitl.world import SCENARIOS, generate_layout
@@ -40,6 +45,17 @@ def test_apf_runs_within_limits_and_reaches_open_goals():
     assert a[2] < 0  # below 1.2 m: climbs
     s = run_eval("apf", "box", 4)
     assert s["SR"] >= 50.0 and s["crashes"] == 0
+
+
+def test_plain_apf_is_the_same_field_without_the_escape():
+    """The escape is what gets our APF out of a barrier's local minimum (seed 100000)."""
+    seed = eval_seeds("barrier", 1)[0]
+    hybrid, plain = run_episode("apf", "barrier", seed), run_episode("apf_plain", "barrier", seed)
+    assert hybrid.metrics().success
+    assert plain.timeout and not plain.metrics().success and not plain.crashed
+    assert PlainApfPolicy(eta=0.2).eta == 0.2 and PlainApfPolicy(escape_s=3.0).escape_s == 0.0
+    # Before the first stall both fly the same field.
+    np.testing.assert_allclose(hybrid.trajectory_ned[:30], plain.trajectory_ned[:30])
 
 
 def test_parallel_run_matches_serial_and_json_keys(tmp_path):

@@ -253,3 +253,13 @@ class HybridApfPolicy:
         v = force / n * MAX_SPEED_M_S * min(1.0, n) if n > 1e-6 else np.zeros(2)
         face = math.atan2(v[1], v[0]) if n > 1e-6 else None
         return world_velocity_action(v, yaw, pos, face)
+
+
+class PlainApfPolicy(HybridApfPolicy):
+    """`HybridApfPolicy` without the local-minimum escape: the plain attractive + repulsive field
+    that the paper describes its Hybrid-APF as (it "easily falls into local minima in more
+    complex and cluttered scenarios": 28.7 % on barrier). Reported beside ours so the VLFly
+    comparison can be made against either reading of the paper's baseline."""
+
+    def __init__(self, **kwargs: float) -> None:
+        super().__init__(**{**kwargs, "escape_s": 0.0})

@@ -26,7 +26,13 @@ import numpy as np
 from gymnasium import spaces
 
 from sitl.env import NavigationEnv
-from sitl.eval.baselines import ExpertPolicy, HybridApfPolicy, Policy, StraightLinePolicy
+from sitl.eval.baselines import (
+    ExpertPolicy,
+    HybridApfPolicy,
+    PlainApfPolicy,
+    Policy,
+    StraightLinePolicy,
+)
 from sitl.eval.metrics import SUCCESS_RADIUS_M, EpisodeMetrics, aggregate, episode_metrics
 from sitl.eval.seeds import eval_seeds
 from sitl.world import DEFAULT_CAMERA, Layout, generate_layout
@@ -47,6 +53,7 @@ METHODS: dict[str, MethodSpec] = {
     "expert": MethodSpec(ExpertPolicy),
     "straight": MethodSpec(StraightLinePolicy),
     "apf": MethodSpec(HybridApfPolicy),
+    "apf_plain": MethodSpec(PlainApfPolicy),
 }
 
 
