@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from contextlib import AsyncExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from companion.camera.base import Frame, FrameSource
 from companion.control import Navigator
@@ -20,6 +21,10 @@ from companion.errors import ConfigError, ModelUnavailable
 from companion.mission import MissionResult, MissionRunner
 from companion.profile import MissionProfile, VintPlannerConfig
 from companion.vehicle.base import Vehicle
+
+if TYPE_CHECKING:  # the route module is light, the navigator pulls in numpy only; typing only
+    from companion.control.route import TopologicalRoute
+    from companion.control.vlfly_navigator import VlflyNavigator
 
 log = logging.getLogger(__name__)
 
@@ -81,8 +86,6 @@ def build_vlfly_navigator(
     """ViNT route following for `planner: {type: vint}`; `route_images` overrides the profile's
     route (e.g. the route folder the grounding step chose)."""
     from companion.control.route import TopologicalRoute, load_route, load_route_image
-    from companion.control.vlfly_navigator import VlflyNavigator
-    from companion.control.waypoint_controller import HeadingPidGains, WaypointController
 
     config = profile.planner
     if not isinstance(config, VintPlannerConfig):
@@ -107,12 +110,7 @@ def build_vlfly_navigator(
             f"profile {profile.name!r}: planner 'vint' needs planner.route (a folder from "
             "`vlfly route record`) or planner.goal_image"
         )
-    from models.planner.checkpoint import (
-        DEFAULT_CHECKPOINT,
-        DEFAULT_PLAN_HZ,
-        load_checkpoint_with_meta,
-    )
-    from models.planner.inference import VintPlanner
+    from models.planner.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint_with_meta
 
     checkpoint = config.checkpoint or DEFAULT_CHECKPOINT
     try:
@@ -120,24 +118,60 @@ def build_vlfly_navigator(
     except ModelUnavailable as exc:
         raise ConfigError(f"planner.checkpoint: {exc}") from None
     lim = profile.limits
-    plan_hz = config.plan_hz or float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
-    # The deploy law's DT is the planner's frame period (waypoints one frame apart).
-    controller = WaypointController(
-        lim.max_forward_m_s,
-        lim.max_yaw_rate_rad_s,
-        plan_hz,
-        waypoint_spacing_m=meta.get("waypoint_spacing_m"),
-        gains=HeadingPidGains(config.heading_kp_per_s, config.heading_ki_per_s2, config.heading_kd),
+    return vint_navigator(
+        config,
+        route,
+        model,
+        meta,
+        max_forward_m_s=lim.max_forward_m_s,
+        max_yaw_rate_rad_s=lim.max_yaw_rate_rad_s,
         altitude_m=lim.takeoff_altitude_m,
         max_vertical_m_s=lim.max_vertical_m_s,
+        threads=config.threads,
+        max_frame_age_s=config.max_frame_age_s,
     )
-    planner = VintPlanner(model, model.context_size, threads=config.threads)
+
+
+def vint_navigator(
+    config: VintPlannerConfig,
+    route: TopologicalRoute,
+    model: Any,
+    meta: dict[str, Any],
+    *,
+    max_forward_m_s: float,
+    max_yaw_rate_rad_s: float,
+    altitude_m: float,
+    max_vertical_m_s: float,
+    threads: int,
+    waypoint_spacing_m: float | None = None,
+    max_frame_age_s: float | None = None,
+) -> VlflyNavigator:
+    """The VLFly navigator for a loaded ViNT `model` (and its checkpoint `meta`) with the
+    `planner:` section's controller settings; shared by `vlfly demo` / `fly` and `vlfly eval`
+    so both fly the same navigator. `waypoint_spacing_m` overrides the checkpoint's."""
+    from companion.control.vlfly_navigator import VlflyNavigator
+    from companion.control.waypoint_controller import HeadingPidGains, WaypointController
+    from models.planner.checkpoint import DEFAULT_PLAN_HZ
+    from models.planner.inference import VintPlanner
+
+    plan_hz = config.plan_hz or float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
+    # The deploy law's DT is the planner's frame period (waypoints are positions one frame
+    # apart), not the faster control loop's: v = dx / DT, yaw gain 1 / DT.
+    controller = WaypointController(
+        max_forward_m_s,
+        max_yaw_rate_rad_s,
+        plan_hz,
+        waypoint_spacing_m=waypoint_spacing_m or meta.get("waypoint_spacing_m"),
+        gains=HeadingPidGains(config.heading_kp_per_s, config.heading_ki_per_s2, config.heading_kd),
+        altitude_m=altitude_m,
+        max_vertical_m_s=max_vertical_m_s,
+    )
     return VlflyNavigator(
-        planner,
+        VintPlanner(model, model.context_size, threads=threads),
         route,
         controller,
         plan_period_s=1.0 / plan_hz,
-        max_frame_age_s=config.max_frame_age_s,
+        max_frame_age_s=max_frame_age_s,
         carry_waypoint=config.carry_waypoint,
     )
 

@@ -45,14 +45,18 @@ def test_register_adds_both_methods():
     assert runner.METHODS["vlfly"].needs_camera and runner.METHODS["vlfly_goal"].needs_camera
 
 
-def test_policy_takes_the_mission_profiles_planner_defaults_and_overrides():
+def test_policy_takes_the_mission_profiles_planner_defaults_and_overrides(layout):
     from companion.profile import VintPlannerConfig
 
     profile = VintPlannerConfig(type="vint")
-    assert VlflyPolicy(checkpoint="").route_params == profile.route_params()
+    assert VlflyPolicy(checkpoint="").planner.route_params() == profile.route_params()
     tuned = VlflyPolicy(checkpoint="", goal_stop_waypoint=0.4, carry_waypoint=True, radius=3)
-    assert tuned.route_params["goal_stop_waypoint"] == 0.4 and tuned.route_params["radius"] == 3
-    assert tuned.carry_waypoint and not VlflyPolicy(checkpoint="").carry_waypoint
+    planner = tuned.planner
+    assert planner.route_params()["goal_stop_waypoint"] == 0.4 and planner.radius == 3
+    assert planner.carry_waypoint and not VlflyPolicy(checkpoint="").planner.carry_waypoint
+    tuned.reset(layout)  # and the navigator it builds flies with them
+    assert tuned.navigator is not None and tuned.navigator.carry_waypoint
+    assert tuned.navigator.route.radius == 3 and tuned.navigator.route.goal_stop_waypoint == 0.4
     with pytest.raises(ValueError, match="radius"):
         VlflyPolicy(checkpoint="", radius=-1)  # validated as in a profile
     with pytest.raises(ValueError, match="set by evaluation"):
@@ -92,10 +96,14 @@ def _info(position_ned, yaw, t):
 def test_act_never_reads_the_pose_apart_from_altitude(layout, monkeypatch):
     monkeypatch.setenv("VLFLY_VINT_CHECKPOINT", "")  # random weights
     # never "close" to a node: random weights must not end the flight (hover) after one tick
-    # (past the profile's validation, which wants thresholds > 0: set on the plain dict)
+    # (past the profile's validation, which wants thresholds > 0: model_copy does not validate)
     policy = VlflyGoalImagePolicy()
-    policy.route_params.update(
-        close_threshold=-math.inf, goal_threshold=-math.inf, goal_stop_waypoint=None
+    policy.planner = policy.planner.model_copy(
+        update={
+            "close_threshold": -math.inf,
+            "goal_threshold": -math.inf,
+            "goal_stop_waypoint": None,
+        }
     )
     policy.reset(layout)
     frames = [{"image": img} for img in record_route(layout)[0][:4]]

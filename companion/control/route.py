@@ -195,17 +195,20 @@ class RouteFollower:
     def __init__(self, route: TopologicalRoute) -> None:
         self.route = route
         self.closest_node = 0
-        self.arrived = False
         self.last_step: RouteStep | None = None
         self.stopped_plans = 0  # consecutive plans stopped at the goal node
         self.arrival_reason: str | None = None  # "goal_distance" or "planner_stopped"
 
     def reset(self) -> None:
         self.closest_node = 0
-        self.arrived = False
         self.last_step = None
         self.stopped_plans = 0
         self.arrival_reason = None
+
+    @property
+    def arrived(self) -> bool:
+        """Latched: once arrived, the follower stays arrived until `reset`."""
+        return self.arrival_reason is not None
 
     def _stopped_at_goal(self, step: RouteStep, waypoint: np.ndarray) -> bool:
         """The stop test of the module docstring, counted across plans."""
@@ -237,7 +240,6 @@ class RouteFollower:
         if stopped and not step.arrived:
             step = dataclasses.replace(step, arrived=True)
         self.closest_node = step.closest_node
-        self.arrived = self.arrived or step.arrived
         self.last_step = step
         return step, waypoint
 

@@ -153,45 +153,31 @@ class VlflyPolicy:
         self.waypoint_spacing_m = waypoint_spacing_m
         self.threads = threads
         self.max_speed_m_s = max_speed_m_s
-        self.carry_waypoint = config.carry_waypoint
-        self.route_params = config.route_params()
-        self.heading_gains = (config.heading_kp_per_s, config.heading_ki_per_s2, config.heading_kd)
-        self.plan_hz = config.plan_hz
+        self.planner = config  # pydantic models pickle: spawned eval workers get it as is
         self.navigator: VlflyNavigator | None = None
         self.route_images: list[np.ndarray] = []
         self.route_goal_distance_m = float("nan")
 
     def reset(self, layout: Layout) -> None:
+        from companion.app import vint_navigator
         from companion.control.route import TopologicalRoute
-        from companion.control.vlfly_navigator import VintGoalScorer, VlflyNavigator
-        from companion.control.waypoint_controller import HeadingPidGains, WaypointController
-        from models.planner.checkpoint import DEFAULT_PLAN_HZ
-        from models.planner.inference import VintPlanner
+        from companion.profile import LimitsConfig
 
         images, self.route_goal_distance_m = record_route(layout, self.camera)
         self.route_images = images[-1:] if self.single_goal else images
-        route = TopologicalRoute(self.route_images, **self.route_params)  # type: ignore[arg-type]
+        route = TopologicalRoute(self.route_images, **self.planner.route_params())
         model, meta = load_model(self.checkpoint)
-        planner = VintPlanner(model, model.context_size, threads=self.threads)
-        spacing = self.waypoint_spacing_m or meta.get("waypoint_spacing_m")
-        plan_hz = self.plan_hz or float(meta.get("frame_rate_hz") or DEFAULT_PLAN_HZ)
-        # The deploy law's DT is the planner's frame period (waypoints are positions one frame
-        # apart), not the faster control loop's: v = dx / DT, yaw gain 1 / DT.
-        controller = WaypointController(
-            self.max_speed_m_s,
-            MAX_YAW_RATE_RAD_S,
-            plan_hz,
-            waypoint_spacing_m=spacing,
-            gains=HeadingPidGains(*self.heading_gains),
-            altitude_m=ALTITUDE_M,
-        )
-        scorer = VintGoalScorer(planner, route.images)
-        self.navigator = VlflyNavigator(
-            scorer,
+        self.navigator = vint_navigator(
+            self.planner,
             route,
-            controller,
-            plan_period_s=1.0 / plan_hz,
-            carry_waypoint=self.carry_waypoint,
+            model,
+            meta,
+            max_forward_m_s=self.max_speed_m_s,
+            max_yaw_rate_rad_s=MAX_YAW_RATE_RAD_S,
+            altitude_m=ALTITUDE_M,
+            max_vertical_m_s=LimitsConfig().max_vertical_m_s,  # a profile's default
+            threads=self.threads,
+            waypoint_spacing_m=self.waypoint_spacing_m,
         )
         self.navigator.reset()
 
