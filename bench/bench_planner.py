@@ -5,7 +5,8 @@ Runs `VintPlanner.step` on random 160x120 RGB frames (preprocessing included) fo
 committed trained checkpoint (256-d tokens), with a fixed torch thread count. Goal: p50 <= 33 ms
 with the cache (camera rate). Also the cost of one route-following plan with the committed
 checkpoint: one observation encoding plus the goal fusion of every node in the window
-(radius 2: 5 nodes), which is what `VlflyNavigator` runs per plan. The machine is shared, so
+(radius 2: 5 nodes), which is what `VlflyNavigator` runs per plan, alone and with
+`mirror_average` (the frame and its mirror image: twice the work). The machine is shared, so
 numbers are upper bounds on what an idle machine does.
 
     python bench/bench_planner.py [--json out.json] [--steps 60] [--warmup 8] [--threads 2]
@@ -60,15 +61,18 @@ def time_calls(call, steps: int, warmup: int) -> dict:
     }
 
 
-def measure_route_plan(model: ViNT, nodes: int, steps: int, warmup: int, threads: int) -> dict:
+def measure_route_plan(
+    model: ViNT, nodes: int, steps: int, warmup: int, threads: int, mirror_average: bool = False
+) -> dict:
     from companion.control.vlfly_navigator import VintGoalScorer
 
     rng = np.random.default_rng(1)
     frames = rng.integers(0, 256, size=(16, 120, 160, 3), dtype=np.uint8)
-    scorer = VintGoalScorer(VintPlanner(model, threads=threads), list(frames[:nodes]))
+    planner = VintPlanner(model, threads=threads)
+    scorer = VintGoalScorer(planner, list(frames[:nodes]), mirror_average=mirror_average)
     window = list(range(nodes))
     stats = time_calls(lambda i: scorer(frames[i % len(frames)], window), steps, warmup)
-    return {**stats, "nodes": nodes}
+    return {**stats, "nodes": nodes, "mirror_average": mirror_average}
 
 
 def main() -> int:
@@ -95,10 +99,12 @@ def main() -> int:
             rows.append(row)
             print(f"  {name:11s} cache={use_cache!s:5s} p50 {row['p50_ms']:.1f} ms", flush=True)
 
-    route_plan = None
+    route_plans = []
     if trained is not None:
-        route_plan = measure_route_plan(trained, 5, args.steps, args.warmup, args.threads)
-        print(f"  route plan, 5 nodes: p50 {route_plan['p50_ms']:.1f} ms", flush=True)
+        for mirror in (False, True):
+            plan = measure_route_plan(trained, 5, args.steps, args.warmup, args.threads, mirror)
+            route_plans.append(plan)
+            print(f"  route plan, 5 nodes, mirror={mirror}: p50 {plan['p50_ms']:.1f} ms")
 
     print(f"\nplanner step latency, {args.threads} torch threads, {os.cpu_count()} CPUs")
     print(f"{'model':12s} {'cache':6s} {'p50 ms':>8s} {'p99 ms':>8s} {'mean ms':>8s}  goal")
@@ -108,10 +114,11 @@ def main() -> int:
             f"{r['model']:12s} {r['cache']!s:6s} {r['p50_ms']:8.1f} {r['p99_ms']:8.1f} "
             f"{r['mean_ms']:8.1f}  {verdict}"
         )
-    if route_plan is not None:
+    for plan in route_plans:
+        name = "route+mirror" if plan["mirror_average"] else "route plan"
         print(
-            f"{'route plan':12s} {'5 nod':6s} {route_plan['p50_ms']:8.1f} "
-            f"{route_plan['p99_ms']:8.1f} {route_plan['mean_ms']:8.1f}  (4 Hz plans: < 250 ms)"
+            f"{name:12s} {'5 nod':6s} {plan['p50_ms']:8.1f} "
+            f"{plan['p99_ms']:8.1f} {plan['mean_ms']:8.1f}  (4 Hz plans: < 250 ms)"
         )
     if args.json:
         report = {
@@ -122,7 +129,8 @@ def main() -> int:
             "torch": torch.__version__,
             "goal_p50_ms_cached": GOAL_P50_MS,
             "rows": rows,
-            "route_plan_5_nodes": route_plan,
+            "route_plan_5_nodes": route_plans[0] if route_plans else None,
+            "route_plan_5_nodes_mirrored": route_plans[1] if route_plans else None,
         }
         args.json.write_text(json.dumps(report, indent=2))
     return 0

@@ -175,6 +175,7 @@ def vint_navigator(
         max_frame_age_s=max_frame_age_s,
         carry_waypoint=config.carry_waypoint,
         takeoff_scan=TakeoffScan(max_yaw_rate_rad_s) if config.takeoff_scan else None,
+        mirror_average=config.mirror_average,
     )
 
 

@@ -247,6 +247,36 @@ def test_real_random_vint_wiring_and_batched_scoring_matches_planner() -> None:
     assert len(single) == 1 and list(single.window(0)) == [0]
 
 
+def test_mirror_average_is_left_right_symmetric_and_averages_both_views() -> None:
+    torch = pytest.importorskip("torch")
+    from companion.control.vlfly_navigator import VintGoalScorer
+    from models.planner.inference import VintPlanner
+    from models.planner.vint import ViNT
+
+    torch.manual_seed(0)
+    planner = VintPlanner(ViNT().eval())
+    rng = np.random.default_rng(2)
+    frames = rng.integers(0, 256, size=(3, 48, 64, 3), dtype=np.uint8)
+    goals = [rng.integers(0, 256, size=(48, 64, 3), dtype=np.uint8) for _ in range(2)]
+    mirror = [np.ascontiguousarray(image[:, ::-1]) for image in goals]
+    averaged = VintGoalScorer(planner, goals, mirror_average=True)
+    averaged_of_mirror = VintGoalScorer(planner, mirror, mirror_average=True)
+    plain, plain_of_mirror = VintGoalScorer(planner, goals), VintGoalScorer(planner, mirror)
+    for frame in frames:
+        flipped = np.ascontiguousarray(frame[:, ::-1])
+        out, out_m = averaged(frame, [0, 1]), averaged_of_mirror(flipped, [0, 1])
+        ref, ref_m = plain(frame, [0, 1]), plain_of_mirror(flipped, [0, 1])
+        for a, b, r, r_m in zip(out, out_m, ref, ref_m, strict=True):
+            # The mirrored world gets the mirrored plan: y left and sin(heading) change sign.
+            assert b.distance == pytest.approx(a.distance, rel=1e-4, abs=1e-5)
+            np.testing.assert_allclose(b.waypoints * [1, -1, 1, -1], a.waypoints, atol=1e-4)
+            # ... and that plan is the mean of the two single-view plans.
+            assert a.distance == pytest.approx(0.5 * (r.distance + r_m.distance), abs=1e-4)
+            mean_xy = 0.5 * (r.waypoints[:, :2] + r_m.waypoints[:, :2] * [1, -1])
+            np.testing.assert_allclose(a.waypoints[:, :2], mean_xy, atol=1e-4)
+            np.testing.assert_allclose(np.linalg.norm(a.waypoints[:, 2:], axis=1), 1.0, atol=1e-6)
+
+
 @dataclass(frozen=True)
 class CameraFrame:
     """The fields of companion.camera.Frame the navigator reads."""

@@ -37,7 +37,12 @@ log = logging.getLogger(__name__)
 class VintGoalScorer:
     """`PredictNodes` for a `VintPlanner`'s model and a route: one obs encoding per frame."""
 
-    def __init__(self, planner: VintPlanner, route_images: Sequence[np.ndarray]) -> None:
+    def __init__(
+        self,
+        planner: VintPlanner,
+        route_images: Sequence[np.ndarray],
+        mirror_average: bool = False,
+    ) -> None:
         import torch
 
         from models.planner.inference import PlannerOutput
@@ -51,27 +56,60 @@ class VintGoalScorer:
         self.context_size = planner.context_size
         # Goals are fixed for the flight: preprocess them once.
         self._goals = torch.cat([preprocess(img) for img in route_images]).to(self.device)
-        self._context: deque[Any] = deque(maxlen=self.context_size + 1)
+        self.mirror_average = mirror_average
+        if mirror_average:
+            self._goals = torch.stack([self._goals, self._goals.flip(-1)])  # [2, nodes, ...]
+        else:
+            self._goals = self._goals.unsqueeze(0)
+        # One context per view (as seen, and mirrored left-right when averaging).
+        self._contexts: list[deque[Any]] = [
+            deque(maxlen=self.context_size + 1) for _ in range(len(self._goals))
+        ]
 
     def reset(self) -> None:
-        self._context.clear()
+        for context in self._contexts:
+            context.clear()
 
     def __call__(self, frame: np.ndarray, nodes: Sequence[int]) -> list[PlannerOutput]:
         torch = self._torch
         with torch.inference_mode():
             current = self._preprocess(frame).to(self.device)
-            self._context.append(self.model.encode_obs(current)[0])
-            items = list(self._context)
-            # Pad with the oldest frame until the context is full, as VintPlanner does.
-            items = [items[0]] * (self.context_size + 1 - len(items)) + items
+            views = [current, current.flip(-1)] if self.mirror_average else [current]
+            tokens = self.model.encode_obs(torch.cat(views))
             n = len(nodes)
-            goals = self._goals[list(nodes)]
-            goal_tokens = self.model.encode_goal(current.expand(n, -1, -1, -1), goals)
-            obs = torch.stack(items).unsqueeze(0).expand(n, -1, -1)
-            dist, actions = self.model.decode(obs, goal_tokens)
-        dist_np = dist[:, 0].cpu().numpy()
+            obs, frames = [], []
+            for view, context, token in zip(views, self._contexts, tokens, strict=True):
+                context.append(token)
+                items = list(context)
+                # Pad with the oldest frame until the context is full, as VintPlanner does.
+                items = [items[0]] * (self.context_size + 1 - len(items)) + items
+                obs.append(torch.stack(items).unsqueeze(0).expand(n, -1, -1))
+                frames.append(view.expand(n, -1, -1, -1))
+            goals = self._goals[:, list(nodes)].flatten(0, 1)
+            goal_tokens = self.model.encode_goal(torch.cat(frames), goals)
+            dist, actions = self.model.decode(torch.cat(obs), goal_tokens)
+        dist_np = dist[:, 0].cpu().numpy().astype(np.float64)
         actions_np = actions.cpu().numpy().astype(np.float64)
+        if self.mirror_average:
+            dist_np, actions_np = _average_mirrored(dist_np, actions_np, n)
         return [self._output(float(dist_np[i]), actions_np[i]) for i in range(n)]
+
+
+def _average_mirrored(
+    dist: np.ndarray, actions: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean of the plans from a view and its left-right mirror (rows n.. are the mirrored).
+
+    A mirrored plan is mirrored back first (y left and the heading's sine change sign); the
+    averaged heading (cos, sin) is renormalised to a unit vector, as ViNT's head outputs.
+    """
+    mirrored = actions[n:].copy()
+    mirrored[..., 1] *= -1.0
+    mirrored[..., 3] *= -1.0
+    mean = 0.5 * (actions[:n] + mirrored)
+    norm = np.linalg.norm(mean[..., 2:4], axis=-1, keepdims=True)
+    mean[..., 2:4] /= np.maximum(norm, 1e-9)
+    return 0.5 * (dist[:n] + dist[n:]), mean
 
 
 def _image_of(frame: Any) -> np.ndarray | None:
@@ -102,7 +140,9 @@ class VlflyNavigator:
 
     With ``takeoff_scan`` it first turns in place (`TakeoffScan`), scoring route node 1 (the
     first image after the start) with a context of only the current frame, and starts
-    following the route facing where that node looks closest.
+    following the route facing where that node looks closest. With ``mirror_average`` each
+    plan is the mean of the plans for the frame and for its left-right mirror image (twice the
+    planner's work; see `VintGoalScorer`).
     """
 
     def __init__(
@@ -116,13 +156,14 @@ class VlflyNavigator:
         wall_clock: Any = time.time,
         carry_waypoint: bool = False,
         takeoff_scan: TakeoffScan | None = None,
+        mirror_average: bool = False,
     ) -> None:
         self.route = route
         self.follower = RouteFollower(route)
         self.controller = controller
         # A VintPlanner (duck-typed: has .model) is wrapped; any other callable is used as is.
         self.predict: PredictNodes = (
-            VintGoalScorer(planner, route.images)  # type: ignore[arg-type]
+            VintGoalScorer(planner, route.images, mirror_average)  # type: ignore[arg-type]
             if hasattr(planner, "model")
             else planner  # type: ignore[assignment]
         )
