@@ -264,7 +264,13 @@ def _format_planner(planner: dict[str, Any]) -> str:
         f"{planner['stale_frames']} stale frames, {planner['planner_errors']} errors; goal "
         f"image's nearest predicted distance {planner.get('min_goal_distance')} (arrival below "
         f"{planner.get('goal_threshold')}); arrival: {planner.get('arrival') or 'none'}"
+        + _format_scan(planner.get("takeoff_scan_s"))
     )
+
+
+def _format_scan(seconds: float | None) -> str:
+    """The take-off scan's part of the planner line ('' when the profile turned it off)."""
+    return "" if seconds is None else f"; take-off scan {seconds:.1f} s"
 
 
 def format_report(report: dict[str, Any], out_dir: Path) -> str:

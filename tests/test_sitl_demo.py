@@ -92,6 +92,8 @@ def test_demo_with_the_vlfly_planner_flies_by_camera_at_the_plan_rate(tmp_path):
     assert planner["type"] == "vint" and planner["route_nodes"] >= 3
     assert planner["plans"] >= 8 and planner["planner_errors"] == 0
     assert 2.5 <= planner["plan_rate_hz"] <= 4.5  # the checkpoint's 4 Hz, on a loaded machine
+    if planner["takeoff_scan_s"] is not None:  # the profile scans: the summary says how long
+        assert f"take-off scan {planner['takeoff_scan_s']:.1f} s" in done.stdout
     assert report["setpoint_rate_hz"] == pytest.approx(20, rel=0.1)
     # Judged on the simulator's truth, not on the navigator's own arrival flag.
     assert report["reached_goal"] == (
