@@ -6,7 +6,7 @@ committed trained checkpoint (256-d tokens), with a fixed torch thread count. Go
 with the cache (camera rate). Also the cost of one route-following plan with the committed
 checkpoint: one observation encoding plus the goal fusion of every node in the window
 (radius 2: 5 nodes), which is what `VlflyNavigator` runs per plan, alone and with
-`mirror_average` (the frame and its mirror image: twice the work). The machine is shared, so
+`mirror_average` (the frame and its mirror image, batched). The machine is shared, so
 numbers are upper bounds on what an idle machine does.
 
     python bench/bench_planner.py [--json out.json] [--steps 60] [--warmup 8] [--threads 2]

@@ -35,7 +35,12 @@ log = logging.getLogger(__name__)
 
 
 class VintGoalScorer:
-    """`PredictNodes` for a `VintPlanner`'s model and a route: one obs encoding per frame."""
+    """`PredictNodes` for a `VintPlanner`'s model and a route: one obs encoding per frame.
+
+    With ``mirror_average`` the frame is also flipped left-right and planned on against the
+    flipped route images, with a context of its own flipped frames (two encodings per frame,
+    batched); each returned plan is the mean of the two, the mirrored one flipped back.
+    """
 
     def __init__(
         self,
@@ -141,8 +146,8 @@ class VlflyNavigator:
     With ``takeoff_scan`` it first turns in place (`TakeoffScan`), scoring route node 1 (the
     first image after the start) with a context of only the current frame, and starts
     following the route facing where that node looks closest. With ``mirror_average`` each
-    plan is the mean of the plans for the frame and for its left-right mirror image (twice the
-    planner's work; see `VintGoalScorer`).
+    plan is the mean of the plans for the frame and for its left-right mirror image (batched:
+    about 1.4 times a plan's time on 2 cores; see `VintGoalScorer`).
     """
 
     def __init__(
