@@ -490,3 +490,14 @@ def test_navigator_scans_in_place_before_following_the_route() -> None:
     assert len(framed.predict.calls) == 3  # type: ignore[attr-defined]
     nav.reset()
     assert not scan.done
+
+
+def test_single_goal_mode_skips_the_takeoff_scan() -> None:
+    """A route of only the goal image has no near node to face: follow it from the first tick."""
+    route = TopologicalRoute(_images(1), radius=1, close_threshold=-1.0)
+    scorer = TurningScorer(MAX_W, 8.0, 1.0)
+    nav = VlflyNavigator(scorer, route, _controller(), takeoff_scan=TakeoffScan(MAX_W))
+    tel = Telemetry(position_ned=PositionNed(0, 0, -1.5))
+    command = nav.command(tel, 0.0, np.zeros((24, 32, 3), dtype=np.uint8))
+    assert nav.takeoff_scan is None and nav.planning_stats()["takeoff_scan_s"] is None
+    assert scorer.calls == [[0]] and nav.plans == 1 and command.yaw_rate_rad_s != MAX_W

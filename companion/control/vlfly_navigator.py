@@ -143,9 +143,10 @@ class VlflyNavigator:
     malformed frame, or a planner exception gives a hover command and is counted, never a
     crash: the safety supervisor and the operator stay in charge.
 
-    With ``takeoff_scan`` it first turns in place (`TakeoffScan`), scoring route node 1 (the
-    first image after the start) with a context of only the current frame, and starts
-    following the route facing where that node looks closest. With ``mirror_average`` each
+    With ``takeoff_scan`` and a route (two nodes or more; single-goal mode skips it) it first
+    turns in place (`TakeoffScan`), scoring route node 1 (the first image after the start)
+    with a context of only the current frame, and starts following the route facing where
+    that node looks closest. With ``mirror_average`` each
     plan is the mean of the plans for the frame and for its left-right mirror image (batched:
     about 1.4 times a plan's time on 2 cores; see `VintGoalScorer`).
     """
@@ -177,8 +178,15 @@ class VlflyNavigator:
         self.max_frame_age_s = max_frame_age_s
         self.wall_clock = wall_clock
         self.carry_waypoint = carry_waypoint  # turn the waypoint with our yaw between plans
+        if takeoff_scan is not None and len(route) < 2:
+            # Single-goal mode: no node after the start image to face, only the goal, metres
+            # away, whose temporal distance says little about direction. Scanning on it
+            # measured worse than not (validation 9000+, furniture 83 -> 60 %); mirroring alone
+            # did not (83 -> 91 %).
+            log.info("take-off scan skipped: the route is only the goal image")
+            takeoff_scan = None
         self.takeoff_scan = takeoff_scan
-        self._scan_node = min(1, len(route) - 1)
+        self._scan_node = 1  # the first image after the start (the scan needs a route)
         self._last_command: VelocityCommand | None = None
         self.dropped_frames = 0  # not an RGB image
         self.stale_frames = 0  # older than max_frame_age_s
