@@ -187,7 +187,9 @@ class VintPlannerConfig(_Strict):
     goal_stop_waypoint: float | None = Field(default=0.3, gt=0, le=5)
     goal_stop_plans: int = Field(default=1, ge=1, le=20)
     carry_waypoint: bool = False
-    takeoff_scan: bool = True  # validation 9000+, box/furniture/partition: 94/90/72 -> 98/92/76
+    # Validation 9000+, box/furniture/partition: 94/90/72 -> 98/92/76. Routes only: skipped
+    # with only a goal image (single-goal mode, where it measured worse: furniture 83 -> 60 %).
+    takeoff_scan: bool = True
     # Each plan the mean of the frame's and its mirror image's (test-time augmentation);
     # validation 9000+, furniture / partition: 92 / 76 -> 95 / 90 %.
     mirror_average: bool = True
