@@ -114,12 +114,18 @@ def _info(position_ned, yaw, t):
     }
 
 
-@pytest.mark.parametrize("takeoff_scan", [False, True], ids=["following", "scanning"])
-def test_act_never_reads_the_pose_apart_from_altitude(layout, monkeypatch, takeoff_scan):
+@pytest.mark.parametrize(
+    ("policy_class", "takeoff_scan"),
+    [(VlflyGoalImagePolicy, False), (VlflyPolicy, True), (VlflyGoalImagePolicy, True)],
+    ids=["following", "scanning", "single-goal-skips-scan"],
+)
+def test_act_never_reads_the_pose_apart_from_altitude(
+    layout, monkeypatch, policy_class, takeoff_scan
+):
     monkeypatch.setenv("VLFLY_VINT_CHECKPOINT", "")  # random weights
     # never "close" to a node: random weights must not end the flight (hover) after one tick
     # (past the profile's validation, which wants thresholds > 0: model_copy does not validate)
-    policy = VlflyGoalImagePolicy()
+    policy = policy_class()
     policy.planner = policy.planner.model_copy(
         update={
             "close_threshold": -math.inf,
@@ -129,7 +135,9 @@ def test_act_never_reads_the_pose_apart_from_altitude(layout, monkeypatch, takeo
         }
     )
     policy.reset(layout)
-    assert (policy.navigator.takeoff_scan is not None) == takeoff_scan
+    # The scan needs a route: with only the goal image it is skipped.
+    scans = takeoff_scan and not policy.single_goal
+    assert (policy.navigator.takeoff_scan is not None) == scans
     frames = [{"image": img} for img in record_route(layout)[0][:4]]
 
     def fly(positions, yaws):
