@@ -146,9 +146,9 @@ class VlflyNavigator:
     With ``takeoff_scan`` and a route (two nodes or more; single-goal mode skips it) it first
     turns in place (`TakeoffScan`), scoring route node 1 (the first image after the start)
     with a context of only the current frame, and starts following the route facing where
-    that node looks closest. With ``mirror_average`` each
-    plan is the mean of the plans for the frame and for its left-right mirror image (batched:
-    about 1.4 times a plan's time on 2 cores; see `VintGoalScorer`).
+    that node looks closest. With ``mirror_average`` each plan is the mean of the plans for
+    the frame and for its left-right mirror image (batched: about 1.4 times a plan's time on
+    2 cores; see `VintGoalScorer`).
     """
 
     def __init__(
@@ -181,8 +181,8 @@ class VlflyNavigator:
         if takeoff_scan is not None and len(route) < 2:
             # Single-goal mode: no node after the start image to face, only the goal, metres
             # away, whose temporal distance says little about direction. Scanning on it
-            # measured worse than not (validation 9000+, furniture 83 -> 60 %); mirroring alone
-            # did not (83 -> 91 %).
+            # measured worse than not (validation 9000+, furniture 83 -> 60 %), where mirror
+            # averaging alone helped (83 -> 91 %).
             log.info("take-off scan skipped: the route is only the goal image")
             takeoff_scan = None
         self.takeoff_scan = takeoff_scan
