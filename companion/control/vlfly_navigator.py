@@ -33,9 +33,13 @@ if TYPE_CHECKING:  # torch is imported only when a real planner is wrapped
 
 log = logging.getLogger(__name__)
 
+# The node the take-off scan scores: the first route image after the start one.
+SCAN_NODE = 1
+
 
 class VintGoalScorer:
-    """`PredictNodes` for a `VintPlanner`'s model and a route: one obs encoding per frame.
+    """`PredictNodes` for a `VintPlanner`'s model and a route: one obs encoding per frame
+    (two, batched, with ``mirror_average``).
 
     With ``mirror_average`` the frame is also flipped left-right and planned on against the
     flipped route images, with a context of its own flipped frames (two encodings per frame,
@@ -178,7 +182,7 @@ class VlflyNavigator:
         self.max_frame_age_s = max_frame_age_s
         self.wall_clock = wall_clock
         self.carry_waypoint = carry_waypoint  # turn the waypoint with our yaw between plans
-        if takeoff_scan is not None and len(route) < 2:
+        if takeoff_scan is not None and len(route) <= SCAN_NODE:
             # Single-goal mode: no node after the start image to face, only the goal, metres
             # away, whose temporal distance says little about direction. Scanning on it
             # measured worse than not (validation 9000+, furniture 83 -> 60 %), where mirror
@@ -186,7 +190,6 @@ class VlflyNavigator:
             log.info("take-off scan skipped: the route is only the goal image")
             takeoff_scan = None
         self.takeoff_scan = takeoff_scan
-        self._scan_node = 1  # the first image after the start (the scan needs a route)
         self._last_command: VelocityCommand | None = None
         self.dropped_frames = 0  # not an RGB image
         self.stale_frames = 0  # older than max_frame_age_s
@@ -232,7 +235,7 @@ class VlflyNavigator:
         """One plan of the take-off scan; False once it is over (route following takes over)."""
         assert self.takeoff_scan is not None
         self._reset_context()  # score from this frame alone, as at take-off
-        distance = self.predict(image, [self._scan_node])[0].distance
+        distance = self.predict(image, [SCAN_NODE])[0].distance
         if self.takeoff_scan.update(distance, now_s) is not None:
             return True
         self._reset_context()  # following starts from a still context, facing the node
