@@ -177,6 +177,36 @@ def test_static_context_samples_look_like_hovering_and_keep_their_labels(tmp_pat
         ViNTDataset(tmp_path, p_static_context=1.5)
 
 
+def test_flipped_samples_mirror_every_image_and_the_labels(tmp_path: Path) -> None:
+    """A flipped sample is the plain one seen in a mirror: images flipped left-right, y and the
+    heading's sine negated, distance unchanged, and its feature ids past the plain frames'."""
+    T = 14
+    turn = np.stack([0.25 * np.arange(T), 0.05 * np.arange(T) ** 2], 1)  # curves left
+    yaws = np.arctan2(np.gradient(turn[:, 1]), np.gradient(turn[:, 0]))
+    _synthetic_traj(tmp_path / "a", turn, yaws)
+    plain = ViNTDataset(tmp_path, p_negative=0.2, waypoint_spacing_m=0.25)
+    flipped = ViNTDataset(tmp_path, p_negative=0.2, waypoint_spacing_m=0.25, p_flip=1.0)
+    assert flipped.frame_count == T
+    for i in range(len(plain)):
+        want, got = plain[i], flipped[i]
+        torch.testing.assert_close(got["obs_img"], want["obs_img"].flip(-1))
+        torch.testing.assert_close(got["goal_img"], want["goal_img"].flip(-1))
+        torch.testing.assert_close(got["obs_ids"], want["obs_ids"] + T)
+        for key in ("dist_label", "action_mask"):
+            torch.testing.assert_close(got[key], want[key])
+        mirror = torch.tensor([1.0, -1.0, 1.0, -1.0])
+        torch.testing.assert_close(got["action_label"], want["action_label"] * mirror)
+    assert (plain[3]["action_label"][:, 1] > 0).all()  # the curve: a left turn, mirrored right
+    # A share of 0 draws nothing new; a share of 0.5 flips some samples and leaves the rest.
+    some = ViNTDataset(tmp_path, p_negative=0.2, waypoint_spacing_m=0.25, p_flip=0.5)
+    moved = [bool((some[i]["obs_ids"] != plain[i]["obs_ids"]).any()) for i in range(len(plain))]
+    assert 0 < sum(moved) < len(plain)
+    for i in (i for i, m in enumerate(moved) if not m):
+        torch.testing.assert_close(some[i]["action_label"], plain[i]["action_label"])
+    with pytest.raises(ValueError, match="p_flip"):
+        ViNTDataset(tmp_path, p_flip=-0.1)
+
+
 def test_start_samples_pad_the_context_like_the_planner_and_skip_recovery_data(
     tmp_path: Path,
 ) -> None:
@@ -367,6 +397,32 @@ def test_frozen_encoder_training_writes_a_compact_checkpoint(
     monkeypatch.setattr(ckpt, "lite0_weights_sha256", lambda: "0" * 64)
     with pytest.raises(ckpt.ModelUnavailable, match="sha256 mismatch"):
         load_checkpoint(result["final"])
+
+
+@pytest.mark.render
+def test_frozen_encoder_training_caches_flipped_features_after_the_plain_ones(
+    expert_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With flipped samples the feature cache holds every frame twice, plain then mirrored, so
+    a flipped sample's ids (offset by the frame count) look up its mirrored frames."""
+    cached: list[torch.Tensor] = []
+    real_encode = train_mod.encode_dataset_frames
+
+    def spy(model: object, frames: torch.Tensor, device: object, batch_size: int = 256) -> object:
+        cached.append(frames)
+        return real_encode(model, frames, device, batch_size)
+
+    monkeypatch.setattr(train_mod, "encode_dataset_frames", spy)
+    cfg = train_mod.load_config(
+        Path(train_mod.__file__).with_name("train_config.yaml"),
+        {"steps": 2, "batch_size": 4, "checkpoint_every": 2, "p_flip": 0.5},
+    )
+    result = train_mod.train(cfg, expert_data, tmp_path / "run")
+    frames = cached[0]
+    n = len(frames) // 2
+    assert len(frames) == 2 * n and n > 20
+    torch.testing.assert_close(frames[n:], frames[:n].flip(-1))
+    assert read_meta(result["final"])["train_config"]["p_flip"] == 0.5
 
 
 def test_freeze_needs_the_pretrained_lite_model() -> None:

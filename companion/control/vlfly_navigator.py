@@ -112,10 +112,9 @@ def _average_mirrored(
     A mirrored plan is mirrored back first (y left and the heading's sine change sign); the
     averaged heading (cos, sin) is renormalised to a unit vector, as ViNT's head outputs.
     """
-    mirrored = actions[n:].copy()
-    mirrored[..., 1] *= -1.0
-    mirrored[..., 3] *= -1.0
-    mean = 0.5 * (actions[:n] + mirrored)
+    from models.planner.vint import mirror_waypoints  # torch only with a real planner
+
+    mean = 0.5 * (actions[:n] + mirror_waypoints(actions[n:]))
     norm = np.linalg.norm(mean[..., 2:4], axis=-1, keepdims=True)
     mean[..., 2:4] /= np.maximum(norm, 1e-9)
     return 0.5 * (dist[:n] + dist[n:]), mean

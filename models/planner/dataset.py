@@ -28,7 +28,13 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
-from models.planner.vint import IMAGE_SIZE_WH, normalize_frames, preprocess, resize_frames
+from models.planner.vint import (
+    IMAGE_SIZE_WH,
+    mirror_waypoints,
+    normalize_frames,
+    preprocess,
+    resize_frames,
+)
 
 DEFAULT_WAYPOINT_SPACING_M = 0.25  # 1 m/s expert at 4 Hz (sitl.datagen's defaults)
 
@@ -158,6 +164,13 @@ class ViNTDataset(Dataset):
     with a cache of frozen-encoder features). With ``context_images=False`` the context images
     are not decoded at all and ``obs_img`` holds only the current frame [3, 64, 85].
     ``p_static_context`` is the share of samples whose context is `hovered_context`.
+
+    ``p_flip`` is the share of samples mirrored left-right: every image (context, current,
+    goal) flipped and the labels mirrored (`mirror_waypoints`). Why: lateral errors are what
+    most closed-loop failures are made of and the layouts have no left or right bias, so a
+    mirrored sample is as real as any; the deploy code's mirror averaging (a test-time
+    flip) gained most where the model turns wrong. A flipped sample's ``obs_ids`` are offset by
+    `frame_count`: a feature cache then holds the flipped frames' features after the others'.
     """
 
     def __init__(
@@ -174,6 +187,7 @@ class ViNTDataset(Dataset):
         context_images: bool = True,
         p_static_context: float = 0.0,
         start_samples: int = 0,
+        p_flip: float = 0.0,
     ) -> None:
         folders = find_trajectories(roots)
         if not folders:
@@ -182,6 +196,8 @@ class ViNTDataset(Dataset):
             raise ValueError("need 0 <= min_dist <= max_dist")
         if not 0.0 <= p_static_context <= 1.0:
             raise ValueError(f"p_static_context must be in [0, 1], got {p_static_context}")
+        if not 0.0 <= p_flip <= 1.0:
+            raise ValueError(f"p_flip must be in [0, 1], got {p_flip}")
         if start_samples < 0:
             raise ValueError(f"start_samples must be >= 0 copies, got {start_samples}")
         first_root = _as_list(roots)[0]
@@ -192,10 +208,12 @@ class ViNTDataset(Dataset):
         self.seed, self.epoch = seed, 0
         self.context_images = context_images
         self.p_static_context = p_static_context
+        self.p_flip = p_flip
         self.frame_cache: torch.Tensor | None = None
         self.trajectories = [_Trajectory(f, *load_traj_data(f / "traj_data.pkl")) for f in folders]
         lengths = [len(tr) for tr in self.trajectories]
         self.frame_offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        self.frame_count = int(sum(lengths))
         self.index = [
             (k, t)
             for k, tr in enumerate(self.trajectories)
@@ -266,18 +284,20 @@ class ViNTDataset(Dataset):
         # Drawn last, so samples without it are the same as before it existed.
         if self.context_size and rng.random() < self.p_static_context:
             context = hovered_context(context, int(rng.integers(1, self.context_size + 1)))
+        flip = self.p_flip > 0 and rng.random() < self.p_flip  # drawn last, as above
         obs = self._frames(k, list(context) if self.context_images else [t])
         goal = self._frames(goal_k, [goal_t])[0]
         actions = action_label(
             traj.positions, traj.yaws, t, self.len_traj_pred, self.waypoint_spacing_m
         )
+        if flip:
+            obs, goal, actions = obs.flip(-1), goal.flip(-1), mirror_waypoints(actions)
+        obs_ids = self.frame_offsets[k] + np.array(context) + (self.frame_count if flip else 0)
         return {
             "obs_img": obs.reshape(-1, *obs.shape[-2:]),
             "goal_img": goal,
             "dist_label": torch.tensor(dist, dtype=torch.float32),
             "action_label": torch.as_tensor(actions, dtype=torch.float32),
             "action_mask": torch.tensor(0.0 if negative else 1.0),
-            "obs_ids": torch.as_tensor(
-                self.frame_offsets[k] + np.array(context), dtype=torch.int64
-            ),
+            "obs_ids": torch.as_tensor(obs_ids, dtype=torch.int64),
         }

@@ -78,6 +78,7 @@ DEFAULTS: dict[str, Any] = {
     "lr_final_fraction": 0.1,
     "p_static_context": 0.0,
     "start_samples": 0,
+    "p_flip": 0.0,
 }
 DTYPES = {"float32": torch.float32, "float16": torch.float16}
 MODELS = {"vint_lite": LITE0, "vint": B0}
@@ -332,11 +333,16 @@ def train(
         context_images=not frozen,
         p_static_context=float(cfg["p_static_context"]),
         start_samples=int(cfg["start_samples"]),
+        p_flip=float(cfg["p_flip"]),
     )
     net: nn.Module = model
     if frozen:
         t0 = time.monotonic()
-        features = encode_dataset_frames(model, dataset.load_frames_into_memory(), device)
+        frames = dataset.load_frames_into_memory()
+        if dataset.p_flip > 0:  # flipped samples look their features up after the originals
+            frames = torch.cat([frames, frames.flip(-1)])
+        features = encode_dataset_frames(model, frames, device)
+        del frames
         if rank == 0:
             print(
                 f"cached frozen encoder features of {len(features)} frames "

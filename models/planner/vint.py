@@ -285,6 +285,16 @@ def _compress(features: int, size: int) -> nn.Module:
     return nn.Linear(features, size) if features != size else nn.Identity()
 
 
+def mirror_waypoints(actions: np.ndarray) -> np.ndarray:
+    """Waypoints [..., 4] (x forward, y left, cos, sin of heading) as seen in the left-right
+    mirrored image: y and the heading's sine change sign. Its own inverse. One definition for
+    the planner's mirror averaging and the training's flip augmentation."""
+    mirrored = np.array(actions, copy=True)
+    mirrored[..., 1] *= -1.0
+    mirrored[..., 3] *= -1.0
+    return mirrored
+
+
 def preprocess(images_uint8: np.ndarray | torch.Tensor) -> torch.Tensor:
     """RGB uint8 [H, W, 3] or [N, H, W, 3] -> normalised float [N, 3, 64, 85].
 
