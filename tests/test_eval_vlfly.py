@@ -202,8 +202,15 @@ def test_cli_planner_overrides_reach_the_vlfly_method_and_bad_ones_fail_early(
     vlfly, straight = json.loads(out.read_text())
     assert vlfly["method"] == "vlfly" and vlfly["planner"] == {"takeoff_scan": False, "radius": 3}
     assert "planner" not in straight  # the baselines take no planner settings
+    # The profile's `checkpoint` field picks the file flown (and is recorded in the JSON).
+    from models.planner.checkpoint import DEFAULT_CHECKPOINT
+    from sitl.eval.__main__ import _with_planner, parse_planner_overrides
+
+    chosen = parse_planner_overrides([f"checkpoint={DEFAULT_CHECKPOINT}"])
+    assert _with_planner("vlfly", chosen).factory().checkpoint == str(DEFAULT_CHECKPOINT)
     for bad, why in (("radius=-1", "radius"), ("no_such_field=1", "no_such_field"),
-                     ("takeoff_scan", "expected FIELD=VALUE")):  # fmt: skip
+                     ("takeoff_scan", "expected FIELD=VALUE"),
+                     (f"checkpoint={tmp_path / 'gone.pt'}", "no such file")):  # fmt: skip
         with pytest.raises(SystemExit) as exc:
             main([*common, "--method", "vlfly", "--planner", bad])
         assert exc.value.code == 2 and why in capsys.readouterr().err

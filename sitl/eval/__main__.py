@@ -7,6 +7,7 @@ import functools
 import json
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import yaml
@@ -35,8 +36,11 @@ def parse_planner_overrides(items: list[str]) -> dict[str, Any]:
         if not sep or not field.strip():
             raise ValueError(f"--planner {item!r}: expected FIELD=VALUE")
         overrides[field.strip()] = yaml.safe_load(value)
+    checkpoint = overrides.get("checkpoint")  # the profile's field; else $VLFLY_VINT_CHECKPOINT
+    if checkpoint is not None and not Path(str(checkpoint)).is_file():
+        raise ValueError(f"--planner checkpoint={checkpoint}: no such file")
     if overrides:
-        METHODS["vlfly"].factory(checkpoint="", **overrides)  # type: ignore[call-arg]
+        METHODS["vlfly"].factory(**{"checkpoint": "", **overrides})  # type: ignore[call-arg]
     return overrides
 
 
