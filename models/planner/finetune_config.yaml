@@ -16,7 +16,7 @@ min_dist: 0
 max_dist: 20              # goal frames ahead, positives
 p_static_context: 0.15    # share of samples whose last context frames repeat the current one
 start_samples: 0          # copies of expert take-off frames (tried with 1 and 4; model card)
-p_flip: 0.0               # share of left-right mirrored samples (model card)
+p_flip: 0.0               # share of left-right mirrored samples (tried with 0.5; model card)
 p_negative: 0.1           # goal from another trajectory: distance 20, actions masked
 negative_distance: 20
 alpha: 0.5                # loss = alpha*1e-2*dist_MSE + (1-alpha)*action_MSE
