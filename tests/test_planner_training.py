@@ -197,12 +197,13 @@ def test_flipped_samples_mirror_every_image_and_the_labels(tmp_path: Path) -> No
         mirror = torch.tensor([1.0, -1.0, 1.0, -1.0])
         torch.testing.assert_close(got["action_label"], want["action_label"] * mirror)
     assert (plain[3]["action_label"][:, 1] > 0).all()  # the curve: a left turn, mirrored right
-    # A share of 0 draws nothing new; a share of 0.5 flips some samples and leaves the rest.
+    # A share of 0.5 flips some samples and leaves the rest as the plain dataset has them.
     some = ViNTDataset(tmp_path, p_negative=0.2, waypoint_spacing_m=0.25, p_flip=0.5)
     moved = [bool((some[i]["obs_ids"] != plain[i]["obs_ids"]).any()) for i in range(len(plain))]
     assert 0 < sum(moved) < len(plain)
     for i in (i for i, m in enumerate(moved) if not m):
-        torch.testing.assert_close(some[i]["action_label"], plain[i]["action_label"])
+        for key in ("obs_img", "goal_img", "action_label"):
+            torch.testing.assert_close(some[i][key], plain[i][key])
     with pytest.raises(ValueError, match="p_flip"):
         ViNTDataset(tmp_path, p_flip=-0.1)
 
