@@ -405,24 +405,42 @@ def test_frozen_encoder_training_caches_flipped_features_after_the_plain_ones(
     expert_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """With flipped samples the feature cache holds every frame twice, plain then mirrored, so
-    a flipped sample's ids (offset by the frame count) look up its mirrored frames."""
-    cached: list[torch.Tensor] = []
+    a flipped sample's ids (offset by the frame count) look up its mirrored frame's features."""
+    from models.planner.vint import LITE0, ViNTConfig, build_vint
+
+    model = build_vint(ViNTConfig(obs_encoder=LITE0, obs_encoding_size=256), pretrained=False)
+    frames = torch.randint(0, 256, (5, 3, 64, 85), dtype=torch.uint8)
+    cpu = torch.device("cpu")
+    torch.testing.assert_close(  # batches flipped one at a time: the same as flipping all
+        train_mod.encode_dataset_frames(model, frames, cpu, batch_size=2, mirrored=True),
+        train_mod.encode_dataset_frames(model, frames.flip(-1), cpu),
+    )
+    calls: list[tuple[int, bool, torch.Tensor]] = []
     real_encode = train_mod.encode_dataset_frames
 
-    def spy(model: object, frames: torch.Tensor, device: object, batch_size: int = 256) -> object:
-        cached.append(frames)
-        return real_encode(model, frames, device, batch_size)
+    def spy(*args: object, **kwargs: object) -> torch.Tensor:
+        features = real_encode(*args, **kwargs)
+        calls.append((len(args[1]), bool(kwargs.get("mirrored", False)), features))
+        return features
+
+    cached: list[torch.Tensor] = []
+
+    class Cached(train_mod.CachedObsViNT):
+        def __init__(self, model: torch.nn.Module, features: torch.Tensor) -> None:
+            super().__init__(model, features)
+            cached.append(features)
 
     monkeypatch.setattr(train_mod, "encode_dataset_frames", spy)
+    monkeypatch.setattr(train_mod, "CachedObsViNT", Cached)
     cfg = train_mod.load_config(
         Path(train_mod.__file__).with_name("train_config.yaml"),
         {"steps": 2, "batch_size": 4, "checkpoint_every": 2, "p_flip": 0.5},
     )
     result = train_mod.train(cfg, expert_data, tmp_path / "run")
-    frames = cached[0]
-    n = len(frames) // 2
-    assert len(frames) == 2 * n and n > 20
-    torch.testing.assert_close(frames[n:], frames[:n].flip(-1))
+    (n, first_mirrored, plain), (m, second_mirrored, mirrored) = calls
+    assert n == m > 20 and (first_mirrored, second_mirrored) == (False, True)
+    assert not torch.allclose(plain, mirrored)  # the mirrored views are encoded, not copied
+    torch.testing.assert_close(cached[0], torch.cat([plain, mirrored]))  # plain first
     assert read_meta(result["final"])["train_config"]["p_flip"] == 0.5
 
 

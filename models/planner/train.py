@@ -105,17 +105,23 @@ def load_config(path: Path | None, overrides: dict[str, Any] | None = None) -> d
 
 @torch.no_grad()
 def encode_dataset_frames(
-    model: ViNT, frames: torch.Tensor, device: torch.device, batch_size: int = 256
+    model: ViNT,
+    frames: torch.Tensor,
+    device: torch.device,
+    batch_size: int = 256,
+    mirrored: bool = False,
 ) -> torch.Tensor:
     """Pooled observation-encoder features [N frames, F] of the dataset's in-memory frames
-    (`ViNTDataset.load_frames_into_memory`)."""
+    (`ViNTDataset.load_frames_into_memory`), or of their left-right mirror images (flipped a
+    batch at a time, so no mirrored copy of all frames is ever held)."""
     from models.planner.vint import normalize_frames, pool_features
 
     encoder = model.obs_encoder.eval()
+    batches = (frames[start : start + batch_size] for start in range(0, len(frames), batch_size))
     return torch.cat(
         [
-            pool_features(encoder, normalize_frames(frames[start : start + batch_size]).to(device))
-            for start in range(0, len(frames), batch_size)
+            pool_features(encoder, normalize_frames(b.flip(-1) if mirrored else b).to(device))
+            for b in batches
         ]
     )
 
@@ -339,10 +345,10 @@ def train(
     if frozen:
         t0 = time.monotonic()
         frames = dataset.load_frames_into_memory()
-        if dataset.p_flip > 0:  # flipped samples look their features up after the originals
-            frames = torch.cat([frames, frames.flip(-1)])
         features = encode_dataset_frames(model, frames, device)
-        del frames
+        if dataset.p_flip > 0:  # flipped samples look their features up after the originals
+            mirrored = encode_dataset_frames(model, frames, device, mirrored=True)
+            features = torch.cat([features, mirrored])
         if rank == 0:
             print(
                 f"cached frozen encoder features of {len(features)} frames "
