@@ -137,7 +137,8 @@ def _cmd_eval(argv: list[str]) -> int:
 
 
 def _cmd_train(argv: list[str]) -> int:
-    """`vlfly train data ...` records expert demonstrations; `vlfly train model ...` trains."""
+    """`vlfly train data ...` records expert demonstrations; `vlfly train model ...` trains;
+    `vlfly train average ...` writes the weight average of fine-tuned files."""
     if argv[:1] == ["data"]:
         from sitl.datagen import main as datagen_main
 
@@ -146,8 +147,13 @@ def _cmd_train(argv: list[str]) -> int:
         from models.planner.train import main as train_main
 
         return train_main(argv[1:])
+    if argv[:1] == ["average"]:
+        from models.planner.average import main as average_main
+
+        return average_main(argv[1:])
     print("usage: vlfly train data --out DIR --scenario box ... | vlfly train model --config "
-          "models/planner/train_config.yaml --data DIR --out DIR", file=sys.stderr)  # fmt: skip
+          "models/planner/train_config.yaml --data DIR --out DIR | vlfly train average --out "
+          "FILE A.pt B.pt", file=sys.stderr)  # fmt: skip
     return 2
 
 
@@ -213,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("eval", help="lockstep evaluation: NE / OS / SR / SPL (vlfly eval --help)",
                    add_help=False)  # fmt: skip
     sub.add_parser("train", help="expert demonstrations (train data) and ViNT training "
-                   "(train model)", add_help=False)  # fmt: skip
+                   "(train model), weight averaging (train average)", add_help=False)  # fmt: skip
     sub.add_parser("route", help="record a topological route (vlfly route record --help)",
                    add_help=False)  # fmt: skip
     return parser

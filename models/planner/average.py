@@ -1,0 +1,111 @@
+"""Weight averaging ("model soup", Wortsman et al. 2022) of planner checkpoints.
+
+Fine-tunes that start from one file stay in one basin of the loss, so the mean of their weights
+is a model that flies like an ensemble of them at the cost of one: no second forward pass in
+the 4 Hz planning loop. Written by hand because it is a few lines over state dicts; what it
+adds is the checks (same architecture, same waypoint spacing and plan rate, the same shipped
+observation encoder) and the lineage in the file's meta.
+
+`vlfly train average --out FILE A.pt B.pt [--weights 0.5 0.5]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from companion.errors import ModelUnavailable
+from models.planner.checkpoint import load_checkpoint_with_meta, save_checkpoint
+
+# meta entries that change how the planner's outputs are read: every input must agree
+_DEPLOY_META = ("waypoint_spacing_m", "frame_rate_hz")
+# what each input's lineage records in the averaged file's meta
+_LINEAGE = ("step", "data", "trajectories", "init", "averaged")
+
+
+def _stored_layout(path: Path) -> tuple[bool, torch.dtype]:
+    """(whether the file leaves the shipped observation encoder out, its float dtype)."""
+    blob = torch.load(str(path), map_location="cpu", weights_only=True)
+    floats = [v.dtype for v in blob["state_dict"].values() if v.is_floating_point()]
+    return bool(blob.get("shipped")), floats[0] if floats else torch.float32
+
+
+def average_checkpoints(
+    paths: Sequence[Path], out: Path, weights: Sequence[float] | None = None
+) -> Path:
+    """Write the weighted mean of our-format checkpoints of one architecture to ``out``.
+
+    Float tensors (weights and BatchNorm statistics) are averaged in float32; integer ones
+    (BatchNorm's batch counters) are taken from the first file. Raises ``ValueError`` naming
+    the file that does not fit the first one."""
+    paths = [Path(p) for p in paths]
+    if len(paths) < 2:
+        raise ValueError("give at least two checkpoints to average")
+    weights = [1.0 / len(paths)] * len(paths) if weights is None else [float(w) for w in weights]
+    if len(weights) != len(paths):
+        raise ValueError(f"{len(weights)} weights for {len(paths)} checkpoints")
+    if min(weights) < 0 or abs(sum(weights) - 1.0) > 1e-6:
+        raise ValueError(f"weights must be >= 0 and sum to 1, got {weights}")
+
+    loaded = [load_checkpoint_with_meta(p) for p in paths]
+    first, first_meta = loaded[0]
+    if not first_meta:
+        raise ValueError(f"{paths[0]}: not one of our checkpoints (no meta): nothing to check")
+    layouts = [_stored_layout(p) for p in paths]
+    for path, (model, meta), layout in zip(paths[1:], loaded[1:], layouts[1:], strict=True):
+        if model.config != first.config:
+            raise ValueError(f"{path}: a different architecture from {paths[0]}")
+        for key in _DEPLOY_META:
+            if meta.get(key) != first_meta.get(key):
+                raise ValueError(
+                    f"{path}: {key} {meta.get(key)!r} differs from {paths[0]}'s "
+                    f"{first_meta.get(key)!r}"
+                )
+        if layout[0] != layouts[0][0]:
+            raise ValueError(f"{path}: stores its observation encoder where {paths[0]} does not")
+
+    states = [model.state_dict() for model, _ in loaded]
+    mean = {}
+    for key, value in states[0].items():
+        if value.is_floating_point():
+            mean[key] = sum(w * s[key].float() for w, s in zip(weights, states, strict=True))
+        else:
+            mean[key] = value
+    first.load_state_dict(mean)
+
+    inputs: list[dict[str, Any]] = []
+    for path, (_, meta), weight in zip(paths, loaded, weights, strict=True):
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        lineage = {k: meta[k] for k in _LINEAGE if k in meta}
+        inputs.append({"file": str(path), "sha256": digest, "weight": weight, **lineage})
+    meta_out = {k: first_meta[k] for k in _DEPLOY_META if k in first_meta}
+    meta_out["averaged"] = inputs
+    omit_encoder, dtype = layouts[0]
+    return save_checkpoint(
+        first, out, meta=meta_out, dtype=dtype, omit_shipped_obs_encoder=omit_encoder
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="vlfly train average", description=__doc__.split("\n")[0])
+    ap.add_argument("checkpoints", type=Path, nargs="+", help="our planner files (two or more)")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--weights", type=float, nargs="+", help="one per file, summing to 1")
+    args = ap.parse_args(argv)
+    try:
+        written = average_checkpoints(args.checkpoints, args.out, args.weights)
+    except (ModelUnavailable, ValueError) as exc:
+        print(f"train average: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {written} (mean of {len(args.checkpoints)} files)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
