@@ -166,6 +166,7 @@ def vint_navigator(
         gains=HeadingPidGains(config.heading_kp_per_s, config.heading_ki_per_s2, config.heading_kd),
         altitude_m=altitude_m,
         max_vertical_m_s=max_vertical_m_s,
+        slow_in_turns=config.slow_in_turns,
     )
     return VlflyNavigator(
         VintPlanner(model, model.context_size, threads=threads),

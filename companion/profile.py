@@ -187,6 +187,9 @@ class VintPlannerConfig(_Strict):
     goal_stop_waypoint: float | None = Field(default=0.3, gt=0, le=5)
     goal_stop_plans: int = Field(default=1, ge=1, le=20)
     carry_waypoint: bool = False
+    # Forward speed x cos(heading error), not in the deploy code; validation 9000-9199,
+    # furniture: 94.0 -> 93.5 %, so off.
+    slow_in_turns: bool = False
     # Validation 9000+, box/furniture/partition: 94/90/72 -> 98/92/76. Routes only: skipped
     # with only a goal image (single-goal mode, where it measured worse: furniture 83 -> 60 %).
     takeoff_scan: bool = True

@@ -54,6 +54,7 @@ planner:
   goal_stop_waypoint: 0.3              # ... or when the planner stops (waypoint < 0.3 frame
   goal_stop_plans: 1                   #     spacings) with the goal node closest, this many plans
   # carry_waypoint: false              # turn the last waypoint with the commanded yaw between plans
+  # slow_in_turns: false               # forward speed times cos(heading error)
   takeoff_scan: true                   # turn in place once first, start facing where route image 1 looks closest (routes only)
   mirror_average: true                 # each plan averaged with the mirrored frame's (~1.4x a plan's time)
   radius: 2                            # nodes scored either side of the closest one

@@ -76,6 +76,17 @@ def test_waypoint_behind_stops_forward_and_limits_hold() -> None:
         assert abs(cmd.down_m_s) <= ctl.max_vertical_m_s
 
 
+def test_slow_in_turns_scales_forward_speed_by_the_heading_errors_cosine() -> None:
+    plain, slowed = _controller(), _controller(slow_in_turns=True)
+    for y, cosine in ((0.0, 1.0), (1.0, math.cos(math.pi / 4)), (2.0, math.cos(math.atan(2)))):
+        fast, slow = plain.command([1.0, y], 1.5, 0.0), slowed.command([1.0, y], 1.5, 0.0)
+        assert fast.forward_m_s == pytest.approx(MAX_V)
+        assert slow.forward_m_s == pytest.approx(MAX_V * cosine)
+        assert slow.yaw_rate_rad_s == fast.yaw_rate_rad_s  # the turn itself is unchanged
+    assert slowed.command([1e-3, 5.0], 1.5, 0.0).forward_m_s < 1e-3 * MAX_V  # nearly abeam
+    assert slowed.command([-1.0, 0.1], 1.5, 0.0).forward_m_s == 0.0
+
+
 def test_altitude_hold_direction_and_missing_altitude() -> None:
     ctl = _controller(altitude_m=2.0)
     assert ctl.command([1, 0], 1.0, 0.0).down_m_s < 0  # too low: climb (down negative)

@@ -56,6 +56,7 @@ class WaypointController:
         altitude_m: float | None = None,
         altitude_gain_per_s: float = 1.0,
         max_vertical_m_s: float = 0.5,
+        slow_in_turns: bool = False,
     ) -> None:
         if max_forward_m_s <= 0 or max_yaw_rate_rad_s <= 0 or control_hz <= 0:
             raise ValueError("max_forward_m_s, max_yaw_rate_rad_s and control_hz must be > 0")
@@ -73,6 +74,9 @@ class WaypointController:
         self.altitude_m = altitude_m
         self.altitude_gain_per_s = altitude_gain_per_s
         self.max_vertical_m_s = max_vertical_m_s
+        # Not in the deploy code: forward speed times cos(heading error), none beyond 90
+        # degrees, so a sharp turn is flown tight instead of as a 1 m radius arc (v / w_max).
+        self.slow_in_turns = slow_in_turns
         self._integral = 0.0
         self._last_error: float | None = None
 
@@ -130,6 +134,8 @@ class WaypointController:
         dt = dt_s if dt_s is not None and dt_s > 0 else self.period_s
         dx, error = self.heading_error_rad(wp)
         forward = _clip(dx / self.period_s, 0.0, self.max_forward_m_s)
+        if self.slow_in_turns:
+            forward *= max(0.0, math.cos(error))
         g = self.gains
         if g.ki_per_s2:
             self._integral += error * dt
