@@ -38,9 +38,9 @@ def test_the_average_is_the_weighted_mean_with_each_input_in_its_meta(tmp_path) 
             torch.testing.assert_close(value, 0.25 * first[key] + 0.75 * second[key])
         else:
             assert torch.equal(value, first[key]), key
-    assert not torch.equal(mean.state_dict()["dist_predictor.0.weight"], first[
-        "dist_predictor.0.weight"
-    ])
+    assert not torch.equal(
+        mean.state_dict()["dist_predictor.0.weight"], first["dist_predictor.0.weight"]
+    )
     assert {k: meta[k] for k in DEPLOY} == DEPLOY  # the deploy code reads these
     sha_a = hashlib.sha256(open(a, "rb").read()).hexdigest()
     assert meta["averaged"][0] == {"file": a, "sha256": sha_a, "weight": 0.25, "step": 0}
