@@ -58,6 +58,10 @@ def test_files_that_do_not_fit_together_are_refused_by_name(tmp_path, capsys) ->
         average_checkpoints([a, deeper], tmp_path / "m.pt")
     with pytest.raises(ValueError, match="sum to 1"):
         average_checkpoints([a, a], tmp_path / "m.pt", [0.5, 0.6])
+    bare = tmp_path / "bare.pt"
+    torch.save(dict(torch.load(a, weights_only=True), meta={}), bare)
+    with pytest.raises(ValueError, match=r"bare\.pt: not one of our checkpoints"):
+        average_checkpoints([a, bare], tmp_path / "m.pt")
     with pytest.raises(ValueError, match="at least two"):
         average_checkpoints([a], tmp_path / "m.pt")
     assert vlfly(["train", "average", a, str(tmp_path / "none.pt"), "--out", "m.pt"]) == 2

@@ -1,10 +1,12 @@
 """Weight averaging ("model soup", Wortsman et al. 2022) of planner checkpoints.
 
-Fine-tunes that start from one file stay in one basin of the loss, so the mean of their weights
-is a model that flies like an ensemble of them at the cost of one: no second forward pass in
-the 4 Hz planning loop. Written by hand because it is a few lines over state dicts; what it
-adds is the checks (same architecture, same waypoint spacing and plan rate, the same shipped
-observation encoder) and the lineage in the file's meta.
+Fine-tunes that start from one file tend to stay in one basin of the loss, and the mean of
+their weights then often does as well as an ensemble of them at the cost of one model: no
+second forward pass in the 4 Hz planning loop. (Whether it does must be measured: the committed
+file averaged with its flip fine-tune flew no better than either; see the model card.) Written
+by hand because it is a few lines over state dicts; what it adds is the checks (same
+architecture, waypoint spacing and plan rate, the same stored layout of the observation
+encoder) and the lineage in the file's meta.
 
 `vlfly train average --out FILE A.pt B.pt [--weights 0.5 0.5]`.
 """
@@ -54,9 +56,10 @@ def average_checkpoints(
         raise ValueError(f"weights must be >= 0 and sum to 1, got {weights}")
 
     loaded = [load_checkpoint_with_meta(p) for p in paths]
+    for path, (_, meta) in zip(paths, loaded, strict=True):
+        if not meta:  # upstream's vint.pth (or a file without meta): nothing to check against
+            raise ValueError(f"{path}: not one of our checkpoints (no meta)")
     first, first_meta = loaded[0]
-    if not first_meta:
-        raise ValueError(f"{paths[0]}: not one of our checkpoints (no meta): nothing to check")
     layouts = [_stored_layout(p) for p in paths]
     for path, (model, meta), layout in zip(paths[1:], loaded[1:], layouts[1:], strict=True):
         if model.config != first.config:
