@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import io
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,17 +24,15 @@ from typing import Any
 import torch
 
 from companion.errors import ModelUnavailable
-from models.planner.checkpoint import load_checkpoint_with_meta, save_checkpoint
+from models.planner.checkpoint import lineage_of, load_checkpoint_with_meta, save_checkpoint
 
 # meta entries that change how the planner's outputs are read: every input must agree
 _DEPLOY_META = ("waypoint_spacing_m", "frame_rate_hz")
-# what each input's lineage records in the averaged file's meta
-_LINEAGE = ("step", "data", "trajectories", "init", "averaged")
 
 
-def _stored_layout(path: Path) -> tuple[bool, torch.dtype]:
+def _stored_layout(data: bytes) -> tuple[bool, torch.dtype]:
     """(whether the file leaves the shipped observation encoder out, its float dtype)."""
-    blob = torch.load(str(path), map_location="cpu", weights_only=True)
+    blob = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     floats = [v.dtype for v in blob["state_dict"].values() if v.is_floating_point()]
     return bool(blob.get("shipped")), floats[0] if floats else torch.float32
 
@@ -60,7 +59,8 @@ def average_checkpoints(
         if not meta:  # upstream's vint.pth (or a file without meta): nothing to check against
             raise ValueError(f"{path}: not one of our checkpoints (no meta)")
     first, first_meta = loaded[0]
-    layouts = [_stored_layout(p) for p in paths]
+    contents = [p.read_bytes() for p in paths]  # read once: stored layout and sha256
+    layouts = [_stored_layout(data) for data in contents]
     for path, (model, meta), layout in zip(paths[1:], loaded[1:], layouts[1:], strict=True):
         if model.config != first.config:
             raise ValueError(f"{path}: a different architecture from {paths[0]}")
@@ -83,10 +83,9 @@ def average_checkpoints(
     first.load_state_dict(mean)
 
     inputs: list[dict[str, Any]] = []
-    for path, (_, meta), weight in zip(paths, loaded, weights, strict=True):
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()
-        lineage = {k: meta[k] for k in _LINEAGE if k in meta}
-        inputs.append({"file": str(path), "sha256": digest, "weight": weight, **lineage})
+    for path, (_, meta), weight, data in zip(paths, loaded, weights, contents, strict=True):
+        digest = hashlib.sha256(data).hexdigest()
+        inputs.append({**lineage_of(path, meta), "sha256": digest, "weight": weight})
     meta_out = {k: first_meta[k] for k in _DEPLOY_META if k in first_meta}
     meta_out["averaged"] = inputs
     omit_encoder, dtype = layouts[0]

@@ -337,6 +337,15 @@ def _check_shipped(blob: dict[str, Any], path: str) -> tuple[str, ...]:
     return tuple(shipped) + tuple(blob.get("omitted_unused") or ())
 
 
+# What a file derived from another (a fine-tune's `init`, an average's inputs) records of it.
+LINEAGE_KEYS = ("step", "data", "trajectories", "init", "averaged")
+
+
+def lineage_of(path: str | Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """The source file's path and, for our files, how it was made (so chains stay traceable)."""
+    return {"file": str(path), **{k: meta[k] for k in LINEAGE_KEYS if k in meta}}
+
+
 def read_meta(path: str | Path) -> dict[str, Any]:
     """The ``meta`` dict of one of our checkpoints ({} for upstream files or none stored)."""
     try:

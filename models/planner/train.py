@@ -45,6 +45,7 @@ from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
 from models.planner.checkpoint import (
     ModelUnavailable,
+    lineage_of,
     load_checkpoint_with_meta,
     save_checkpoint,
 )
@@ -268,8 +269,7 @@ def _load_initial_weights(model: ViNT, path: Path, frozen: bool) -> dict[str, An
                 f"{path}: its observation encoder is not the shipped ImageNet one "
                 f"({key} differs); fine-tune it with freeze_obs_encoder: false"
             )
-    lineage = ("step", "data", "trajectories", "init")
-    return {"file": str(path), **{k: source_meta[k] for k in lineage if k in source_meta}}
+    return lineage_of(path, source_meta)
 
 
 def train(
