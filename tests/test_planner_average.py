@@ -83,3 +83,40 @@ def test_the_committed_file_averaged_with_itself_flies_as_it_does(tmp_path) -> N
     with torch.inference_mode():
         for want, got in zip(original(obs, goal), averaged(obs, goal), strict=True):
             torch.testing.assert_close(got, want, rtol=0, atol=0)
+
+
+def test_files_whose_last_encoder_blocks_trained_average_those_blocks_too(tmp_path) -> None:
+    """A file that stores its trained last blocks keeps that layout; a fully frozen file with
+    it would mix a trained encoder part with a shipped one, so it is refused by name."""
+    from models.planner.vint import LITE0, build_vint
+
+    config = ViNTConfig(obs_encoder=LITE0, obs_encoding_size=64, mha_num_attention_layers=1)
+    paths = []
+    for seed in (0, 1):
+        model = build_vint(config, pretrained=True)
+        torch.manual_seed(seed)
+        with torch.no_grad():
+            model.obs_encoder._conv_head.weight.add_(
+                torch.randn_like(model.obs_encoder._conv_head.weight)
+            )
+        path = tmp_path / f"partial{seed}.pt"
+        save_checkpoint(
+            model, path, meta=DEPLOY, omit_shipped_obs_encoder=True, trained_obs_blocks=1
+        )
+        paths.append(path)
+    out = average_checkpoints(paths, tmp_path / "mean.pt")
+    assert (
+        torch.load(out, weights_only=True)["shipped"]
+        == torch.load(paths[0], weights_only=True)["shipped"]
+    )
+    key = "obs_encoder._conv_head.weight"
+    first, second = (load_checkpoint(p).state_dict()[key] for p in paths)
+    torch.testing.assert_close(load_checkpoint(out).state_dict()[key], (first + second) / 2)
+    frozen = tmp_path / "frozen.pt"
+    save_checkpoint(
+        build_vint(config, pretrained=True), frozen, meta=DEPLOY, omit_shipped_obs_encoder=True
+    )
+    with pytest.raises(
+        ValueError, match=r"frozen\.pt: stores other parts of its observation encoder"
+    ):
+        average_checkpoints([paths[0], frozen], tmp_path / "m.pt")

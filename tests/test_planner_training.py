@@ -426,8 +426,10 @@ def test_frozen_encoder_training_caches_flipped_features_after_the_plain_ones(
     cached: list[torch.Tensor] = []
 
     class Cached(train_mod.CachedObsViNT):
-        def __init__(self, model: torch.nn.Module, features: torch.Tensor) -> None:
-            super().__init__(model, features)
+        def __init__(
+            self, model: torch.nn.Module, features: torch.Tensor, from_block: int | None
+        ) -> None:
+            super().__init__(model, features, from_block)
             cached.append(features)
 
     monkeypatch.setattr(train_mod, "encode_dataset_frames", spy)
@@ -442,6 +444,81 @@ def test_frozen_encoder_training_caches_flipped_features_after_the_plain_ones(
     assert not torch.allclose(plain, mirrored)  # the mirrored views are encoded, not copied
     torch.testing.assert_close(cached[0], torch.cat([plain, mirrored]))  # plain first
     assert read_meta(result["final"])["train_config"]["p_flip"] == 0.5
+
+
+@pytest.mark.render
+def test_training_the_last_encoder_blocks_stores_them_and_ships_the_rest(
+    expert_data: Path, tmp_path: Path
+) -> None:
+    """train_obs_blocks: the cache holds the maps entering the trained blocks, the file stores
+    those blocks and the head, the loaded frozen part is ImageNet's, and a file whose blocks
+    were trained cannot start a run that would freeze (and so drop) them."""
+    from models.planner.vint import lite0_imagenet_state_dict
+
+    cfg = train_mod.load_config(
+        Path(train_mod.__file__).with_name("train_config.yaml"),
+        {"steps": 3, "batch_size": 4, "checkpoint_every": 3, "train_obs_blocks": 2, "lr": 1e-3},
+    )
+    result = train_mod.train(cfg, expert_data, tmp_path / "run")
+    blob = torch.load(result["final"], map_location="cpu", weights_only=True)
+    stored = {k for k in blob["state_dict"] if k.startswith("obs_encoder.")}
+    assert stored and all(
+        k.startswith(("obs_encoder._blocks.14.", "obs_encoder._blocks.15.", "obs_encoder._conv_"))
+        or k.startswith("obs_encoder._bn1.")
+        for k in stored
+    )
+    assert "obs_encoder._blocks.13." in blob["shipped"] and len(blob["shipped"]) == 16
+
+    model = load_checkpoint(result["final"])
+    trained = torch.load(result["last"], map_location="cpu", weights_only=True)["model"]
+    imagenet = lite0_imagenet_state_dict()
+    for key, value in model.obs_encoder.state_dict().items():
+        if key.startswith(("_blocks.14.", "_blocks.15.", "_conv_head.", "_bn1.")):
+            torch.testing.assert_close(value, trained[f"obs_encoder.{key}"], atol=2e-3, rtol=2e-3)
+        else:
+            torch.testing.assert_close(value, imagenet[key])  # rebuilt from the package
+    head = "obs_encoder._conv_head.weight"
+    assert not torch.allclose(trained[head], imagenet[head.removeprefix("obs_encoder.")])
+    # Batch-norm statistics of the trained blocks stay ImageNet's (eval mode, as at inference).
+    stats = "obs_encoder._blocks.15._bn0.running_mean"
+    torch.testing.assert_close(trained[stats], imagenet[stats.removeprefix("obs_encoder.")])
+
+    refreeze = train_mod.load_config(
+        Path(train_mod.__file__).with_name("train_config.yaml"), {"steps": 1, "batch_size": 2}
+    )
+    with pytest.raises(ValueError, match=r"_blocks\.14\..* differs\); fine-tune it with"):
+        train_mod.train(refreeze, expert_data, tmp_path / "refrozen", init=result["final"])
+
+
+def test_trunk_split_at_any_block_is_the_whole_trunk() -> None:
+    from models.planner.vint import (
+        LITE0,
+        ViNTConfig,
+        build_vint,
+        pool_features,
+        shipped_obs_prefixes,
+        trunk_from,
+        trunk_until,
+    )
+
+    encoder = build_vint(ViNTConfig(obs_encoder=LITE0), pretrained=False).obs_encoder.eval()
+    images = torch.randn(2, 3, 64, 85)
+    with torch.no_grad():
+        whole = pool_features(encoder, images)
+        for block in (0, 11, 16):
+            split = trunk_from(encoder, trunk_until(encoder, images, block), block)
+            torch.testing.assert_close(split, whole)
+    assert shipped_obs_prefixes(0) == ("obs_encoder.",)
+    assert shipped_obs_prefixes(16) == ("obs_encoder._conv_stem.", "obs_encoder._bn0.")
+    with pytest.raises(ValueError, match=r"0\.\.16"):
+        shipped_obs_prefixes(17)
+
+
+def test_train_obs_blocks_needs_a_frozen_encoder() -> None:
+    with pytest.raises(ValueError, match="train_obs_blocks needs freeze_obs_encoder"):
+        train_mod.load_config(None, {"train_obs_blocks": 3})
+    with pytest.raises(ValueError, match=r"integer 0\.\.16"):
+        train_mod.load_config(None, {"freeze_obs_encoder": True, "train_obs_blocks": 20})
 
 
 def test_freeze_needs_the_pretrained_lite_model() -> None:

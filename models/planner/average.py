@@ -30,11 +30,11 @@ from models.planner.checkpoint import lineage_of, load_checkpoint_with_meta, sav
 _DEPLOY_META = ("waypoint_spacing_m", "frame_rate_hz")
 
 
-def _stored_layout(data: bytes) -> tuple[bool, torch.dtype]:
-    """(whether the file leaves the shipped observation encoder out, its float dtype)."""
+def _stored_layout(data: bytes) -> tuple[tuple[str, ...], torch.dtype]:
+    """(the shipped observation-encoder parts the file leaves out, its float dtype)."""
     blob = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     floats = [v.dtype for v in blob["state_dict"].values() if v.is_floating_point()]
-    return bool(blob.get("shipped")), floats[0] if floats else torch.float32
+    return tuple(sorted(blob.get("shipped") or {})), floats[0] if floats else torch.float32
 
 
 def average_checkpoints(
@@ -71,7 +71,9 @@ def average_checkpoints(
                     f"{first_meta.get(key)!r}"
                 )
         if layout[0] != layouts[0][0]:
-            raise ValueError(f"{path}: stores its observation encoder where {paths[0]} does not")
+            raise ValueError(
+                f"{path}: stores other parts of its observation encoder than {paths[0]} does"
+            )
 
     states = [model.state_dict() for model, _ in loaded]
     mean = {}
@@ -88,10 +90,23 @@ def average_checkpoints(
         inputs.append({**lineage_of(path, meta), "sha256": digest, "weight": weight})
     meta_out = {k: first_meta[k] for k in _DEPLOY_META if k in first_meta}
     meta_out["averaged"] = inputs
-    omit_encoder, dtype = layouts[0]
+    shipped, dtype = layouts[0]
+    trained_blocks = _trained_obs_blocks(shipped, len(first.obs_encoder._blocks))
     return save_checkpoint(
-        first, out, meta=meta_out, dtype=dtype, omit_shipped_obs_encoder=omit_encoder
+        first,
+        out,
+        meta=meta_out,
+        dtype=dtype,
+        omit_shipped_obs_encoder=bool(shipped),
+        trained_obs_blocks=trained_blocks,
     )
+
+
+def _trained_obs_blocks(shipped: tuple[str, ...], num_blocks: int) -> int:
+    """How many final observation-encoder blocks a file with these shipped parts trained."""
+    if not shipped or shipped == ("obs_encoder.",):
+        return 0
+    return num_blocks - sum(p.startswith("obs_encoder._blocks.") for p in shipped)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -3,10 +3,11 @@
 Our format is `{"format": "vlfly-vint-1", "config": {...}, "state_dict": ..., "meta": {...}}`,
 written with `torch.save` and read with `torch.load(weights_only=True)`. Optional entries:
 `"shipped"` names weights the file leaves out because a package ships them (a frozen
-ImageNet observation encoder: `{"obs_encoder.": {"package": ..., "sha256": ...}}`, rebuilt
-and hash-checked at load), and `"omitted_unused"` lists key prefixes never used in the forward
-pass (the EfficientNets' 1000-way heads, the transformer layer template) that are left at
-their initial values. Tensors may be stored as float16; they are loaded as float32.
+ImageNet observation encoder: `{"obs_encoder.": {"package": ..., "sha256": ...}}`, or with
+only its last blocks trained one such entry per frozen part, `"obs_encoder._blocks.0."`, ...;
+rebuilt and hash-checked at load), and `"omitted_unused"` lists key prefixes never used in the
+forward pass (the EfficientNets' 1000-way heads, the transformer layer template) that are left
+at their initial values. Tensors may be stored as float16; they are loaded as float32.
 
 Upstream's `vint.pth` is `torch.save({"model": <whole ViNT module>, ...})`: a pickle that names
 `vint_train...ViNT`, `efficientnet_pytorch` classes and torch.nn modules. Unpickling it normally
@@ -32,7 +33,7 @@ from typing import Any
 import torch
 
 from companion.errors import ModelUnavailable
-from models.planner.vint import ViNT, ViNTConfig, build_vint
+from models.planner.vint import ViNT, ViNTConfig, build_vint, shipped_obs_prefixes
 
 FORMAT = "vlfly-vint-1"
 # The checkpoint trained in the simulator and committed with its model card.
@@ -298,11 +299,14 @@ def save_checkpoint(
     meta: dict[str, Any] | None = None,
     dtype: torch.dtype = torch.float32,
     omit_shipped_obs_encoder: bool = False,
+    trained_obs_blocks: int = 0,
 ) -> Path:
     """Write our format: plain tensors and builtins only, readable with weights_only=True.
 
     ``omit_shipped_obs_encoder`` (ViNTLite trained with its ImageNet observation encoder
-    frozen) leaves that encoder and the unused keys out of the file.
+    frozen) leaves that encoder and the unused keys out of the file; with
+    ``trained_obs_blocks`` > 0 only its frozen part is left out, and its last blocks and head,
+    which were trained, are stored.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -311,11 +315,11 @@ def save_checkpoint(
     if omit_shipped_obs_encoder:
         if not model.config.obs_encoder.startswith("efficientnet-lite0"):
             raise ValueError("only an EfficientNet-Lite0 observation encoder is shipped")
-        blob["shipped"] = {
-            "obs_encoder.": {"package": LITE0_PACKAGE, "sha256": lite0_weights_sha256()}
-        }
+        source = {"package": LITE0_PACKAGE, "sha256": lite0_weights_sha256()}
+        frozen = shipped_obs_prefixes(trained_obs_blocks)
+        blob["shipped"] = {prefix: dict(source) for prefix in frozen}
         blob["omitted_unused"] = list(UNUSED_PREFIXES)
-        omit = (*UNUSED_PREFIXES, "obs_encoder.")
+        omit = (*UNUSED_PREFIXES, *frozen)
         state = {k: v for k, v in state.items() if not k.startswith(omit)}
     blob["state_dict"] = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state.items()}
     blob["meta"] = dict(meta or {})
@@ -327,7 +331,7 @@ def _check_shipped(blob: dict[str, Any], path: str) -> tuple[str, ...]:
     """The prefixes a compact file leaves out, after checking the shipped weights match."""
     shipped = blob.get("shipped") or {}
     for prefix, source in shipped.items():
-        if prefix != "obs_encoder." or source.get("package") != LITE0_PACKAGE:
+        if not prefix.startswith("obs_encoder.") or source.get("package") != LITE0_PACKAGE:
             raise ModelUnavailable(f"{path}: unknown shipped weights {prefix!r}: {source!r}")
         if source.get("sha256") != lite0_weights_sha256():
             raise ModelUnavailable(

@@ -19,6 +19,10 @@ and the transformer: 6 of the 7 EfficientNet passes per sample disappear, which 
 training fit in an hour on 2 CPU cores. The written
 checkpoint then omits the frozen encoder (it is rebuilt from the package at load time, checked
 by hash), which with ``checkpoint_dtype: float16`` keeps the file small enough to commit.
+``train_obs_blocks: N`` (with the encoder frozen) trains its last N blocks and head as well:
+the cache then holds each frame's feature map entering those blocks, and each step runs only
+them (at 1/16 of the input resolution) before the compression layer. The file then stores
+those blocks and leaves out only the frozen rest.
 
 Distributed: under ``torchrun`` (``WORLD_SIZE`` > 1 in the environment) it joins the process
 group (NCCL on CUDA, else gloo), wraps the model in DDP and shards data with a
@@ -50,7 +54,7 @@ from models.planner.checkpoint import (
     save_checkpoint,
 )
 from models.planner.dataset import ViNTDataset
-from models.planner.vint import B0, LITE0, ViNT, ViNTConfig, build_vint
+from models.planner.vint import B0, LITE0, ViNT, ViNTConfig, build_vint, shipped_obs_prefixes
 
 DEFAULTS: dict[str, Any] = {
     "model": "vint_lite",
@@ -80,6 +84,7 @@ DEFAULTS: dict[str, Any] = {
     "p_static_context": 0.0,
     "start_samples": 0,
     "p_flip": 0.0,
+    "train_obs_blocks": 0,
 }
 DTYPES = {"float32": torch.float32, "float16": torch.float16}
 MODELS = {"vint_lite": LITE0, "vint": B0}
@@ -101,6 +106,11 @@ def load_config(path: Path | None, overrides: dict[str, Any] | None = None) -> d
         raise ValueError(f"checkpoint_dtype must be one of {sorted(DTYPES)}")
     if cfg["freeze_obs_encoder"] and not (cfg["model"] == "vint_lite" and cfg["pretrained"]):
         raise ValueError("freeze_obs_encoder needs model: vint_lite with pretrained: true")
+    blocks = cfg["train_obs_blocks"]
+    if not isinstance(blocks, int) or not 0 <= blocks <= 16:
+        raise ValueError(f"train_obs_blocks must be an integer 0..16, got {blocks!r}")
+    if blocks and not cfg["freeze_obs_encoder"]:
+        raise ValueError("train_obs_blocks needs freeze_obs_encoder: true (else all of it trains)")
     return cfg
 
 
@@ -111,19 +121,24 @@ def encode_dataset_frames(
     device: torch.device,
     batch_size: int = 256,
     mirrored: bool = False,
+    until_block: int | None = None,
 ) -> torch.Tensor:
     """Pooled observation-encoder features [N frames, F] of the dataset's in-memory frames
     (`ViNTDataset.load_frames_into_memory`), or of their left-right mirror images (flipped a
-    batch at a time, so no mirrored copy of all frames is ever held)."""
-    from models.planner.vint import normalize_frames, pool_features
+    batch at a time, so no mirrored copy of all frames is ever held). With ``until_block``:
+    the feature maps [N, C, H, W] entering that block instead (its blocks on are trained)."""
+    from models.planner.vint import normalize_frames, pool_features, trunk_until
 
     encoder = model.obs_encoder.eval()
+
+    def encode(images: torch.Tensor) -> torch.Tensor:
+        if until_block is None:
+            return pool_features(encoder, images)
+        return trunk_until(encoder, images, until_block)
+
     batches = (frames[start : start + batch_size] for start in range(0, len(frames), batch_size))
     return torch.cat(
-        [
-            pool_features(encoder, normalize_frames(b.flip(-1) if mirrored else b).to(device))
-            for b in batches
-        ]
+        [encode(normalize_frames(b.flip(-1) if mirrored else b).to(device)) for b in batches]
     )
 
 
@@ -131,18 +146,34 @@ class CachedObsViNT(nn.Module):
     """ViNT's forward with the frozen observation encoder replaced by a feature lookup.
 
     Wraps the model (its parameters are the ones trained, and DDP sees them through this
-    module); `features` is a buffer-like tensor that is not a parameter and not saved.
+    module); `features` is a buffer-like tensor that is not a parameter and not saved. With
+    ``from_block``, `features` are the maps entering that block, and the encoder's blocks from
+    there on run here (in eval mode: batch-norm statistics stay ImageNet's, as at inference,
+    where a context's frames are not a batch of independent images).
     """
 
-    def __init__(self, model: ViNT, features: torch.Tensor) -> None:
+    def __init__(self, model: ViNT, features: torch.Tensor, from_block: int | None = None) -> None:
         super().__init__()
         self.model = model
         self.features = features
+        self.from_block = from_block
+
+    def train(self, mode: bool = True) -> CachedObsViNT:
+        super().train(mode)
+        self.model.obs_encoder.eval()
+        return self
 
     def forward(
         self, obs_ids: torch.Tensor, current_img: torch.Tensor, goal_img: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        obs_tokens = self.model.compress_obs_enc(self.features[obs_ids])
+        features = self.features[obs_ids]
+        if self.from_block is not None:
+            from models.planner.vint import trunk_from
+
+            maps = features.flatten(0, 1).contiguous(memory_format=torch.channels_last)
+            pooled = trunk_from(self.model.obs_encoder, maps, self.from_block)
+            features = pooled.view(*obs_ids.shape, -1)
+        obs_tokens = self.model.compress_obs_enc(features)
         goal_token = self.model.encode_goal(current_img, goal_img)
         return self.model.decode(obs_tokens, goal_token)
 
@@ -245,16 +276,19 @@ def frame_rate_of(data: Path | list[Path]) -> float | None:
     return float(json.loads(first.read_text()).get("rate_hz", 0)) or None
 
 
-def _load_initial_weights(model: ViNT, path: Path, frozen: bool) -> dict[str, Any]:
+def _load_initial_weights(model: ViNT, path: Path, frozen: tuple[str, ...]) -> dict[str, Any]:
     """Copy a model file's weights into ``model``; a file of another shape (context, token
-    width, encoder) is refused by name rather than half loaded. With the encoder frozen the
-    file's observation encoder must be the shipped ImageNet one: the written checkpoint leaves
-    it out and rebuilds it from the package, which would silently swap a fine-tuned one.
+    width, encoder) is refused by name rather than half loaded. With the encoder frozen (the
+    state-dict prefixes in ``frozen``) those parts of the file's observation encoder must be
+    the shipped ImageNet ones: the written checkpoint leaves them out and rebuilds them from the
+    package, which would silently swap fine-tuned ones.
 
     Returns the file's lineage for the new checkpoint's meta: its path and, for our files, the
     steps, data and lineage it was trained with (so a chain of fine-tunes stays traceable)."""
     # frozen implies the pretrained Lite0 build: the model holds the shipped weights right now
-    shipped = {k: v.clone() for k, v in model.obs_encoder.state_dict().items()} if frozen else {}
+    shipped = {
+        k: v.clone() for k, v in model.state_dict().items() if frozen and k.startswith(frozen)
+    }
     source, source_meta = load_checkpoint_with_meta(path)
     try:
         model.load_state_dict(source.state_dict())
@@ -263,11 +297,12 @@ def _load_initial_weights(model: ViNT, path: Path, frozen: bool) -> dict[str, An
         lines = [line.strip() for line in str(exc).strip().splitlines()]
         detail = " ".join(lines[:2])[:300]
         raise ValueError(f"{path}: does not fit the configured model ({detail})") from exc
-    for key, value in model.obs_encoder.state_dict().items():
+    for key, value in model.state_dict().items():
         if key in shipped and not torch.equal(value, shipped[key]):
             raise ValueError(
                 f"{path}: its observation encoder is not the shipped ImageNet one "
-                f"({key} differs); fine-tune it with freeze_obs_encoder: false"
+                f"({key} differs); fine-tune it with freeze_obs_encoder: false, or with "
+                "the train_obs_blocks it was trained with"
             )
     return lineage_of(path, source_meta)
 
@@ -311,15 +346,19 @@ def train(
     for unused in (model.obs_encoder._fc, model.goal_encoder._fc, model.decoder.sa_layer):
         unused.requires_grad_(False)
     frozen = bool(cfg["freeze_obs_encoder"])
-    if frozen:
-        model.obs_encoder.requires_grad_(False)
+    trained_blocks = int(cfg["train_obs_blocks"])
+    from_block = len(model.obs_encoder._blocks) - trained_blocks if trained_blocks else None
+    frozen_prefixes = shipped_obs_prefixes(trained_blocks) if frozen else ()
+    for name, param in model.named_parameters():
+        if frozen and name.startswith(frozen_prefixes):
+            param.requires_grad_(False)
     optimizer = torch.optim.AdamW(
         [p for p in model.parameters() if p.requires_grad],
         lr=float(cfg["lr"]),
         weight_decay=float(cfg["weight_decay"]),
     )
     step, losses = 0, []
-    init_lineage = None if init is None else _load_initial_weights(model, init, frozen)
+    init_lineage = None if init is None else _load_initial_weights(model, init, frozen_prefixes)
     if resume is not None:
         state = torch.load(resume, map_location=device, weights_only=True)
         model.load_state_dict(state["model"])
@@ -345,9 +384,11 @@ def train(
     if frozen:
         t0 = time.monotonic()
         frames = dataset.load_frames_into_memory()
-        features = encode_dataset_frames(model, frames, device)
+        features = encode_dataset_frames(model, frames, device, until_block=from_block)
         if dataset.p_flip > 0:  # flipped samples look their features up after the originals
-            mirrored = encode_dataset_frames(model, frames, device, mirrored=True)
+            mirrored = encode_dataset_frames(
+                model, frames, device, mirrored=True, until_block=from_block
+            )
             features = torch.cat([features, mirrored])
         if rank == 0:
             print(
@@ -355,7 +396,7 @@ def train(
                 f"in {time.monotonic() - t0:.0f} s",
                 flush=True,
             )
-        net = CachedObsViNT(model, features)
+        net = CachedObsViNT(model, features, from_block)
     if world > 1:
         net = nn.parallel.DistributedDataParallel(
             net, device_ids=[local_rank] if device.type == "cuda" else None
@@ -440,6 +481,7 @@ def train(
             final,
             dtype=DTYPES[cfg["checkpoint_dtype"]],
             omit_shipped_obs_encoder=frozen,
+            trained_obs_blocks=trained_blocks,
             meta={
                 "step": step,
                 "final_loss": losses[-1][1] if losses else None,

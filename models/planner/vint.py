@@ -184,6 +184,42 @@ def pool_features(encoder: nn.Module, images: torch.Tensor) -> torch.Tensor:
     return _pool(encoder, encoder.extract_features(images))
 
 
+# The trunk split in two at a block, for training only its last blocks on cached inputs. The
+# library's `extract_features` runs the whole trunk in one call; these two repeat its steps
+# (stem, blocks with the same drop-connect schedule, head) so their composition equals it.
+def trunk_until(encoder: nn.Module, images: torch.Tensor, block: int) -> torch.Tensor:
+    """[N, C, H, W] -> the feature map entering block ``block`` (stem and blocks before)."""
+    x = encoder._swish(encoder._bn0(encoder._conv_stem(images)))
+    for idx in range(block):
+        x = encoder._blocks[idx](x, drop_connect_rate=_drop_connect(encoder, idx))
+    return x
+
+
+def trunk_from(encoder: nn.Module, maps: torch.Tensor, block: int) -> torch.Tensor:
+    """The map entering block ``block`` -> [N, F] pooled features (later blocks and head)."""
+    x = maps
+    for idx in range(block, len(encoder._blocks)):
+        x = encoder._blocks[idx](x, drop_connect_rate=_drop_connect(encoder, idx))
+    return _pool(encoder, encoder._swish(encoder._bn1(encoder._conv_head(x))))
+
+
+def _drop_connect(encoder: nn.Module, idx: int) -> float | None:
+    rate = encoder._global_params.drop_connect_rate
+    return rate * float(idx) / len(encoder._blocks) if rate else rate
+
+
+def shipped_obs_prefixes(trained_blocks: int, num_blocks: int = 16) -> tuple[str, ...]:
+    """State-dict prefixes of the observation encoder that stay at the shipped ImageNet weights
+    when only its last ``trained_blocks`` blocks and head are trained (0: all of it)."""
+    if not 0 <= trained_blocks <= num_blocks:
+        raise ValueError(f"trained blocks must be 0..{num_blocks}, got {trained_blocks}")
+    if trained_blocks == 0:
+        return ("obs_encoder.",)
+    stem = ("obs_encoder._conv_stem.", "obs_encoder._bn0.")
+    blocks = tuple(f"obs_encoder._blocks.{i}." for i in range(num_blocks - trained_blocks))
+    return stem + blocks
+
+
 class ViNT(nn.Module):
     """ViNT: 6 observation tokens + 1 goal-fusion token -> temporal distance and 5 waypoints.
 
