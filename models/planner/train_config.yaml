@@ -2,6 +2,7 @@
 model: vint_lite          # vint_lite (EfficientNet-Lite0, ImageNet init) or vint (B0, scratch)
 pretrained: true          # ImageNet encoder weights (vint_lite only)
 freeze_obs_encoder: true  # observation encoder stays ImageNet; its features are cached once
+train_obs_blocks: 0       # its last N blocks and head trained on cached maps (tried 5; model card)
 encoding_size: 256        # token width (upstream 512); 256 keeps the committed file small
 checkpoint_dtype: float16 # the written model file (training itself is float32)
 lr: 2.0e-4                # AdamW (upstream config/vint.yaml: 5e-4 at batch 256)
