@@ -7,8 +7,12 @@ VLFly pipeline with a checkpoint, camera only, the route recorded by the expert 
 evaluation) flies a training layout, and the privileged expert takes the controls when the
 learner gets into trouble (closer than ``clearance_m`` to an obstacle or wall, farther than
 ``deviation_m`` from the reference path) or at a random moment, whichever comes first, as in
-HG-DAgger (Kelly et al. 2019). The expert replans from where the vehicle is and flies to the
-goal.
+HG-DAgger (Kelly et al. 2019). The random moment is timed from the learner's departure (the
+first frame ``departure_m`` from the start), not from the start: the VLFly pipeline first turns
+in place for its take-off scan, and timed from the start the hand-over mostly fell during or
+just after that scan (flip study, `furniture`: 156 of 159 hand-overs random), so the round
+labelled mostly the expert's own flight from near the start. The expert replans from where
+the vehicle is and flies to the goal.
 
 Only the expert's part is labelled. The trajectory written starts ``context`` frames before the
 hand-over: ViNT's dataset samples a frame t only when t >= context, so those learner frames
@@ -43,6 +47,7 @@ class HandOver:
     # Random hand-over time, as a fraction of the reference path's flight time at full speed:
     # also covers learners that never get into trouble on a layout.
     random_fraction: tuple[float, float] = (0.3, 1.5)
+    departure_m: float = 0.3  # the random clock starts once the learner is this far from start
     context: int = 5  # frames kept before the hand-over (the model's context size)
 
 
@@ -95,7 +100,8 @@ def fly_recovery_episode(
     ``learner`` is a runner ``Policy`` (reset(layout), act(obs, info)). The frames returned
     start ``rule.context`` frames before the hand-over (fewer when it came early); ``why``
     says what triggered it ("clearance", "deviation", "random", or "never" when the learner
-    reached the goal or crashed first: then nothing is usable). ``expert`` is the class that
+    reached the goal or crashed first: then nothing is usable), with the hand-over's and the
+    departure's sim times. ``expert`` is the class that
     takes over (`sitl.eval.baselines.EXPERTS`).
     """
     from sitl.datagen import ned_to_vint
@@ -114,6 +120,8 @@ def fly_recovery_episode(
     yaws: list[float] = []
     taken_over: ExpertPolicy | None = None
     why, hand_over_frame, hand_over_s = "never", -1, math.nan
+    start = np.asarray(layout.start_ned[:2], float)
+    departed_s: float | None = None
     step, terminated, truncated = 0, False, False
     while True:
         if step % every == 0 or terminated:
@@ -123,11 +131,14 @@ def fly_recovery_episode(
             yaws.append(y)
             if taken_over is None and not terminated:
                 here = np.asarray(info["position_ned"][:2], float)
+                now_s = float(info["sim_time_s"])
+                if departed_s is None and math.dist(here, start) >= rule.departure_m:
+                    departed_s = now_s
                 if clearance_m(layout, here) < rule.clearance_m:
                     why = "clearance"
                 elif distance_to_path_m(reference, here) > rule.deviation_m:
                     why = "deviation"
-                elif float(info["sim_time_s"]) >= hand_over_at_s:
+                elif departed_s is not None and now_s - departed_s >= hand_over_at_s:
                     why = "random"
                 if why != "never":
                     replanned = replan_from(layout, here)
@@ -136,7 +147,7 @@ def fly_recovery_episode(
                     taken_over = expert()
                     taken_over.reset(replanned)
                     hand_over_frame = len(frames) - 1
-                    hand_over_s = float(info["sim_time_s"])
+                    hand_over_s = now_s
         if terminated or truncated:
             break
         policy: Policy = learner if taken_over is None else taken_over
@@ -147,7 +158,12 @@ def fly_recovery_episode(
     if taken_over is None:
         return _nothing({"why": why})
     first = max(0, hand_over_frame - rule.context)
-    meta = {"why": why, "hand_over_frame": hand_over_frame - first, "hand_over_s": hand_over_s}
+    meta = {
+        "why": why,
+        "hand_over_frame": hand_over_frame - first,
+        "hand_over_s": hand_over_s,
+        "departed_s": departed_s,
+    }
     return (
         bool(terminated),
         frames[first:],

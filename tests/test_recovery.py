@@ -90,6 +90,47 @@ def test_hand_over_when_the_learner_heads_into_a_wall_and_only_the_expert_is_lab
     assert math.dist(north_east[-1], layout.goal_ne) <= 0.5 + 0.1
 
 
+class _TurnThenExpert:
+    """A learner that first turns in place for ``turn_s`` (like the take-off scan), then flies
+    the expert's path."""
+
+    needs_camera = False
+
+    def __init__(self, turn_s: float) -> None:
+        self.turn_s = turn_s
+        self.expert = ExpertPolicy()
+
+    def reset(self, layout) -> None:
+        self.expert.reset(layout)
+
+    def act(self, observation, info) -> np.ndarray:
+        if float(info["sim_time_s"]) < self.turn_s:
+            return np.array([0.0, 0.0, 0.0, 0.8], dtype=np.float32)
+        return self.expert.act(observation, info)
+
+
+@pytest.mark.render
+def test_the_random_hand_over_is_timed_from_the_learners_departure_not_its_scan() -> None:
+    env = NavigationEnv("box", SMALL_CAMERA, control_hz=16.0, max_episode_s=60.0)
+    try:
+        rule = HandOver(random_fraction=(0.2, 0.2))
+        ok, _, _, _, why = fly_recovery_episode(env, 0, 4.0, _TurnThenExpert(5.0), rule)
+        assert env.world is not None
+        layout = env.world.layout
+    finally:
+        env.close()
+    path_s = math.dist(layout.start_ned[:2], layout.goal_ne) / 1.0  # box 0: a clear line
+    assert ok and why["why"] == "random"
+    assert why["departed_s"] >= 5.0  # still at the start while it turned
+    # One recorded frame (0.25 s) of slack; timed from the start it would come at 0.2 * path_s.
+    assert (
+        why["departed_s"] + 0.2 * path_s
+        <= why["hand_over_s"]
+        <= why["departed_s"] + 0.2 * path_s + 0.3
+    )
+    assert why["hand_over_s"] > 5.0 + 0.2 * path_s
+
+
 @pytest.mark.render
 def test_a_learner_that_needs_no_help_yields_no_demonstration() -> None:
     env = NavigationEnv("box", SMALL_CAMERA, control_hz=16.0, max_episode_s=60.0)
