@@ -14,13 +14,14 @@ from sitl import datagen
 from sitl.env import NavigationEnv
 from sitl.eval.baselines import (
     HULL_RADIUS_M,
+    MAX_SPEED_M_S,
     ExpertPolicy,
     StraightLinePolicy,
     UnicycleExpertPolicy,
     clearance_m,
 )
 from sitl.recovery import HandOver, distance_to_path_m, fly_recovery_episode, replan_from
-from sitl.world import CameraConfig, generate_layout, line_blocked
+from sitl.world import CameraConfig, generate_layout, line_blocked, path_length_m
 
 SMALL_CAMERA = CameraConfig(width=85, height=64)
 
@@ -119,7 +120,7 @@ def test_the_random_hand_over_is_timed_from_the_learners_departure_not_its_scan(
         layout = env.world.layout
     finally:
         env.close()
-    path_s = math.dist(layout.start_ned[:2], layout.goal_ne) / 1.0  # box 0: a clear line
+    path_s = path_length_m([tuple(p) for p in layout.reference_path_ned]) / MAX_SPEED_M_S
     assert ok and why["why"] == "random"
     assert why["departed_s"] >= 5.0  # still at the start while it turned
     # One recorded frame (0.25 s) of slack; timed from the start it would come at 0.2 * path_s.
