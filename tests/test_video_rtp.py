@@ -81,7 +81,10 @@ def test_frames_arrive_in_order_with_content_and_capture_time() -> None:
                 assert proc.poll() is None
             indices = [check_frame(f) for f in frames]
             assert indices == sorted(set(indices)), "frames out of order or repeated"
-            assert indices[0] == 0  # receiver first: the very first keyframe is decoded
+            # Receiver first: decoding starts at the very first keyframe. A busy consumer can
+            # wake after a later frame replaced frame 0 (latest-frame semantics; counted as
+            # skipped), so compare with the sequence, which counts every frame decoded.
+            assert indices[0] == frames[0].sequence - 1
             assert [f.sequence for f in frames] == sorted({f.sequence for f in frames})
             assert source.latest() is frames[-1] or source.latest().sequence > frames[-1].sequence
             stats = source.stats
