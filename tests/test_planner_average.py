@@ -88,7 +88,7 @@ def test_the_committed_file_averaged_with_itself_flies_as_it_does(tmp_path) -> N
 def test_files_whose_last_encoder_blocks_trained_average_those_blocks_too(tmp_path) -> None:
     """A file that stores its trained last blocks keeps that layout; a fully frozen file with
     it would mix a trained encoder part with a shipped one, so it is refused by name."""
-    from models.planner.vint import LITE0, build_vint
+    from models.planner.vint import LITE0, build_vint, shipped_obs_prefixes
 
     config = ViNTConfig(obs_encoder=LITE0, obs_encoding_size=64, mha_num_attention_layers=1)
     paths = []
@@ -100,9 +100,7 @@ def test_files_whose_last_encoder_blocks_trained_average_those_blocks_too(tmp_pa
                 torch.randn_like(model.obs_encoder._conv_head.weight)
             )
         path = tmp_path / f"partial{seed}.pt"
-        save_checkpoint(
-            model, path, meta=DEPLOY, omit_shipped_obs_encoder=True, trained_obs_blocks=1
-        )
+        save_checkpoint(model, path, meta=DEPLOY, shipped_obs=shipped_obs_prefixes(1))
         paths.append(path)
     out = average_checkpoints(paths, tmp_path / "mean.pt")
     assert (
@@ -114,7 +112,10 @@ def test_files_whose_last_encoder_blocks_trained_average_those_blocks_too(tmp_pa
     torch.testing.assert_close(load_checkpoint(out).state_dict()[key], (first + second) / 2)
     frozen = tmp_path / "frozen.pt"
     save_checkpoint(
-        build_vint(config, pretrained=True), frozen, meta=DEPLOY, omit_shipped_obs_encoder=True
+        build_vint(config, pretrained=True),
+        frozen,
+        meta=DEPLOY,
+        shipped_obs=shipped_obs_prefixes(0),
     )
     with pytest.raises(
         ValueError, match=r"frozen\.pt: stores other parts of its observation encoder"

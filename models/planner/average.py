@@ -91,22 +91,7 @@ def average_checkpoints(
     meta_out = {k: first_meta[k] for k in _DEPLOY_META if k in first_meta}
     meta_out["averaged"] = inputs
     shipped, dtype = layouts[0]
-    trained_blocks = _trained_obs_blocks(shipped, len(first.obs_encoder._blocks))
-    return save_checkpoint(
-        first,
-        out,
-        meta=meta_out,
-        dtype=dtype,
-        omit_shipped_obs_encoder=bool(shipped),
-        trained_obs_blocks=trained_blocks,
-    )
-
-
-def _trained_obs_blocks(shipped: tuple[str, ...], num_blocks: int) -> int:
-    """How many final observation-encoder blocks a file with these shipped parts trained."""
-    if not shipped or shipped == ("obs_encoder.",):
-        return 0
-    return num_blocks - sum(p.startswith("obs_encoder._blocks.") for p in shipped)
+    return save_checkpoint(first, out, meta=meta_out, dtype=dtype, shipped_obs=shipped)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -33,7 +33,7 @@ from typing import Any
 import torch
 
 from companion.errors import ModelUnavailable
-from models.planner.vint import ViNT, ViNTConfig, build_vint, shipped_obs_prefixes
+from models.planner.vint import ViNT, ViNTConfig, build_vint
 
 FORMAT = "vlfly-vint-1"
 # The checkpoint trained in the simulator and committed with its model card.
@@ -298,28 +298,27 @@ def save_checkpoint(
     path: str | Path,
     meta: dict[str, Any] | None = None,
     dtype: torch.dtype = torch.float32,
-    omit_shipped_obs_encoder: bool = False,
-    trained_obs_blocks: int = 0,
+    shipped_obs: tuple[str, ...] = (),
 ) -> Path:
     """Write our format: plain tensors and builtins only, readable with weights_only=True.
 
-    ``omit_shipped_obs_encoder`` (ViNTLite trained with its ImageNet observation encoder
-    frozen) leaves that encoder and the unused keys out of the file; with
-    ``trained_obs_blocks`` > 0 only its frozen part is left out, and its last blocks and head,
-    which were trained, are stored.
+    ``shipped_obs`` (ViNTLite trained with its ImageNet observation encoder frozen, or all but
+    its last blocks: `vint.shipped_obs_prefixes`) leaves those frozen parts and the unused keys
+    out of the file; trained blocks are stored.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     blob: dict[str, Any] = {"format": FORMAT, "config": model.config.to_dict()}
-    if omit_shipped_obs_encoder:
+    if shipped_obs:
         if not model.config.obs_encoder.startswith("efficientnet-lite0"):
             raise ValueError("only an EfficientNet-Lite0 observation encoder is shipped")
+        if not all(prefix.startswith("obs_encoder.") for prefix in shipped_obs):
+            raise ValueError(f"only observation-encoder parts are shipped, got {shipped_obs}")
         source = {"package": LITE0_PACKAGE, "sha256": lite0_weights_sha256()}
-        frozen = shipped_obs_prefixes(trained_obs_blocks)
-        blob["shipped"] = {prefix: dict(source) for prefix in frozen}
+        blob["shipped"] = {prefix: dict(source) for prefix in shipped_obs}
         blob["omitted_unused"] = list(UNUSED_PREFIXES)
-        omit = (*UNUSED_PREFIXES, *frozen)
+        omit = (*UNUSED_PREFIXES, *shipped_obs)
         state = {k: v for k, v in state.items() if not k.startswith(omit)}
     blob["state_dict"] = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state.items()}
     blob["meta"] = dict(meta or {})

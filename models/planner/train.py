@@ -54,7 +54,18 @@ from models.planner.checkpoint import (
     save_checkpoint,
 )
 from models.planner.dataset import ViNTDataset
-from models.planner.vint import B0, LITE0, ViNT, ViNTConfig, build_vint, shipped_obs_prefixes
+from models.planner.vint import (
+    B0,
+    LITE0,
+    ViNT,
+    ViNTConfig,
+    build_vint,
+    normalize_frames,
+    pool_features,
+    shipped_obs_prefixes,
+    trunk_from,
+    trunk_until,
+)
 
 DEFAULTS: dict[str, Any] = {
     "model": "vint_lite",
@@ -127,8 +138,6 @@ def encode_dataset_frames(
     (`ViNTDataset.load_frames_into_memory`), or of their left-right mirror images (flipped a
     batch at a time, so no mirrored copy of all frames is ever held). With ``until_block``:
     the feature maps [N, C, H, W] entering that block instead (its blocks on are trained)."""
-    from models.planner.vint import normalize_frames, pool_features, trunk_until
-
     encoder = model.obs_encoder.eval()
 
     def encode(images: torch.Tensor) -> torch.Tensor:
@@ -168,8 +177,6 @@ class CachedObsViNT(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         features = self.features[obs_ids]
         if self.from_block is not None:
-            from models.planner.vint import trunk_from
-
             maps = features.flatten(0, 1).contiguous(memory_format=torch.channels_last)
             pooled = trunk_from(self.model.obs_encoder, maps, self.from_block)
             features = pooled.view(*obs_ids.shape, -1)
@@ -480,8 +487,7 @@ def train(
             model,
             final,
             dtype=DTYPES[cfg["checkpoint_dtype"]],
-            omit_shipped_obs_encoder=frozen,
-            trained_obs_blocks=trained_blocks,
+            shipped_obs=frozen_prefixes,
             meta={
                 "step": step,
                 "final_loss": losses[-1][1] if losses else None,
