@@ -16,7 +16,7 @@ limits:
   max_altitude_m: 3.0
 rates:
   setpoint_hz: 20
-  control_hz: 10
+  control_hz: 20                     # a multiple of the planner's 4 Hz: at 10 Hz it plans every 0.3 s
   stale_command_s: 0.5
 camera:
   type: rtp

@@ -317,6 +317,31 @@ def test_plans_at_the_plan_rate_on_new_frames_only_and_steers_in_between() -> No
     assert eager.plans == 1
 
 
+@pytest.mark.parametrize(
+    ("control_hz", "jitter_s", "ticks_per_plan"),
+    [(20.0, 0.004, 5), (15.0, 0.0, 4), (16.0, 0.0, 4), (10.0, 0.004, 3)],
+)
+def test_plan_cadence_at_control_rates_with_tick_jitter(
+    control_hz: float, jitter_s: float, ticks_per_plan: int
+) -> None:
+    """A real-time loop's ticks are a few ms off; 20 Hz must still plan every 0.25 s (5 ticks),
+    not at 0.25 or 0.30 s by chance; lockstep 15 / 16 Hz keep every 4 ticks."""
+    route = TopologicalRoute(_images(2), radius=1, close_threshold=-1.0)
+    planner = ScriptedPlanner([{0: 8}])
+    nav = VlflyNavigator(planner, route, _controller(), plan_period_s=0.25, wall_clock=lambda: 0)
+    tel = Telemetry(position_ned=PositionNed(0, 0, -1.5))
+    image = np.zeros((24, 32, 3), dtype=np.uint8)
+    planned_at = []
+    for tick in range(60):
+        late = jitter_s * ((-1) ** tick)  # alternately early and late
+        before = nav.plans
+        nav.command(tel, tick / control_hz + late, CameraFrame(image, 0.0, sequence=tick))
+        if nav.plans > before:
+            planned_at.append(tick)
+    gaps = {b - a for a, b in itertools.pairwise(planned_at)}
+    assert gaps == {ticks_per_plan}
+
+
 def test_stale_frames_and_planner_faults_hover_and_are_counted() -> None:
     route = TopologicalRoute(_images(2), radius=1, close_threshold=-1.0)
     now = {"wall": 100.0}

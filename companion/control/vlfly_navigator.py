@@ -35,6 +35,11 @@ log = logging.getLogger(__name__)
 
 # The node the take-off scan scores: the first route image after the start one.
 SCAN_NODE = 1
+# A plan is due once this share of the plan period short of it has passed. A real-time control
+# loop ticks a few ms late or early: with an exact test, 20 Hz ticks and a 0.25 s period gave
+# plans 0.25 or 0.30 s apart by that jitter. No tick of the lockstep rates (15 Hz: every 4
+# ticks, 0.267 s; 16 Hz) or of 10 Hz falls inside the slack, so their cadence is unchanged.
+PLAN_PERIOD_SLACK = 0.1
 
 
 class VintGoalScorer:
@@ -139,9 +144,10 @@ class VlflyNavigator:
     """`Navigator` that follows a topological route with ViNT and the deploy code's controller.
 
     Two rates, as in the deploy code (planner node at the training frame rate, controller
-    faster): the planner runs at most every ``plan_period_s`` and only on a frame it has not
-    seen, so its context holds frames as far apart in time as in training; between plans the
-    controller keeps steering towards the last waypoint. A frame older than
+    faster): the planner runs every ``plan_period_s`` (less `PLAN_PERIOD_SLACK`, for tick
+    jitter) and only on a frame it has not seen, so its context holds frames as far apart in
+    time as in training; between plans the controller keeps steering towards the last
+    waypoint. A frame older than
     ``max_frame_age_s`` (capture time vs wall clock, for camera `Frame`s), a missing or
     malformed frame, or a planner exception gives a hover command and is counted, never a
     crash: the safety supervisor and the operator stay in charge.
@@ -253,7 +259,7 @@ class VlflyNavigator:
             return False  # the same camera frame again: nothing new to plan on
         if self._last_plan_s is None:
             return True
-        return now_s - self._last_plan_s >= self.plan_period_s - 1e-9
+        return now_s - self._last_plan_s >= self.plan_period_s * (1.0 - PLAN_PERIOD_SLACK) - 1e-9
 
     def command(self, telemetry: Telemetry, now_s: float, frame: Any = None) -> VelocityCommand:
         """Hover without a usable frame or once arrived; otherwise fly the chosen waypoint."""
