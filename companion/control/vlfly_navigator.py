@@ -35,7 +35,7 @@ log = logging.getLogger(__name__)
 
 # The node the take-off scan scores: the first route image after the start one.
 SCAN_NODE = 1
-# A plan is due once this share of the plan period short of it has passed. A real-time control
+# A plan is due once the plan period, less this share of it, has passed. A real-time control
 # loop ticks a few ms late or early: with an exact test, 20 Hz ticks and a 0.25 s period gave
 # plans 0.25 or 0.30 s apart by that jitter. No tick of the lockstep rates (15 Hz: every 4
 # ticks, 0.267 s; 16 Hz) or of 10 Hz falls inside the slack, so their cadence is unchanged.
@@ -147,10 +147,9 @@ class VlflyNavigator:
     faster): the planner runs every ``plan_period_s`` (less `PLAN_PERIOD_SLACK`, for tick
     jitter) and only on a frame it has not seen, so its context holds frames as far apart in
     time as in training; between plans the controller keeps steering towards the last
-    waypoint. A frame older than
-    ``max_frame_age_s`` (capture time vs wall clock, for camera `Frame`s), a missing or
-    malformed frame, or a planner exception gives a hover command and is counted, never a
-    crash: the safety supervisor and the operator stay in charge.
+    waypoint. A frame older than ``max_frame_age_s`` (capture time vs wall clock, for camera
+    `Frame`s), a missing or malformed frame, or a planner exception gives a hover command and
+    is counted, never a crash: the safety supervisor and the operator stay in charge.
 
     With ``takeoff_scan`` and a route (two nodes or more; single-goal mode skips it) it first
     turns in place (`TakeoffScan`), scoring route node 1 (the first image after the start)
