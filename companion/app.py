@@ -118,7 +118,7 @@ def build_vlfly_navigator(
     except ModelUnavailable as exc:
         raise ConfigError(f"planner.checkpoint: {exc}") from None
     lim = profile.limits
-    return vint_navigator(
+    navigator = vint_navigator(
         config,
         route,
         model,
@@ -130,6 +130,26 @@ def build_vlfly_navigator(
         threads=config.threads,
         max_frame_age_s=config.max_frame_age_s,
     )
+    _warn_on_plan_cadence(navigator.plan_period_s, profile.rates.control_hz)
+    return navigator
+
+
+def _warn_on_plan_cadence(plan_period_s: float, control_hz: float) -> None:
+    """The planner runs inside the control loop's ticks: a rate that is not a multiple of the
+    plan rate spaces the model's context frames unlike its training (10 Hz: 0.3 s, not 0.25)."""
+    from companion.control.vlfly_navigator import plan_interval_s
+
+    interval = plan_interval_s(plan_period_s, control_hz)
+    if abs(interval - plan_period_s) > 0.05 * plan_period_s:
+        log.warning(
+            "rates.control_hz %g plans every %.3f s (%.2f Hz), not every %.3f s as the planner "
+            "was trained; set rates.control_hz to a multiple of %.2f Hz",
+            control_hz,
+            interval,
+            1.0 / interval,
+            plan_period_s,
+            1.0 / plan_period_s,
+        )
 
 
 def vint_navigator(

@@ -12,7 +12,7 @@ import pytest
 
 from companion.control.route import RouteFollower, TopologicalRoute, decide, load_route
 from companion.control.takeoff_scan import TakeoffScan
-from companion.control.vlfly_navigator import VlflyNavigator
+from companion.control.vlfly_navigator import VlflyNavigator, plan_interval_s
 from companion.control.waypoint_controller import HeadingPidGains, WaypointController
 from companion.types import PositionNed, Telemetry
 
@@ -340,6 +340,14 @@ def test_plan_cadence_at_control_rates_with_tick_jitter(
             planned_at.append(tick)
     gaps = {b - a for a, b in itertools.pairwise(planned_at)}
     assert gaps == {ticks_per_plan}
+
+
+def test_plan_interval_matches_the_navigators_cadence() -> None:
+    assert plan_interval_s(0.25, 10.0) == pytest.approx(0.3)
+    assert plan_interval_s(0.25, 20.0) == pytest.approx(0.25)
+    assert plan_interval_s(0.25, 15.0) == pytest.approx(4 / 15)
+    assert plan_interval_s(0.25, 16.0) == pytest.approx(0.25)
+    assert plan_interval_s(0.25, 2.0) == pytest.approx(0.5)  # slower than the plan rate
 
 
 def test_stale_frames_and_planner_faults_hover_and_are_counted() -> None:

@@ -124,6 +124,29 @@ def test_vint_planner_build_errors_name_the_field(tmp_path):
         build_navigator(load_profile(write(tmp_path, data)))
 
 
+@pytest.mark.parametrize(("control_hz", "warned"), [(10, True), (20, False), (12, False)])
+def test_vint_profile_warns_when_the_control_rate_spaces_plans_unlike_training(
+    tmp_path, caplog, control_hz, warned
+):
+    """The committed checkpoint plans at 4 Hz; a 10 Hz loop can only plan every 0.3 s."""
+    import numpy as np
+    from PIL import Image
+
+    from companion.app import build_navigator
+
+    data = yaml.safe_load(Path(PROFILES[0].parent / "px4_sitl_vlfly.yaml").read_text())
+    (tmp_path / "route").mkdir()
+    for i in range(2):
+        Image.fromarray(np.zeros((48, 64, 3), np.uint8)).save(tmp_path / "route" / f"{i}.jpg")
+    data["planner"]["route"] = str(tmp_path / "route")
+    data["rates"]["control_hz"] = control_hz
+    with caplog.at_level("WARNING", logger="companion.app"):
+        navigator = build_navigator(load_profile(write(tmp_path, data)))
+    assert navigator.plan_period_s == pytest.approx(0.25)
+    messages = [r.getMessage() for r in caplog.records if r.name == "companion.app"]
+    assert any("plans every 0.300 s" in m for m in messages) == warned
+
+
 def test_sim_scenarios_match_the_simulator():
     from typing import get_args
 

@@ -42,6 +42,13 @@ SCAN_NODE = 1
 PLAN_PERIOD_SLACK = 0.1
 
 
+def plan_interval_s(plan_period_s: float, control_hz: float) -> float:
+    """Time between plans when the navigator is ticked steadily at ``control_hz``: the first
+    tick at or past the period less the slack (10 Hz and 0.25 s: every 3rd tick, 0.3 s)."""
+    ticks = math.ceil(control_hz * plan_period_s * (1.0 - PLAN_PERIOD_SLACK) - 1e-9)
+    return max(1, ticks) / control_hz
+
+
 class VintGoalScorer:
     """`PredictNodes` for a `VintPlanner`'s model and a route: one obs encoding per frame
     (two, batched, with ``mirror_average``).
