@@ -42,10 +42,15 @@ SCAN_NODE = 1
 PLAN_PERIOD_SLACK = 0.1
 
 
+def plan_due_after_s(plan_period_s: float) -> float:
+    """Time since the last plan after which the next one is due (the period less the slack)."""
+    return plan_period_s * (1.0 - PLAN_PERIOD_SLACK) - 1e-9
+
+
 def plan_interval_s(plan_period_s: float, control_hz: float) -> float:
     """Time between plans when the navigator is ticked steadily at ``control_hz``: the first
-    tick at or past the period less the slack (10 Hz and 0.25 s: every 3rd tick, 0.3 s)."""
-    ticks = math.ceil(control_hz * plan_period_s * (1.0 - PLAN_PERIOD_SLACK) - 1e-9)
+    tick at or past `plan_due_after_s` (10 Hz and 0.25 s: every 3rd tick, 0.3 s)."""
+    ticks = math.ceil(control_hz * plan_due_after_s(plan_period_s))
     return max(1, ticks) / control_hz
 
 
@@ -265,7 +270,7 @@ class VlflyNavigator:
             return False  # the same camera frame again: nothing new to plan on
         if self._last_plan_s is None:
             return True
-        return now_s - self._last_plan_s >= self.plan_period_s * (1.0 - PLAN_PERIOD_SLACK) - 1e-9
+        return now_s - self._last_plan_s >= plan_due_after_s(self.plan_period_s)
 
     def command(self, telemetry: Telemetry, now_s: float, frame: Any = None) -> VelocityCommand:
         """Hover without a usable frame or once arrived; otherwise fly the chosen waypoint."""
