@@ -12,6 +12,7 @@ from typing import Any
 
 import yaml
 
+from sitl.eval.paired import compare_files, paired_comparisons
 from sitl.eval.runner import (
     METHODS,
     EpisodeOptions,
@@ -51,8 +52,36 @@ def _with_planner(method: str, overrides: dict[str, Any]) -> str | MethodSpec:
     return MethodSpec(functools.partial(spec.factory, **overrides), spec.needs_camera)
 
 
+def compare_main(argv: list[str]) -> int:
+    """``vlfly eval compare A.json B.json``: two earlier runs compared layout by layout."""
+    ap = argparse.ArgumentParser(
+        prog="python -m sitl.eval compare",
+        description="McNemar's exact test on two vlfly eval --json files flown on the same "
+        "layouts (same scenario, --episodes and --seed)",
+    )
+    ap.add_argument("first", type=Path)
+    ap.add_argument("second", type=Path)
+    args = ap.parse_args(argv)
+    try:
+        comparisons = compare_files(args.first, args.second)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for c in comparisons:
+        print(c.describe())
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sitl.eval", description=__doc__)
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "compare":
+        return compare_main(argv[1:])
+    ap = argparse.ArgumentParser(
+        prog="python -m sitl.eval",
+        description=__doc__,
+        epilog="compare A.json B.json: two earlier runs on the same layouts, layout by layout "
+        "(McNemar's exact test)",
+    )
     ap.add_argument(
         "--scenario",
         action="append",
@@ -144,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
             for p in written:
                 print(f"wrote {p}", file=sys.stderr)
     print(format_table(summaries))
+    for comparison in paired_comparisons(summaries):
+        print(comparison.describe())
     if args.json:
         with open(args.json, "w") as f:
             json.dump(summaries if len(summaries) > 1 else summaries[0], f, indent=1)

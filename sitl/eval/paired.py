@@ -1,0 +1,118 @@
+"""Paired comparison of two methods flown on the same layouts (McNemar's exact test).
+
+Why: two success rates measured on the same evaluation layouts are not independent samples,
+so comparing them as if they were overstates the noise, and the layouts that both methods pass
+(or both fail) say nothing about which is better. McNemar's test keeps only the discordant
+layouts, where one method succeeded and the other did not: if the two methods were equally
+good, each of those would be a fair coin, so the exact two-sided p-value is a binomial test on
+them (`scipy.stats.binomtest`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from scipy.stats import binomtest
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """Success of methods A and B layout by layout, and how likely a split this uneven is."""
+
+    scenario: str
+    method_a: str
+    method_b: str
+    layouts: int
+    both: int
+    a_only: int  # A succeeded where B failed
+    b_only: int
+    neither: int
+    p_value: float  # exact two-sided McNemar; 1.0 without discordant layouts
+
+    def describe(self) -> str:
+        return (
+            f"{self.scenario}: {self.method_a} vs {self.method_b} on the same {self.layouts} "
+            f"layouts: {self.method_a} alone succeeded on {self.a_only}, {self.method_b} "
+            f"alone on {self.b_only}, both on {self.both}, neither on {self.neither}; "
+            f"exact McNemar p = {self.p_value:.3g}"
+        )
+
+
+def _successes(summary: dict[str, Any]) -> dict[int, bool]:
+    try:
+        return {int(row["layout_seed"]): bool(row["success"]) for row in summary["per_episode"]}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(
+            f"summary of {summary.get('method')!r} has no per-episode layout_seed/success rows"
+        ) from exc
+
+
+def paired_comparison(a: dict[str, Any], b: dict[str, Any]) -> PairedComparison:
+    """Compare two `summarize` outputs; they must cover the same scenario and layout seeds."""
+    if a.get("scenario") != b.get("scenario"):
+        raise ValueError(f"different scenarios: {a.get('scenario')!r} and {b.get('scenario')!r}")
+    sa, sb = _successes(a), _successes(b)
+    if sa.keys() != sb.keys():
+        only_a, only_b = len(sa.keys() - sb.keys()), len(sb.keys() - sa.keys())
+        raise ValueError(
+            f"{a.get('method')!r} and {b.get('method')!r} were not flown on the same layouts "
+            f"({only_a} seeds only in the first, {only_b} only in the second)"
+        )
+    a_only = sum(sa[k] and not sb[k] for k in sa)
+    b_only = sum(sb[k] and not sa[k] for k in sa)
+    both = sum(sa[k] and sb[k] for k in sa)
+    discordant = a_only + b_only
+    p = binomtest(a_only, discordant, 0.5).pvalue if discordant else 1.0
+    return PairedComparison(
+        scenario=str(a["scenario"]),
+        method_a=str(a.get("method")),
+        method_b=str(b.get("method")),
+        layouts=len(sa),
+        both=both,
+        a_only=a_only,
+        b_only=b_only,
+        neither=len(sa) - both - a_only - b_only,
+        p_value=float(min(p, 1.0)),
+    )
+
+
+def paired_comparisons(summaries: list[dict[str, Any]]) -> list[PairedComparison]:
+    """Every pair of methods flown on the same scenario and layouts (the order given)."""
+    seeds = [_successes(s).keys() for s in summaries]
+    out = []
+    for i, a in enumerate(summaries):
+        for j in range(i + 1, len(summaries)):
+            b = summaries[j]
+            if a.get("scenario") == b.get("scenario") and seeds[i] == seeds[j]:
+                out.append(paired_comparison(a, b))
+    return out
+
+
+def load_summaries(path: str | Path) -> list[dict[str, Any]]:
+    """A `vlfly eval --json` file: one summary, or a list of them."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read an evaluation summary ({exc})") from exc
+    summaries = data if isinstance(data, list) else [data]
+    if not all(isinstance(s, dict) and "per_episode" in s for s in summaries):
+        raise ValueError(f"{path}: not a vlfly eval --json file (no per_episode rows)")
+    return summaries
+
+
+def compare_files(path_a: str | Path, path_b: str | Path) -> list[PairedComparison]:
+    """Each summary of the first file against each of the second on the same scenario."""
+    first, second = load_summaries(path_a), load_summaries(path_b)
+    out = [
+        paired_comparison(a, b)
+        for a in first
+        for b in second
+        if a.get("scenario") == b.get("scenario")
+    ]
+    if not out:
+        raise ValueError(f"{path_a} and {path_b} share no scenario")
+    return out
