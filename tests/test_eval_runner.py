@@ -136,7 +136,9 @@ def test_cli_writes_json_and_plots(tmp_path, capsys):
     failures = sorted(p.name for p in (tmp_path / "plots" / "failures").glob("*.png"))
     expected = [f"barrier_{s}_straight_{w}.png" for s, w in zip(seeds, why, strict=True)]
     assert failures == sorted(expected)
-    assert "| expert | barrier | 2 |" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "| expert | barrier | 2 |" in printed
+    assert "expert vs straight on the same 2 layouts: expert alone succeeded on 2" in printed
 
 
 def test_plot_trajectories_writes_a_png(tmp_path):
