@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 
 import pytest
 
@@ -63,9 +62,8 @@ def test_compare_command_reads_eval_json_files(tmp_path, capsys):
     assert eval_main(["compare", str(tmp_path / "a.json"), str(tmp_path / "b.json")]) == 0
     out = capsys.readouterr().out.strip().splitlines()
     assert len(out) == 1 and out[0].startswith("furniture: apf vs vlfly on the same 20 layouts")
-    assert math.isclose(
-        compare_files(tmp_path / "a.json", tmp_path / "b.json")[0].p_value, 0.3877, abs_tol=1e-4
-    )
+    (result,) = compare_files(tmp_path / "a.json", tmp_path / "b.json")
+    assert (result.a_only, result.b_only) == (8, 4)
 
 
 def test_compare_command_names_a_bad_file(tmp_path, capsys):
@@ -76,3 +74,8 @@ def test_compare_command_names_a_bad_file(tmp_path, capsys):
     (tmp_path / "box.json").write_text(json.dumps(summary("b", [True], scenario="box")))
     assert eval_main(["compare", str(tmp_path / "a.json"), str(tmp_path / "box.json")]) == 2
     assert "share no scenario" in capsys.readouterr().err
+    rows = {"scenario": "furniture", "method": "b", "per_episode": [{"layout_seed": 1}]}
+    (tmp_path / "rows.json").write_text(json.dumps(rows))
+    assert eval_main(["compare", str(tmp_path / "a.json"), str(tmp_path / "rows.json")]) == 2
+    err = capsys.readouterr().err
+    assert "rows.json" in err and "layout_seed/success" in err

@@ -101,6 +101,11 @@ def load_summaries(path: str | Path) -> list[dict[str, Any]]:
     summaries = data if isinstance(data, list) else [data]
     if not all(isinstance(s, dict) and "per_episode" in s for s in summaries):
         raise ValueError(f"{path}: not a vlfly eval --json file (no per_episode rows)")
+    for s in summaries:
+        try:
+            _successes(s)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from exc
     return summaries
 
 
