@@ -52,9 +52,14 @@ def _successes(summary: dict[str, Any]) -> dict[int, bool]:
 
 def paired_comparison(a: dict[str, Any], b: dict[str, Any]) -> PairedComparison:
     """Compare two `summarize` outputs; they must cover the same scenario and layout seeds."""
+    return _compare(a, b, _successes(a), _successes(b))
+
+
+def _compare(
+    a: dict[str, Any], b: dict[str, Any], sa: dict[int, bool], sb: dict[int, bool]
+) -> PairedComparison:
     if a.get("scenario") != b.get("scenario"):
         raise ValueError(f"different scenarios: {a.get('scenario')!r} and {b.get('scenario')!r}")
-    sa, sb = _successes(a), _successes(b)
     if sa.keys() != sb.keys():
         only_a, only_b = len(sa.keys() - sb.keys()), len(sb.keys() - sa.keys())
         raise ValueError(
@@ -81,13 +86,13 @@ def paired_comparison(a: dict[str, Any], b: dict[str, Any]) -> PairedComparison:
 
 def paired_comparisons(summaries: list[dict[str, Any]]) -> list[PairedComparison]:
     """Every pair of methods flown on the same scenario and layouts (the order given)."""
-    seeds = [_successes(s).keys() for s in summaries]
+    successes = [_successes(s) for s in summaries]
     out = []
     for i, a in enumerate(summaries):
         for j in range(i + 1, len(summaries)):
-            b = summaries[j]
-            if a.get("scenario") == b.get("scenario") and seeds[i] == seeds[j]:
-                out.append(paired_comparison(a, b))
+            b, sa, sb = summaries[j], successes[i], successes[j]
+            if a.get("scenario") == b.get("scenario") and sa.keys() == sb.keys():
+                out.append(_compare(a, b, sa, sb))
     return out
 
 
