@@ -96,8 +96,9 @@ def paired_comparisons(summaries: list[dict[str, Any]]) -> list[PairedComparison
     return out
 
 
-def load_summaries(path: str | Path) -> list[dict[str, Any]]:
-    """A `vlfly eval --json` file: one summary, or a list of them."""
+def load_summaries(path: str | Path) -> list[tuple[dict[str, Any], dict[int, bool]]]:
+    """A `vlfly eval --json` file (one summary, or a list of them), each summary with its
+    per-layout successes, parsed once here so that a malformed row names its file."""
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -106,21 +107,19 @@ def load_summaries(path: str | Path) -> list[dict[str, Any]]:
     summaries = data if isinstance(data, list) else [data]
     if not all(isinstance(s, dict) and "per_episode" in s for s in summaries):
         raise ValueError(f"{path}: not a vlfly eval --json file (no per_episode rows)")
-    for s in summaries:
-        try:
-            _successes(s)
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from exc
-    return summaries
+    try:
+        return [(s, _successes(s)) for s in summaries]
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
 
 
 def compare_files(path_a: str | Path, path_b: str | Path) -> list[PairedComparison]:
     """Each summary of the first file against each of the second on the same scenario."""
     first, second = load_summaries(path_a), load_summaries(path_b)
     out = [
-        paired_comparison(a, b)
-        for a in first
-        for b in second
+        _compare(a, b, sa, sb)
+        for a, sa in first
+        for b, sb in second
         if a.get("scenario") == b.get("scenario")
     ]
     if not out:
