@@ -172,6 +172,7 @@ def vint_navigator(
     from companion.control.takeoff_scan import TakeoffScan
     from companion.control.vlfly_navigator import VlflyNavigator
     from companion.control.waypoint_controller import HeadingPidGains, WaypointController
+    from companion.control.waypoint_ensemble import WaypointEnsemble
     from models.planner.checkpoint import DEFAULT_PLAN_HZ
     from models.planner.inference import VintPlanner
 
@@ -197,6 +198,9 @@ def vint_navigator(
         carry_waypoint=config.carry_waypoint,
         takeoff_scan=TakeoffScan(max_yaw_rate_rad_s) if config.takeoff_scan else None,
         mirror_average=config.mirror_average,
+        ensemble=WaypointEnsemble(config.ensemble_plans, controller.scale_m, 1.0 / plan_hz)
+        if config.ensemble_plans
+        else None,
     )
 
 

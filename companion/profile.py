@@ -196,6 +196,8 @@ class VintPlannerConfig(_Strict):
     # Each plan the mean of the frame's and its mirror image's (test-time augmentation);
     # validation 9000+, furniture / partition: 92 / 76 -> 95 / 90 %.
     mirror_average: bool = True
+    # Earlier plans averaged into each chosen waypoint (`WaypointEnsemble`); 0: off.
+    ensemble_plans: int = Field(default=0, ge=0, le=4)
     radius: int = Field(default=2, ge=0, le=20)
     waypoint_index: int = Field(default=2, ge=0, le=4)
     plan_hz: float | None = Field(default=None, gt=0, le=30)

@@ -545,3 +545,38 @@ def test_single_goal_mode_skips_the_takeoff_scan() -> None:
     command = nav.command(tel, 0.0, np.zeros((24, 32, 3), dtype=np.uint8))
     assert nav.takeoff_scan is None and nav.planning_stats()["takeoff_scan_s"] is None
     assert scorer.calls == [[0]] and nav.plans == 1 and command.yaw_rate_rad_s != MAX_W
+
+
+class AlternatingPlanner:
+    """Plans whose waypoints alternate left and right of straight ahead, plan by plan."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def __call__(self, frame, nodes):
+        self.calls += 1
+        side = 1.0 if self.calls % 2 else -1.0
+        wps = np.array([[k + 1.0, side * (k + 1.0), 1.0, 0.0] for k in range(5)])
+        return [Plan(20.0, wps) for _ in nodes]
+
+
+def test_ensemble_averages_each_plan_with_the_earlier_ones() -> None:
+    """Alternating plans: flown alone, every command turns hard; ensembled, the second plan's
+    waypoint is averaged with the first's prediction for the same moment and turns far less."""
+    from companion.control.waypoint_ensemble import WaypointEnsemble
+
+    route = TopologicalRoute(_images(2), radius=1, waypoint_index=1)
+    image = np.zeros((24, 32, 3), dtype=np.uint8)
+    tel = Telemetry(position_ned=PositionNed(0, 0, -1.5))
+
+    def yaw_rates(ensemble: WaypointEnsemble | None) -> list[float]:
+        ctl = _controller(gains=HeadingPidGains(kp_per_s=0.2))  # unsaturated
+        nav = VlflyNavigator(
+            AlternatingPlanner(), route, ctl, plan_period_s=1 / HZ, ensemble=ensemble
+        )
+        return [nav.command(tel, t / HZ, image).yaw_rate_rad_s for t in range(2)]
+
+    alone = yaw_rates(None)
+    ensembled = yaw_rates(WaypointEnsemble(1, scale_m=MAX_V / HZ, period_s=1 / HZ))
+    assert alone[0] == pytest.approx(ensembled[0]) and alone[0] < 0  # first plan: left
+    assert alone[1] > 0 and abs(ensembled[1]) < 0.5 * abs(alone[1])

@@ -75,9 +75,11 @@ def test_policy_takes_the_mission_profiles_planner_defaults_and_overrides(layout
     assert tuned.navigator is not None and tuned.navigator.carry_waypoint
     assert tuned.navigator.route.radius == 3 and tuned.navigator.route.goal_stop_waypoint == 0.4
     assert tuned.navigator.predict.mirror_average  # the profile's default reaches the scorer
-    plain = VlflyPolicy(checkpoint="", mirror_average=False)
+    assert tuned.navigator.ensemble is None  # off by default
+    plain = VlflyPolicy(checkpoint="", mirror_average=False, ensemble_plans=2)
     plain.reset(layout)
     assert plain.navigator is not None and not plain.navigator.predict.mirror_average
+    assert plain.navigator.ensemble is not None and plain.navigator.ensemble.plans == 2
     with pytest.raises(ValueError, match="radius"):
         VlflyPolicy(checkpoint="", radius=-1)  # validated as in a profile
     with pytest.raises(ValueError, match="set by evaluation"):

@@ -198,10 +198,12 @@ class RouteFollower:
         self.last_step: RouteStep | None = None
         self.stopped_plans = 0  # consecutive plans stopped at the goal node
         self.arrival_reason: str | None = None  # "goal_distance" or "planner_stopped"
+        self.last_waypoints: np.ndarray | None = None  # the followed node's whole plan
 
     def reset(self) -> None:
         self.closest_node = 0
         self.last_step = None
+        self.last_waypoints = None
         self.stopped_plans = 0
         self.arrival_reason = None
 
@@ -232,6 +234,7 @@ class RouteFollower:
         distances = [o.distance for o in outputs]
         step = decide(window, distances, r.close_threshold, r.goal_node, r.goal_threshold)
         waypoints = outputs[step.follow_node - window.start].waypoints
+        self.last_waypoints = np.asarray(waypoints, dtype=np.float64)
         index = min(r.waypoint_index, len(waypoints) - 1)
         waypoint = np.asarray(waypoints[index], dtype=np.float64)
         stopped = self._stopped_at_goal(step, waypoint)

@@ -26,6 +26,7 @@ import numpy as np
 from companion.control.route import PredictNodes, RouteFollower, RouteStep, TopologicalRoute
 from companion.control.takeoff_scan import TakeoffScan
 from companion.control.waypoint_controller import WaypointController
+from companion.control.waypoint_ensemble import WaypointEnsemble
 from companion.types import PositionNed, Telemetry, VelocityCommand
 
 if TYPE_CHECKING:  # torch is imported only when a real planner is wrapped
@@ -183,6 +184,7 @@ class VlflyNavigator:
         carry_waypoint: bool = False,
         takeoff_scan: TakeoffScan | None = None,
         mirror_average: bool = False,
+        ensemble: WaypointEnsemble | None = None,
     ) -> None:
         self.route = route
         self.follower = RouteFollower(route)
@@ -206,6 +208,7 @@ class VlflyNavigator:
             log.info("take-off scan skipped: the route is only the goal image")
             takeoff_scan = None
         self.takeoff_scan = takeoff_scan
+        self.ensemble = ensemble  # temporal ensembling of the plans' waypoints, if given
         self._last_command: VelocityCommand | None = None
         self.dropped_frames = 0  # not an RGB image
         self.stale_frames = 0  # older than max_frame_age_s
@@ -228,6 +231,8 @@ class VlflyNavigator:
         self._reset_context()
         if self.takeoff_scan is not None:
             self.takeoff_scan.reset()
+        if self.ensemble is not None:
+            self.ensemble.reset()
         self.last_step = None
         self.last_waypoint = None
         self._last_now_s = None
@@ -274,6 +279,9 @@ class VlflyNavigator:
 
     def command(self, telemetry: Telemetry, now_s: float, frame: Any = None) -> VelocityCommand:
         """Hover without a usable frame or once arrived; otherwise fly the chosen waypoint."""
+        if self.ensemble is not None and self._last_command is not None:
+            assert self._last_now_s is not None  # set with every command
+            self.ensemble.advance(self._last_command, now_s - self._last_now_s)
         if frame is None or self.follower.arrived:
             return self._hover(now_s)
         image = _image_of(frame)
@@ -318,6 +326,9 @@ class VlflyNavigator:
             self.plan_times_s.append(now_s)
             self._last_plan_s = now_s
             self._last_sequence = getattr(frame, "sequence", None)
+            plan = self.follower.last_waypoints
+            if self.ensemble is not None and plan is not None:
+                waypoint = self.ensemble.add(plan, self.route.waypoint_index)
             self.last_step, self.last_waypoint = step, waypoint
             self._trace(now_s, step, telemetry)
             if step.arrived:
