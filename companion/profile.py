@@ -197,6 +197,7 @@ class VintPlannerConfig(_Strict):
     # validation 9000+, furniture / partition: 92 / 76 -> 95 / 90 %.
     mirror_average: bool = True
     # Earlier plans averaged into each chosen waypoint (`WaypointEnsemble`); 0: off.
+    # Validation 9000-9199, furniture: 94.0 -> 94.5 % with 2, so off.
     ensemble_plans: int = Field(default=0, ge=0, le=4)
     radius: int = Field(default=2, ge=0, le=20)
     waypoint_index: int = Field(default=2, ge=0, le=4)

@@ -57,6 +57,7 @@ planner:
   # slow_in_turns: false               # forward speed times cos(heading error)
   takeoff_scan: true                   # turn in place once first, start facing where route image 1 looks closest (routes only)
   mirror_average: true                 # each plan averaged with the mirrored frame's (~1.4x a plan's time)
+  # ensemble_plans: 0                  # earlier plans averaged into each waypoint (temporal ensembling)
   radius: 2                            # nodes scored either side of the closest one
   waypoint_index: 2                    # which of the 5 predicted waypoints to fly
   max_frame_age_s: 0.5                 # hover on older camera frames
