@@ -19,7 +19,7 @@ def straight_plan(offset: float = 0.0) -> np.ndarray:
 def test_first_plan_is_flown_as_predicted():
     ensemble = WaypointEnsemble(2, scale_m=0.25, period_s=0.25)
     assert np.allclose(ensemble.add(straight_plan(0.3), 2), straight_plan(0.3)[2])
-    assert ensemble.joined == [0]
+    assert ensemble.last_joined == 0
 
 
 def test_consistent_plans_average_to_the_same_waypoint():
@@ -28,7 +28,7 @@ def test_consistent_plans_average_to_the_same_waypoint():
     ensemble.add(straight_plan(), 2)
     ensemble.advance(VelocityCommand(1.0, 0.0, 0.0, 0.0, 0.0), 0.25)
     assert np.allclose(ensemble.add(straight_plan(), 2), [3.0, 0.0, 1.0, 0.0])
-    assert ensemble.joined[-1] == 1
+    assert ensemble.last_joined == 1
 
 
 def test_disagreeing_plans_are_averaged():
@@ -56,7 +56,7 @@ def test_plans_beyond_their_horizon_do_not_join():
     ensemble.add(straight_plan(), 2)
     ensemble.advance(VelocityCommand(1.0, 0.0, 0.0, 0.0, 0.0), 0.75)  # 3 steps: index 5 needed
     assert np.allclose(ensemble.add(straight_plan(2.0), 2), straight_plan(2.0)[2])
-    assert ensemble.joined[-1] == 0
+    assert ensemble.last_joined == 0
 
 
 def test_reset_forgets_earlier_plans():
@@ -72,3 +72,12 @@ def test_bad_settings_are_refused(kwargs):
     settings = {"plans": 1, "scale_m": 0.25, "period_s": 0.25, **kwargs}
     with pytest.raises(ValueError):
         WaypointEnsemble(**settings)
+
+
+def test_position_only_waypoints_are_averaged_too():
+    ensemble = WaypointEnsemble(1, scale_m=0.25, period_s=0.25)
+    ensemble.add(straight_plan(1.0)[:, :2], 2)
+    ensemble.advance(VelocityCommand(1.0, 0.0, 0.0, 0.2, 0.0), 0.25)
+    assert ensemble.add(straight_plan(-1.0)[:, :2], 2).shape == (2,)
+    with pytest.raises(ValueError, match="waypoints must be"):
+        ensemble.add(np.zeros(4), 2)

@@ -47,11 +47,11 @@ class WaypointEnsemble:
         self.period_s = period_s
         # (seconds since the plan, its waypoints [n, 4] in the current body frame)
         self._earlier: deque[tuple[float, np.ndarray]] = deque(maxlen=plans)
-        self.joined: list[int] = []  # earlier plans that joined each average (for reports)
+        self.last_joined = 0  # how many earlier plans joined the last average
 
     def reset(self) -> None:
         self._earlier.clear()
-        self.joined.clear()
+        self.last_joined = 0
 
     def advance(self, command: VelocityCommand, dt_s: float) -> None:
         """The vehicle flew ``command`` for ``dt_s``: move the stored plans into its new frame."""
@@ -66,13 +66,16 @@ class WaypointEnsemble:
         for i, (age_s, waypoints) in enumerate(self._earlier):
             moved = waypoints.copy()
             moved[:, :2] = (waypoints[:, :2] - (dx, dy)) @ rotate.T
-            moved[:, 2:4] = waypoints[:, 2:4] @ rotate.T
+            if waypoints.shape[1] >= 4:  # the predicted heading (cos, sin) turns too
+                moved[:, 2:4] = waypoints[:, 2:4] @ rotate.T
             self._earlier[i] = (age_s + dt_s, moved)
 
     def add(self, waypoints: np.ndarray, index: int) -> np.ndarray:
         """A new plan's waypoints [n, 4]; returns waypoint ``index`` averaged with the earlier
         plans' prediction for the same moment (interpolated between their waypoints)."""
         plan = np.asarray(waypoints, dtype=np.float64)
+        if plan.ndim != 2 or plan.shape[1] < 2 or not len(plan):
+            raise ValueError(f"waypoints must be [n, 2] or [n, 4], got {plan.shape}")
         index = min(index, len(plan) - 1)
         chosen = [plan[index]]
         for age_s, earlier in self._earlier:
@@ -83,10 +86,10 @@ class WaypointEnsemble:
             low = min(math.floor(at), len(earlier) - 2)
             frac = at - low
             chosen.append((1 - frac) * earlier[low] + frac * earlier[low + 1])
-        self.joined.append(len(chosen) - 1)
+        self.last_joined = len(chosen) - 1
         self._earlier.appendleft((0.0, plan.copy()))
         mean = np.mean(chosen, axis=0)
-        norm = math.hypot(float(mean[2]), float(mean[3]))
+        norm = math.hypot(float(mean[2]), float(mean[3])) if mean.size >= 4 else 0.0
         if norm > 1e-9:
-            mean[2:4] /= norm
+            mean[2:4] /= norm  # a unit heading vector, as the model's head outputs
         return mean
