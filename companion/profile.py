@@ -174,7 +174,8 @@ class VintPlannerConfig(_Strict):
     the last waypoint with the commanded yaw between plans (see `WaypointController`);
     `takeoff_scan` first turns in place once and starts facing where the route's first node
     looks closest (see `TakeoffScan`); `mirror_average` averages each plan with the plan for
-    the left-right mirrored frame and route (see `VintGoalScorer`).
+    the left-right mirrored frame and route (see `VintGoalScorer`); `ensemble_plans` averages
+    each waypoint with that many earlier plans' predictions for it (see `WaypointEnsemble`).
     """
 
     type: Literal["vint"]

@@ -169,7 +169,8 @@ class VlflyNavigator:
     with a context of only the current frame, and starts following the route facing where
     that node looks closest. With ``mirror_average`` each plan is the mean of the plans for
     the frame and for its left-right mirror image (batched: about 1.4 times a plan's time on
-    2 cores; see `VintGoalScorer`).
+    2 cores; see `VintGoalScorer`). With an ``ensemble`` each plan's chosen waypoint is averaged
+    with the earlier plans' predictions for the same moment (`WaypointEnsemble`).
     """
 
     def __init__(
