@@ -7,13 +7,18 @@ without flying the baselines again, and it keeps the README's numbers tied to a 
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import json
 import re
 from pathlib import Path
 
 import pytest
 
+from sitl.eval.__main__ import main as eval_main
 from sitl.eval.metrics import EpisodeMetrics, aggregate
 from sitl.eval.paired import compare_files, load_summaries
+from sitl.eval.record import compact_summary
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORD = ROOT / "models" / "planner" / "checkpoints" / "vint_lite_sitl_eval_seed0.json"
@@ -27,7 +32,9 @@ ROWS = {
 }
 
 
+@functools.cache
 def summaries() -> dict[tuple[str, str], dict]:
+    """The record by (method, scenario), read once for all tests (do not modify)."""
     return {(s["method"], s["scenario"]): s for s, _ in load_summaries(RECORD)}
 
 
@@ -42,7 +49,7 @@ def test_record_covers_the_main_rows_on_200_evaluation_layouts():
 @pytest.mark.parametrize("key", [(m, s) for m in ROWS.values() for s in SCENARIOS])
 def test_each_summary_is_the_aggregate_of_its_rows(key):
     summary = summaries()[key]
-    fields = EpisodeMetrics.__dataclass_fields__
+    fields = [f.name for f in dataclasses.fields(EpisodeMetrics)]
     rows = [EpisodeMetrics(**{f: row[f] for f in fields}) for row in summary["per_episode"]]
     again = aggregate(rows)
     for name in ("SR", "OS", "crashes", "timeouts", "collisions"):
@@ -85,3 +92,39 @@ def test_readme_paired_counts_against_our_apf_are_the_records():
     assert said and (int(said[1]), int(said[2])) == (barrier.a_only, barrier.b_only)
     said = re.search(r"on `partition` VLFly alone on (\d+), the APF alone on (\d+)", text)
     assert said and (int(said[1]), int(said[2])) == (partition.a_only, partition.b_only)
+
+
+def flown(method: str, successes: list[bool]) -> dict:
+    """A summary as `vlfly eval --json` writes it: failed rows carry their trajectory."""
+    rows = [
+        {"layout_seed": 100000 + i, "success": ok, "ne_m": 0.123456, "crashed": not ok}
+        | ({} if ok else {"trajectory_ne": [[0.0, 0.0], [1.0, 2.0]]})
+        for i, ok in enumerate(successes)
+    ]
+    return {"scenario": "furniture", "method": method, "wall_s": 12.5, "per_episode": rows}
+
+
+def test_record_command_drops_trajectories_and_keeps_the_comparison(tmp_path, capsys):
+    a, b = flown("apf", [True, True, False]), flown("vlfly", [True, False, True])
+    (tmp_path / "a.json").write_text(json.dumps([a]))
+    (tmp_path / "b.json").write_text(json.dumps(b))
+    out = tmp_path / "record.json"
+    files = [str(tmp_path / "a.json"), str(tmp_path / "b.json")]
+    assert eval_main(["record", "--out", str(out), *files]) == 0
+    assert "2 summaries" in capsys.readouterr().out
+    record = json.loads(out.read_text())
+    assert [s["method"] for s in record] == ["apf", "vlfly"]
+    rows = record[0]["per_episode"]
+    assert all("trajectory_ne" not in r for r in rows) and "wall_s" not in record[0]
+    assert rows[2] == {"layout_seed": 100002, "success": False, "ne_m": 0.123, "crashed": True}
+    before = compare_files(tmp_path / "a.json", tmp_path / "b.json")
+    after = [c for c in compare_files(out, out) if (c.method_a, c.method_b) == ("apf", "vlfly")]
+    assert after == before
+    assert compact_summary(record[1]) == record[1]  # compacting a record changes nothing
+
+
+def test_record_command_refuses_a_file_that_is_not_an_eval_json(tmp_path, capsys):
+    (tmp_path / "bad.json").write_text(json.dumps({"scenario": "box"}))
+    out = tmp_path / "record.json"
+    assert eval_main(["record", "--out", str(out), str(tmp_path / "bad.json")]) == 2
+    assert "bad.json" in capsys.readouterr().err and not out.exists()

@@ -13,6 +13,7 @@ from typing import Any
 import yaml
 
 from sitl.eval.paired import compare_files, paired_comparisons
+from sitl.eval.record import write_record
 from sitl.eval.runner import (
     METHODS,
     EpisodeOptions,
@@ -72,15 +73,37 @@ def compare_main(argv: list[str]) -> int:
     return 0
 
 
+def record_main(argv: list[str]) -> int:
+    """``vlfly eval record --out R.json A.json ...``: runs merged, trajectories left out."""
+    ap = argparse.ArgumentParser(
+        prog="python -m sitl.eval record",
+        description="merge vlfly eval --json files into one record of per-layout outcomes "
+        "(no trajectories), small enough to commit and to compare new runs with",
+    )
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("files", type=Path, nargs="+")
+    args = ap.parse_args(argv)
+    try:
+        summaries = write_record(args.out, args.files)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out}: {len(summaries)} summaries")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "compare":
         return compare_main(argv[1:])
+    if argv and argv[0] == "record":
+        return record_main(argv[1:])
     ap = argparse.ArgumentParser(
         prog="python -m sitl.eval",
         description=__doc__,
         epilog="compare A.json B.json: two earlier runs on the same layouts, layout by layout "
-        "(McNemar's exact test)",
+        "(McNemar's exact test); record --out R.json A.json ...: runs merged without "
+        "trajectories",
     )
     ap.add_argument(
         "--scenario",
