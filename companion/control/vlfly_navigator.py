@@ -327,8 +327,9 @@ class VlflyNavigator:
             self.plan_times_s.append(now_s)
             self._last_plan_s = now_s
             self._last_sequence = getattr(frame, "sequence", None)
-            plan = self.follower.last_waypoints
-            if self.ensemble is not None and plan is not None:
+            if self.ensemble is not None:
+                plan = self.follower.last_waypoints
+                assert plan is not None  # set by every follower step
                 waypoint = self.ensemble.add(plan, self.route.waypoint_index)
             self.last_step, self.last_waypoint = step, waypoint
             self._trace(now_s, step, telemetry)
