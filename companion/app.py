@@ -6,9 +6,11 @@ Backends are imported lazily here so a user pays only for the one the profile na
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import signal
 import statistics
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from contextlib import AsyncExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,14 +34,21 @@ log = logging.getLogger(__name__)
 def build_vehicle(profile: MissionProfile) -> Vehicle:
     config = profile.vehicle
     from companion.vehicle.mavlink_vehicle import MavlinkVehicle
+    from companion.vehicle.signing import load_signing_key
 
+    signing = config.signing
     return MavlinkVehicle(
         config.connection,
         flavour=config.type,
-        system_id=config.system_id,
-        component_id=config.component_id,
+        autopilot_system_id=config.autopilot_system_id,
+        autopilot_component_id=config.autopilot_component_id,
+        companion_system_id=config.companion_system_id,
+        companion_component_id=config.companion_component_id,
         baud=config.baud,
         link_timeout_s=config.heartbeat_timeout_s,
+        ardupilot_hold=config.ardupilot_hold,
+        signing_key=None if signing is None else load_signing_key(signing.key_file),
+        signing_link_id=0 if signing is None else signing.link_id,
     )
 
 
@@ -208,7 +217,33 @@ def build_navigator(profile: MissionProfile) -> Navigator:
     """The navigator the profile's `planner:` names."""
     if profile.planner.type == "vint":
         return build_vlfly_navigator(profile)
+    if profile.planner.type == "python":
+        return build_python_navigator(profile)
     return build_goal_seeker(profile)
+
+
+def build_python_navigator(profile: MissionProfile) -> Navigator:
+    """`planner: {type: python, target: "module:factory"}`: the user's own navigator."""
+    import importlib
+
+    config = profile.planner
+    module_name, _, attribute = config.target.partition(":")
+    try:
+        factory = getattr(importlib.import_module(module_name), attribute)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"planner.target {config.target!r}: {exc}") from None
+    navigator = factory(profile, dict(config.options))
+    missing = [m for m in ("command", "reached", "distance_to_goal_m") if not hasattr(navigator, m)]
+    if missing:
+        raise ConfigError(
+            f"planner.target {config.target!r} returned a navigator without {missing}"
+        )
+    return navigator
+
+
+def planner_uses_camera(profile: MissionProfile) -> bool:
+    planner = profile.planner
+    return planner.type == "vint" or (planner.type == "python" and planner.uses_camera)
 
 
 @dataclass
@@ -244,14 +279,67 @@ async def _watch_camera(source: FrameSource, log_: CameraLog, sample_every: int 
             log_.samples.append(frame)
 
 
+class StopSignals:
+    """SIGINT / SIGTERM during a mission: the first asks the supervisor for a controlled stop
+    (SIGTERM, systemd's stop, means the same), the second for hold at once; a third stops
+    waiting. Before the mission has started, a signal cancels what is running (connecting)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.runner: MissionRunner | None = None
+        self.count = 0
+        self._task: asyncio.Task[Any] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    def __enter__(self) -> StopSignals:
+        self._loop = asyncio.get_running_loop()
+        self._task = asyncio.current_task()
+        for sig in self.SIGNALS:
+            self._loop.add_signal_handler(sig, self._on_signal, sig)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        assert self._loop is not None
+        for sig in self.SIGNALS:
+            self._loop.remove_signal_handler(sig)
+
+    def _on_signal(self, sig: signal.Signals) -> None:
+        self.count += 1
+        log.warning("%s received (%d)", signal.Signals(sig).name, self.count)
+        if self.runner is None:
+            if self._task is not None:
+                self._task.cancel()
+            return
+        if self.runner.request_stop() > 2:
+            self.runner.abandon()
+
+
 async def fly_mission(
     profile: MissionProfile,
     navigator: Navigator,
     *,
     sdp_path: Path | None = None,
     camera_wait_s: float = 10.0,
+    progress: Callable[[str], None] | None = None,
+    handle_signals: bool = True,
 ) -> tuple[MissionResult, CameraLog | None]:
-    """Connect, fly the mission and close everything, whatever happens."""
+    """Connect, fly the mission and close everything, whatever happens. With `handle_signals`,
+    SIGINT / SIGTERM stop the mission through the safety supervisor (see `StopSignals`)."""
+    signals = StopSignals()
+    with signals if handle_signals else contextlib.nullcontext():
+        return await _fly_mission(profile, navigator, sdp_path, camera_wait_s, progress, signals)
+
+
+async def _fly_mission(
+    profile: MissionProfile,
+    navigator: Navigator,
+    sdp_path: Path | None,
+    camera_wait_s: float,
+    progress: Callable[[str], None] | None,
+    signals: StopSignals,
+) -> tuple[MissionResult, CameraLog | None]:
+    say = progress or (lambda text: log.info("%s", text))
     camera = build_camera(profile, sdp_path)
     camera_log = CameraLog() if camera else None
     async with AsyncExitStack() as stack:
@@ -259,22 +347,27 @@ async def fly_mission(
         if camera is not None:
             await stack.enter_async_context(camera)
             first = await camera.wait_first_frame(timeout_s=camera_wait_s)
-            log.info(
-                "camera: first frame %dx%d", first.image_rgb.shape[1], first.image_rgb.shape[0]
-            )
+            say(f"camera: first frame {first.image_rgb.shape[1]}x{first.image_rgb.shape[0]}")
             watcher = asyncio.create_task(_watch_camera(camera, camera_log), name="camera-log")
         vehicle = build_vehicle(profile)
         stack.push_async_callback(vehicle.close)
         await vehicle.connect(timeout_s=profile.vehicle.connect_timeout_s)
-        log.info(
-            "connected to %s autopilot at %s", profile.vehicle.type, profile.vehicle.connection
-        )
+        say(f"connected to the {profile.vehicle.type} autopilot at {profile.vehicle.connection}")
+        uses_camera = planner_uses_camera(profile)
         runner = MissionRunner(
-            profile, vehicle, navigator, frame_provider=camera.latest if camera else None
+            profile,
+            vehicle,
+            navigator,
+            frame_provider=camera.latest if camera and uses_camera else None,
+            camera=camera,
+            uses_camera=uses_camera,
+            progress=say,
         )
+        signals.runner = runner
         try:
             result = await runner.run()
         finally:
+            signals.runner = None
             if watcher is not None:
                 watcher.cancel()
         if camera is not None:

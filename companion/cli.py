@@ -51,9 +51,27 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         args.gcs_port,
         grounding,
         planner=args.planner,
+        progress=progress_printer(),
     )
     print("mission finished:\n" + format_report(report, args.out))
     return 0 if report["reached_goal"] and report["collisions"] == 0 else 1
+
+
+def progress_printer(stream=sys.stderr):
+    """One line per mission phase and failsafe change, stamped with the time since start."""
+    import time
+
+    start = time.monotonic()
+
+    def say(text: str) -> None:
+        print(f"[{time.monotonic() - start:6.1f} s] {text}", file=stream, flush=True)
+
+    return say
+
+
+def exit_code(outcome: str) -> int:
+    """0 reached; 130 stopped by a signal (as a shell reports Ctrl-C); 1 anything else."""
+    return {"reached": 0, "stopped": 130}.get(outcome, 1)
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
@@ -64,7 +82,20 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     profile = load_profile(args.profile)
     navigator = build_navigator(profile)
     grounding = _ground_for_flight(profile, args.instruction)  # refuses when ambiguous
-    result, camera_log = asyncio.run(fly_mission(profile, navigator))
+    try:
+        result, camera_log = asyncio.run(
+            fly_mission(profile, navigator, progress=progress_printer())
+        )
+    except (VlflyError, asyncio.CancelledError, KeyboardInterrupt) as error:
+        # Nothing flew (no link, no camera, interrupted while connecting): still a report.
+        outcome = "error" if isinstance(error, VlflyError) else "stopped"
+        report = {"outcome": outcome, "reached_goal": False, "error": str(error) or outcome}
+        if args.json:
+            write_json(args.json, report)
+        if isinstance(error, VlflyError):
+            raise
+        print("interrupted before the mission started", file=sys.stderr)
+        return 130
     report = {
         **result.summary(),
         "camera": camera_log.summary() if camera_log else None,
@@ -73,7 +104,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     print(json.dumps(report, indent=2, default=float))
     if args.json:
         write_json(args.json, report)
-    return 0 if result.reached_goal else 1
+    return exit_code(result.outcome)
 
 
 def _load_grounder(profile_path: Path | None):

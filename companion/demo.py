@@ -21,6 +21,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +59,7 @@ def sim_link_args(profile: MissionProfile, gcs_port: int = 14550) -> list[str]:
     else:
         if not url.startswith("tcp:"):
             raise ConfigError(f"vehicle.connection {url!r}: ArduPilot SITL needs tcp:HOST:PORT")
-        links = [f"tcp:{port}@ardupilot", f"udp:0:127.0.0.1:{gcs_port}@ardupilot"]
+        links = [f"tcp:{port}@ardupilot", f"udp:0:127.0.0.1:{gcs_port}@ardupilot_gcs"]
     return [arg for link in links for arg in ("--link", link)]
 
 
@@ -77,6 +78,9 @@ class SimulatorProcess:
             [sys.executable, "-m", "sitl.realtime", *self.args],
             stdout=self._log,
             stderr=subprocess.STDOUT,
+            # Its own process group: a Ctrl-C at the terminal reaches the companion only, whose
+            # supervisor then stops the flight in the simulator that is still running.
+            start_new_session=True,
         )
         return self
 
@@ -157,6 +161,7 @@ def run_demo(
     gcs_port: int = 14550,
     grounding: GroundingOutcome | None = None,
     planner: str | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Start the simulator, fly the mission, write the report; returns the report dict.
 
@@ -211,7 +216,12 @@ def run_demo(
             flush=True,
         )
         result, camera_log = asyncio.run(
-            fly_mission(profile, navigator, sdp_path=sdp_path if scene.get("video") else None)
+            fly_mission(
+                profile,
+                navigator,
+                sdp_path=sdp_path if scene.get("video") else None,
+                progress=progress,
+            )
         )
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     layout, home = scene["layout"], scene["home_world_ned"]
@@ -229,8 +239,9 @@ def run_demo(
         "planner": _planner_report(navigator),
         "simulator": {k: summary.get(k) for k in ("sim_time_s", "autopilot_stats", "video")},
     }
-    # A camera-only navigator decides "arrived" itself; success is judged on the truth.
-    arrived_near = result.final_distance_m <= profile.mission.success_radius_m
+    # A camera-only navigator decides "arrived" itself; success is judged on the truth, where
+    # it arrived (the landing that follows may drift a little).
+    arrived_near = result.arrival_distance_m <= profile.mission.success_radius_m
     if result.outcome == "reached" and not arrived_near:
         report["outcome"] = "arrived_off_goal"
     report["reached_goal"] = result.outcome == "reached" and arrived_near
@@ -273,12 +284,20 @@ def _format_scan(seconds: float | None) -> str:
     return "" if seconds is None else f"; take-off scan {seconds:.1f} s"
 
 
+def _format_failsafe(failsafe: dict[str, Any]) -> str:
+    timeline = failsafe.get("timeline") or []
+    steps = " -> ".join(f"{t['state']}/{t['action']}" for t in timeline) or "nominal throughout"
+    return f"{failsafe.get('end') or 'no end recorded'}; {steps}"
+
+
 def format_report(report: dict[str, Any], out_dir: Path) -> str:
     camera = report.get("camera") or {}
     rows = [
         ("outcome", report["outcome"]),
         ("reached goal", report["reached_goal"]),
-        ("final distance", f"{report['final_distance_m']:.2f} m"),
+        ("arrival distance", f"{report['arrival_distance_m']:.2f} m"),
+        ("final distance", f"{report['final_distance_m']:.2f} m (after landing)"),
+        ("failsafe", _format_failsafe(report.get("failsafe") or {})),
         ("path length", f"{report['path_length_m']:.2f} m"),
         ("shortest path", f"{report['shortest_path_m']:.2f} m"),
         ("collisions", report["collisions"]),

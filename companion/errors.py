@@ -24,6 +24,10 @@ class VehicleRejected(VlflyError):
         super().__init__(f"command {command} rejected with MAV_RESULT {result}. {detail}".strip())
 
 
+class NotReadyError(VlflyError):
+    """The vehicle is connected but not ready to fly (no position, estimator not usable)."""
+
+
 class OperatorTookOver(VlflyError):
     """A pilot or GCS changed the flight mode away from the companion's mode."""
 

@@ -1,9 +1,13 @@
-"""Mission runner: take off, navigate under the safety supervisor, land, and report.
+"""Mission runner: get ready, take off, navigate, and let the safety supervisor end it.
 
-The asyncio shell around pure parts: the navigator (possibly blocking model inference, run in a
-dedicated worker thread), the safety supervisor and the setpoint streamer (own timer). It never
-takes control back from an operator: a GCS mode change ends the mission with the vehicle left
-in the operator's mode.
+The asyncio shell around pure parts. The runner sequences the flight (ready checks, arm,
+take-off, the companion's mode, the navigation loop) and reports what happens to the
+`SafetySupervisor`: each navigator command, exception or hung call, the arrival, a stop
+request (signal), an exception anywhere. It never decides safety itself: every way out of the
+mission (arrival, timeout, fault, signal, takeover, link loss) is the supervisor's hand-over, and
+the runner only waits until the supervisor says the mission is in a final state. The navigator
+runs in an abandonable worker thread, so a hung model cannot stall the supervisor's timer nor
+keep the process from exiting.
 """
 
 from __future__ import annotations
@@ -15,19 +19,31 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from companion.control import Navigator
-from companion.errors import LinkLostError, OperatorTookOver
-from companion.profile import MissionProfile
-from companion.safety import SafetyLimits, SafetySupervisor
-from companion.streamer import SetpointStreamer
-from companion.types import VelocityCommand
+from companion.control.worker import NavigatorWorker
+from companion.errors import OperatorTookOver
+from companion.profile import FailsafeAction, MissionProfile
+from companion.safety.failsafe import Action, Clears, State, Trigger, TriggerPolicy
+from companion.safety.geofence import Geofence
+from companion.safety.limits import SafetyLimits
+from companion.safety.monitors import MonitorThresholds, position_problem
+from companion.safety.supervisor import Phase, SafetySupervisor, SupervisorConfig
 from companion.vehicle.base import Vehicle
 
 log = logging.getLogger(__name__)
+
+_ACTION = {"warn": Action.WARN, "hold": Action.HOLD, "return": Action.RETURN, "land": Action.LAND}
+_OUTCOME = {
+    Trigger.ARRIVED: "reached",
+    Trigger.MISSION_TIMEOUT: "timeout",
+    Trigger.STOP: "stopped",
+    Trigger.STOP_NOW: "stopped",
+    Trigger.LINK: "link_lost",
+    Trigger.MISSION_ERROR: "error",
+}
 
 
 @dataclass
@@ -40,15 +56,19 @@ class TrackPoint:
 
 @dataclass
 class MissionResult:
-    outcome: str  # reached | timeout | operator_took_over | link_lost
+    outcome: str  # reached | timeout | stopped | operator_took_over | link_lost | error | ...
     reached_goal: bool
-    final_distance_m: float
+    arrival_distance_m: float  # where the navigator declared arrival (NaN: never)
+    final_distance_m: float  # at the end (after landing)
     path_length_m: float
     setpoint_rate_hz: float
     duration_s: float
-    safety_interventions: int
-    stale_setpoint_ticks: int
+    safety_interventions: int  # ticks the supervisor changed the navigator's command
+    hover_ticks: int
     goal_ned: tuple[float, float]
+    failsafe: dict[str, Any] = field(default_factory=dict)
+    link: dict[str, int] = field(default_factory=dict)
+    error: str | None = None
     track: list[TrackPoint] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
@@ -77,6 +97,72 @@ def safety_limits_from(profile: MissionProfile) -> SafetyLimits:
     )
 
 
+def _policy(action: FailsafeAction, delay_s: float, clears: Clears = Clears.ON_CLEAR):
+    return TriggerPolicy(_ACTION[action], delay_s, clears)
+
+
+def supervisor_config(profile: MissionProfile, *, uses_camera: bool) -> SupervisorConfig:
+    """The supervisor's pure configuration from the profile's `safety:` section."""
+    s, mission = profile.safety, profile.mission
+    end_action: FailsafeAction = "land" if mission.land_at_goal else "hold"
+    never = Clears.NEVER
+    policies = {
+        Trigger.ARRIVED: _policy(end_action, s.goal_hover_s, never),
+        Trigger.MISSION_TIMEOUT: _policy(
+            s.mission_timeout.action or end_action, s.mission_timeout.delay_s, never
+        ),
+        Trigger.STOP: _policy(s.stop.action, s.stop.delay_s, never),
+        Trigger.STOP_NOW: _policy("hold", 0.0, never),
+        Trigger.MISSION_ERROR: _policy(s.error.action, s.error.delay_s, never),
+        Trigger.LINK: _policy(s.link.action, s.link.delay_s),
+        Trigger.POSITION: _policy(s.position.action, s.position.delay_s),
+        Trigger.GEOFENCE: _policy(s.geofence.action, s.geofence.delay_s),
+        Trigger.PLANNER_STALE: _policy(s.planner.action, s.planner.delay_s),
+        Trigger.PLANNER_HUNG: _policy(s.planner.action, s.planner.delay_s),
+        Trigger.PLANNER_ERROR: _policy(s.planner.action, s.planner.delay_s),
+        Trigger.PLANNER_INVALID: _policy(s.planner.action, s.planner.delay_s),
+        Trigger.TRACKING: _policy(s.tracking.action, s.tracking.delay_s),
+        Trigger.BATTERY: _policy(s.battery.action, s.battery.delay_s, never),
+    }
+    if s.estimator.enabled:
+        policies[Trigger.ESTIMATOR] = _policy(s.estimator.action, s.estimator.delay_s)
+    camera_required = uses_camera if s.camera.required is None else s.camera.required
+    if camera_required:
+        policies[Trigger.CAMERA_STALE] = _policy(s.camera.action, s.camera.delay_s)
+        policies[Trigger.CAMERA_FROZEN] = _policy(s.camera.action, s.camera.delay_s)
+    fence = s.geofence
+    ceiling = fence.ceiling_m if fence.ceiling_m is not None else profile.limits.max_altitude_m + 1
+    return SupervisorConfig(
+        limits=safety_limits_from(profile),
+        fence=Geofence(
+            radius_m=fence.radius_m,
+            polygon_ne=tuple((p.north_m, p.east_m) for p in fence.polygon),
+            floor_m=fence.floor_m,
+            ceiling_m=ceiling,
+        ),
+        fence_stopping_time_s=fence.stopping_time_s,
+        fence_buffer_m=fence.buffer_m,
+        thresholds=MonitorThresholds(
+            link_timeout_s=profile.vehicle.heartbeat_timeout_s,
+            position_timeout_s=s.position.timeout_s,
+            mission_timeout_s=mission.timeout_s,
+            planner_stale_s=profile.rates.stale_command_s,
+            planner_hang_s=s.planner.hang_after_s,
+            camera_required=camera_required,
+            camera_timeout_s=s.camera.timeout_s,
+            camera_frozen_s=s.camera.frozen_after_s,
+            tracking_error_m_s=s.tracking.max_error_m_s,
+            tracking_after_s=s.tracking.after_s,
+            battery_min_pct=s.battery.min_remaining_pct,
+            battery_min_v=s.battery.min_voltage_v,
+            check_estimator=s.estimator.enabled,
+        ),
+        policies=policies,
+        rate_hz=profile.rates.setpoint_hz,
+        landing_timeout_s=s.landing_timeout_s,
+    )
+
+
 class MissionRunner:
     """Flies one mission on an already-connected vehicle."""
 
@@ -86,6 +172,10 @@ class MissionRunner:
         vehicle: Vehicle,
         navigator: Navigator,
         frame_provider: Callable[[], object] | None = None,
+        *,
+        camera: Any = None,
+        uses_camera: bool = False,
+        progress: Callable[[str], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.profile = profile
@@ -93,102 +183,149 @@ class MissionRunner:
         self.navigator = navigator
         self.frame_provider = frame_provider or (lambda: None)
         self.clock = clock
-        self.supervisor = SafetySupervisor(safety_limits_from(profile))
+        self.progress = progress or (lambda text: log.info("%s", text))
+        config = supervisor_config(profile, uses_camera=uses_camera)
+        self.supervisor = SafetySupervisor(vehicle, config, camera=camera, clock=clock)
         self.track: list[TrackPoint] = []
-        # One worker thread for the navigator: model inference never blocks the event loop.
-        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navigator")
+        self.arrival_distance_m = math.nan
+        self._worker = NavigatorWorker()
+        self._error: BaseException | None = None
+        self._abandon = asyncio.Event()
+
+    # --- what a signal handler calls ---------------------------------------------------------
+
+    def request_stop(self) -> int:
+        """SIGINT / SIGTERM: the supervisor stops the mission (see `SafetySupervisor`)."""
+        count = self.supervisor.request_stop()
+        self.progress("stop requested" if count == 1 else "second stop request: hold now")
+        return count
+
+    # --- the flight --------------------------------------------------------------------------
 
     async def _record_track(self) -> None:
+        last = -math.inf
         async for tel in self.vehicle.subscribe(maxsize=64):
-            if tel.position_ned is not None:
+            if tel.position_ned is not None and tel.position_time_s != last:
+                last = tel.position_time_s
                 p = tel.position_ned
-                self.track.append(TrackPoint(tel.time_s, p.north_m, p.east_m, p.down_m))
+                self.track.append(TrackPoint(tel.position_time_s, p.north_m, p.east_m, p.down_m))
 
     async def run(self) -> MissionResult:
         started = self.clock()
         recorder = asyncio.create_task(self._record_track(), name="track-recorder")
-        outcome = "timeout"
-        streamer: SetpointStreamer | None = None
+        sup = self.supervisor
         try:
-            await self.vehicle.arm()
-            await self.vehicle.takeoff(self.profile.limits.takeoff_altitude_m)
-            rates = self.profile.rates
-            async with SetpointStreamer(
-                self.vehicle, rate_hz=rates.setpoint_hz, stale_after_s=rates.stale_command_s
-            ) as streamer:
-                await self.vehicle.start_velocity_control()
-                outcome = await self._navigate(streamer, started)
-                if outcome == "reached":
-                    await self._hover(streamer, seconds=1.0)
-            if outcome in ("reached", "timeout") and self.profile.mission.land_at_goal:
-                await self.vehicle.land()
-            elif outcome in ("reached", "timeout"):
-                await self.vehicle.hand_back()
-        except OperatorTookOver as error:
-            log.warning("%s", error)
-            outcome = "operator_took_over"
-        except LinkLostError as error:
-            log.error("link lost: %s", error)
-            outcome = "link_lost"
+            async with sup:
+                fly = asyncio.create_task(self._fly(), name="mission-flight")
+                final = asyncio.create_task(sup.final.wait(), name="mission-final")
+                abandon = asyncio.create_task(self._abandon.wait(), name="mission-abandon")
+                try:
+                    await asyncio.wait({fly, final, abandon}, return_when=asyncio.FIRST_COMPLETED)
+                    if not fly.done():
+                        fly.cancel()  # the supervisor ended the mission: stop sequencing
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await fly
+                except OperatorTookOver:
+                    pass  # the supervisor's tick sees the takeover itself
+                except Exception as error:  # anything at all: the supervisor decides
+                    self._error = error
+                    sup.report_error(error)
+                limit = sup.config.handover_timeout_s + sup.config.landing_timeout_s + 30
+                await asyncio.wait({final, abandon}, timeout=limit)
+                if not sup.final.is_set():
+                    log.error("the mission did not reach a final state; leaving it as it is")
+                final.cancel()
+                abandon.cancel()
         finally:
             recorder.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await recorder
-            self._worker.shutdown(wait=False, cancel_futures=True)
-        return self._result(outcome, started, streamer)
+            self._worker.shutdown()
+        return self._result(started)
 
-    async def _navigate(self, streamer: SetpointStreamer, started: float) -> str:
-        loop = asyncio.get_running_loop()
+    def abandon(self) -> None:
+        """Stop waiting for the supervisor (a third interrupt): the vehicle keeps the mode it
+        is in; with PX4 in OFFBOARD its own setpoint-loss failsafe then acts."""
+        self._abandon.set()
+
+    async def _fly(self) -> None:
+        sup, vehicle, profile = self.supervisor, self.vehicle, self.profile
+        ready = profile.vehicle.ready_timeout_s
+        await vehicle.wait_ready(ready)
+        self.progress("ready: position and estimator ok")
+        if sup.failsafe.state is not State.NOMINAL:
+            return
+        sup.enter_phase(Phase.TAKEOFF)
+        await vehicle.arm(ready_timeout_s=ready)
+        home = vehicle.home
+        if home is not None:
+            sup.set_home(home)
+        self.progress("armed")
+        await vehicle.takeoff(profile.limits.takeoff_altitude_m)
+        self.progress(f"airborne at {profile.limits.takeoff_altitude_m} m")
+        sup.enter_phase(Phase.MISSION)  # the supervisor's hovers are the pre-stream
+        await vehicle.start_velocity_control()
+        self.progress(f"in {vehicle.telemetry.mode}: navigating")
+        await self._navigate()
+
+    async def _navigate(self) -> None:
+        sup = self.supervisor
         period = 1.0 / self.profile.rates.control_hz
         deadline = self.clock()
-        while True:
-            if self.vehicle.operator_took_over.is_set():
-                raise OperatorTookOver(self.vehicle.telemetry.mode)
-            if not self.vehicle.is_connected:
-                raise LinkLostError("autopilot heartbeat lost during the mission")
-            now = self.clock()
-            if now - started > self.profile.mission.timeout_s:
-                log.warning("mission timed out after %.0f s", now - started)
-                return "timeout"
+        while not sup.failsafe.is_final:
             telemetry = self.vehicle.telemetry
-            if telemetry.position_ned is not None and self.navigator.reached(
-                telemetry.position_ned
-            ):
-                return "reached"
+            now = self.clock()
+            position = telemetry.position_ned
+            fresh = position_problem(telemetry, now, sup.config.thresholds.position_timeout_s)
+            if fresh is None and self.navigator.reached(position):
+                self.arrival_distance_m = self.navigator.distance_to_goal_m(position)
+                sup.arrived(f"goal reached ({self.arrival_distance_m:.2f} m)")
+                self.progress(f"arrived ({self.arrival_distance_m:.2f} m from the goal)")
+                return
             frame = self.frame_provider()
-            command = await loop.run_in_executor(
-                self._worker, self.navigator.command, telemetry, now, frame
-            )
-            decision = self.supervisor.filter(command, telemetry, self.clock())
-            if decision.changed:
-                log.debug("safety: %s", "; ".join(decision.reasons))
-            streamer.set(decision.command)
+            sup.planner_started()
+            try:
+                command = await self._worker.submit(self.navigator.command, telemetry, now, frame)
+            except Exception as error:
+                log.warning("navigator raised %r", error)
+                sup.planner_failed(error)
+            else:
+                sup.planner_returned(command)
             deadline += period
             await asyncio.sleep(max(0.0, deadline - self.clock()))
 
-    async def _hover(self, streamer: SetpointStreamer, seconds: float) -> None:
-        end = self.clock() + seconds
-        while self.clock() < end:
-            streamer.set(VelocityCommand.hover(self.clock()))
-            await asyncio.sleep(0.05)
+    # --- the report --------------------------------------------------------------------------
 
-    def _result(
-        self, outcome: str, started: float, streamer: SetpointStreamer | None
-    ) -> MissionResult:
+    def _result(self, started: float) -> MissionResult:
         telemetry = self.vehicle.telemetry
         position = telemetry.position_ned
-        distance = self.navigator.distance_to_goal_m(position) if position else float("nan")
-        goal = getattr(self.navigator, "goal", (float("nan"), float("nan")))
-        stats = streamer.stats if streamer is not None else None
+        distance = self.navigator.distance_to_goal_m(position) if position else math.nan
+        goal = getattr(self.navigator, "goal", (math.nan, math.nan))
+        stats = self.supervisor.streamer.stats
+        report = self.supervisor.report()
+        outcome = self._outcome(report.final_state, report.deciding_trigger)
+        counters = self.supervisor.counters
         return MissionResult(
             outcome=outcome,
             reached_goal=outcome == "reached",
+            arrival_distance_m=self.arrival_distance_m,
             final_distance_m=distance,
             path_length_m=path_length_m(self.track),
-            setpoint_rate_hz=stats.achieved_rate_hz if stats else 0.0,
+            setpoint_rate_hz=stats.achieved_rate_hz,
             duration_s=self.clock() - started,
-            safety_interventions=self.supervisor.interventions,
-            stale_setpoint_ticks=stats.stale_ticks if stats else 0,
+            safety_interventions=counters.limited_ticks + counters.fence_cuts,
+            hover_ticks=counters.hover_ticks,
             goal_ned=(float(goal[0]), float(goal[1])),
+            failsafe=asdict(report),
+            link=asdict(self.vehicle.counters),
+            error=None if self._error is None else repr(self._error),
             track=list(self.track),
         )
+
+    @staticmethod
+    def _outcome(final_state: str, trigger: str | None) -> str:
+        if final_state == State.OPERATOR:
+            return "operator_took_over"
+        if trigger is None:
+            return "unfinished" if final_state != State.DONE else "not_flown"
+        return _OUTCOME.get(Trigger(trigger), "failsafe")

@@ -7,7 +7,7 @@ so an operator can fix the file without reading the code.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -21,6 +21,15 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+class SigningConfig(_Strict):
+    """MAVLink 2 signing with a shared secret, as PX4, ArduPilot, QGroundControl and MAVProxy
+    use it. The file holds the 32-byte key as 64 hex digits, or a passphrase whose SHA-256 is
+    the key (MAVProxy's `signing setup PASSPHRASE`)."""
+
+    key_file: Path
+    link_id: int = Field(default=0, ge=0, le=255)
+
+
 class MavlinkVehicleConfig(_Strict):
     """A PX4 or ArduPilot autopilot reached over MAVLink."""
 
@@ -30,15 +39,36 @@ class MavlinkVehicleConfig(_Strict):
         "device such as /dev/ttyACM0"
     )
     baud: int = Field(default=57600, gt=0)
-    system_id: int = Field(default=1, ge=1, le=255, description="the vehicle's MAVLink system id")
-    component_id: int = Field(default=191, ge=1, le=255)
-    heartbeat_timeout_s: float = Field(default=5.0, gt=0, le=60)
+    autopilot_system_id: int = Field(
+        default=1, ge=1, le=255, description="the flight controller's MAVLink system id"
+    )
+    autopilot_component_id: int = Field(default=1, ge=1, le=255)
+    companion_system_id: int | None = Field(
+        default=None, ge=1, le=255, description="ours; None: the autopilot's (MAVLink's advice)"
+    )
+    companion_component_id: int = Field(default=191, ge=1, le=255)
+    heartbeat_timeout_s: float = Field(default=3.0, gt=0, le=60)
     connect_timeout_s: float = Field(default=30.0, gt=0)
+    ready_timeout_s: float = Field(
+        default=60.0, gt=0, description="for position, estimator and arming after connecting"
+    )
+    signing: SigningConfig | None = None
+    ardupilot_hold: Literal["LOITER", "BRAKE"] = "LOITER"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_fields(cls, data: object) -> object:
+        if isinstance(data, dict) and "system_id" in data:
+            raise ValueError(
+                "'system_id' was split in two: 'autopilot_system_id' is the flight "
+                "controller's id, 'companion_system_id' the companion's own (default: the same)"
+            )
+        return data
 
     @model_validator(mode="after")
     def _check_url(self) -> MavlinkVehicleConfig:
         url = self.connection
-        schemes = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "/dev/", "COM")
+        schemes = ("udpin:", "udpout:", "udp:", "tcp:", "/dev/", "COM")
         if not url.startswith(schemes):
             raise ValueError(
                 f"connection {url!r} is not a pymavlink URL; use udpin:HOST:PORT, "
@@ -227,7 +257,143 @@ class VintPlannerConfig(_Strict):
         return self
 
 
-PlannerConfig = Annotated[GoalSeekerPlannerConfig | VintPlannerConfig, Field(discriminator="type")]
+class PythonPlannerConfig(_Strict):
+    """Your own navigator: `target` names a factory, "package.module:function", called as
+    `function(profile, options)` and returning an object with the `Navigator` methods
+    (`command`, `reached`, `distance_to_goal_m`). `uses_camera`: frames are passed to
+    `command` and the camera is watched by the safety supervisor."""
+
+    type: Literal["python"]
+    target: str = Field(pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
+    options: dict[str, Any] = Field(default_factory=dict)
+    uses_camera: bool = False
+
+
+PlannerConfig = Annotated[
+    GoalSeekerPlannerConfig | VintPlannerConfig | PythonPlannerConfig, Field(discriminator="type")
+]
+
+
+FailsafeAction = Literal["warn", "hold", "return", "land"]
+
+
+class _TriggerConfig(_Strict):
+    """What a trigger does: hover `delay_s`, then `action` (warn: only tell the operator)."""
+
+    action: FailsafeAction = "hold"
+    delay_s: float = Field(default=2.0, ge=0, le=600)
+
+
+class StopConfig(_TriggerConfig):
+    """SIGINT / SIGTERM: hover `delay_s` (a second SIGINT meanwhile: hold at once), then act."""
+
+    action: FailsafeAction = "land"
+
+
+class MissionTimeoutConfig(_Strict):
+    """`mission.timeout_s` passed; action None: land if `mission.land_at_goal`, else hold."""
+
+    action: FailsafeAction | None = None
+    delay_s: float = Field(default=1.0, ge=0, le=600)
+
+
+class LinkConfig(_TriggerConfig):
+    """No autopilot heartbeat for `vehicle.heartbeat_timeout_s`: hover, then send `action`
+    (blind, if nothing comes back) and stop streaming so the autopilot's own failsafe acts."""
+
+
+class PositionConfig(_TriggerConfig):
+    """LOCAL_POSITION_NED older than `timeout_s` (or not finite)."""
+
+    timeout_s: float = Field(default=0.5, gt=0, le=10)
+    action: FailsafeAction = "land"
+    delay_s: float = Field(default=1.0, ge=0, le=600)
+
+
+class EstimatorConfig(_TriggerConfig):
+    """The autopilot's own verdict (PX4 ESTIMATOR_STATUS, ArduPilot EKF_STATUS_REPORT)."""
+
+    enabled: bool = True
+    action: FailsafeAction = "land"
+    delay_s: float = Field(default=1.0, ge=0, le=600)
+
+
+class GeofenceConfig(_TriggerConfig):
+    """A cylinder around home (`radius_m`), an optional polygon (north/east from home) and an
+    altitude band above home. Commands that would bring the vehicle within `buffer_m` of it
+    within `stopping_time_s` are cut to hover; outside it, `action` after `delay_s`."""
+
+    radius_m: float | None = Field(default=30.0, gt=0)
+    polygon: list[WaypointNed] = Field(default_factory=list)
+    floor_m: float | None = Field(default=None, ge=0)
+    ceiling_m: float | None = Field(
+        default=None, gt=0, description="None: limits.max_altitude_m + 1 m"
+    )
+    stopping_time_s: float = Field(default=1.0, gt=0, le=10)
+    buffer_m: float = Field(default=0.3, ge=0, le=20)
+
+    @model_validator(mode="after")
+    def _check_polygon(self) -> GeofenceConfig:
+        if self.polygon and len(self.polygon) < 3:
+            raise ValueError("geofence polygon needs at least 3 vertices")
+        return self
+
+
+class CameraSafetyConfig(_TriggerConfig):
+    """Newest frame older than `timeout_s`, or the picture unchanged for `frozen_after_s` of
+    motion. `required` None: checked when the planner reads the camera."""
+
+    required: bool | None = None
+    timeout_s: float = Field(default=1.0, gt=0, le=30)
+    frozen_after_s: float = Field(default=1.0, gt=0, le=30)
+    delay_s: float = Field(default=5.0, ge=0, le=600)
+
+
+class PlannerSafetyConfig(_TriggerConfig):
+    """No fresh navigator command for `rates.stale_command_s`, a navigator call running over
+    `hang_after_s`, an exception, or a command that is not finite."""
+
+    hang_after_s: float = Field(default=2.0, gt=0, le=60)
+    delay_s: float = Field(default=3.0, ge=0, le=600)
+
+
+class TrackingConfig(_TriggerConfig):
+    """The measured velocity off the command by over `max_error_m_s` for `after_s`."""
+
+    max_error_m_s: float = Field(default=0.7, gt=0, le=20)
+    after_s: float = Field(default=1.5, gt=0, le=60)
+    delay_s: float = Field(default=3.0, ge=0, le=600)
+
+
+class BatteryConfig(_TriggerConfig):
+    min_remaining_pct: float | None = Field(default=20.0, ge=0, le=100)
+    min_voltage_v: float | None = Field(default=None, gt=0, le=100)
+    action: FailsafeAction = "land"
+    delay_s: float = Field(default=1.0, ge=0, le=600)
+
+
+class ErrorConfig(_TriggerConfig):
+    """An exception anywhere in the mission."""
+
+    delay_s: float = Field(default=1.0, ge=0, le=600)
+
+
+class SafetyConfig(_Strict):
+    """The failsafe supervisor's triggers: each with its thresholds, `action` and `delay_s`."""
+
+    stop: StopConfig = StopConfig()
+    error: ErrorConfig = ErrorConfig()
+    mission_timeout: MissionTimeoutConfig = MissionTimeoutConfig()
+    link: LinkConfig = LinkConfig()
+    position: PositionConfig = PositionConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
+    geofence: GeofenceConfig = GeofenceConfig()
+    camera: CameraSafetyConfig = CameraSafetyConfig()
+    planner: PlannerSafetyConfig = PlannerSafetyConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    battery: BatteryConfig = BatteryConfig()
+    goal_hover_s: float = Field(default=1.0, ge=0, le=60, description="hover at the goal first")
+    landing_timeout_s: float = Field(default=120.0, gt=0)
 
 
 class MissionProfile(_Strict):
@@ -240,6 +406,7 @@ class MissionProfile(_Strict):
     sitl: SitlConfig | None = None
     grounding: GroundingConfig | None = None
     planner: PlannerConfig = GoalSeekerPlannerConfig(type="goal_seeker")
+    safety: SafetyConfig = SafetyConfig()
 
 
 def _format_error(path: Path, error: ValidationError) -> str:

@@ -6,6 +6,10 @@ So the planner only `set()`s its newest command; this task sends whatever is new
 period, and hover instead when the newest is older than `stale_after_s` (a stalled planner must
 stop the vehicle, not leave the last command applied, which is a gap in the paper's code).
 
+With a `source` (the safety supervisor), each tick asks it what to send instead: the supervisor
+decides on the streamer's timer, so a decision reaches the wire in the same tick, and `None`
+sends nothing (the operator has the vehicle, or the autopilot's own mode does).
+
 Timing: ticks are scheduled on absolute deadlines (`next += period`) so the rate does not drift
 with the send time; if the loop was blocked for more than a whole period, the missed ticks are
 skipped (counted), not sent in a burst.
@@ -38,6 +42,7 @@ class StreamerStats:
 
     sent: int
     stale_ticks: int  # ticks that sent hover because the latest command was too old
+    silent_ticks: int  # ticks the source said to send nothing
     skipped_ticks: int  # deadlines missed by more than a period (loop blocked)
     send_errors: int
     achieved_rate_hz: float
@@ -75,8 +80,9 @@ class SetpointStreamer:
     """Async context manager; while open, one task streams setpoints to `vehicle`.
 
     `clock` decides staleness and must be the clock `VelocityCommand.time_s` is stamped with.
-    Stops by itself (and sets `stopped`) when the vehicle reports an operator takeover; it never
-    sends after `__aexit__` returns.
+    Without a `source`, it stops by itself (and sets `stopped`) when the vehicle reports an
+    operator takeover; with one, the source decides (and returns None). It never sends after
+    `__aexit__` returns.
     """
 
     def __init__(
@@ -86,6 +92,7 @@ class SetpointStreamer:
         stale_after_s: float = 0.5,
         clock: Callable[[], float] = time.monotonic,
         history: int = 4096,
+        source: Callable[[float], VelocityCommand | None] | None = None,
     ) -> None:
         if rate_hz <= 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
@@ -94,6 +101,7 @@ class SetpointStreamer:
         self.period_s = 1.0 / rate_hz
         self.stale_after_s = stale_after_s
         self._clock = clock
+        self._source = source
         self._latest: VelocityCommand | None = None
         self._task: asyncio.Task[None] | None = None
         self.send_times_s: deque[float] = deque(maxlen=history)  # loop time of each send
@@ -102,6 +110,7 @@ class SetpointStreamer:
         self.stop_reason: str | None = None
         self._sent = 0
         self._stale = 0
+        self._silent = 0
         self._skipped = 0
         self._errors = 0
 
@@ -149,16 +158,19 @@ class SetpointStreamer:
         period = self.period_s
         deadline = loop.time()
         while True:
-            if takeover.is_set():
+            if takeover.is_set() and self._source is None:
                 self._stop(f"operator took over ({self._vehicle.takeover_mode})")
                 return
             now = loop.time()
             self.lateness_s.append(max(0.0, now - deadline))
+            sent = True
             try:
-                await self._send_one()
+                sent = await self._send_one()
             except OperatorTookOver as exc:
-                self._stop(f"operator took over ({exc.mode})")
-                return
+                if self._source is None:
+                    self._stop(f"operator took over ({exc.mode})")
+                    return
+                sent = False  # taken over between the source's decision and the send
             except (OSError, LinkLostError) as exc:
                 self._errors += 1  # keep streaming: the link may come back, PX4 wants the flow
                 log.debug("setpoint send failed: %s", exc)
@@ -166,8 +178,9 @@ class SetpointStreamer:
                 self._stop(f"error: {exc!r}")  # surfaces again from __aexit__
                 raise
             else:
-                self._sent += 1
-                self.send_times_s.append(now)
+                if sent:
+                    self._sent += 1
+                    self.send_times_s.append(now)
             deadline += period
             now = loop.time()
             if now - deadline > period:  # blocked for a whole period: skip, do not burst
@@ -176,13 +189,23 @@ class SetpointStreamer:
                 deadline += missed * period
             await _sleep_until(loop, deadline)  # takeover is checked again on waking
 
-    async def _send_one(self) -> None:
+    async def _send_one(self) -> bool:
+        """Send this tick's setpoint; False when there was nothing to send."""
+        if self._source is not None:
+            command = self._source(self._clock())
+            if command is None:
+                self._silent += 1
+                return False
+            await self._vehicle.send_velocity(command)
+            return True
         command = self._latest
-        if command is None or self._clock() - command.time_s > self.stale_after_s:
+        # `not age <= limit` so that a NaN time stamp counts as stale, never as fresh.
+        if command is None or not self._clock() - command.time_s <= self.stale_after_s:
             self._stale += 1
             await self._vehicle.hover()
         else:
             await self._vehicle.send_velocity(command)
+        return True
 
     @property
     def stats(self) -> StreamerStats:
@@ -193,6 +216,7 @@ class SetpointStreamer:
         return StreamerStats(
             sent=self._sent,
             stale_ticks=self._stale,
+            silent_ticks=self._silent,
             skipped_ticks=self._skipped,
             send_errors=self._errors,
             achieved_rate_hz=(len(times) - 1) / span if span > 0 else 0.0,

@@ -11,6 +11,15 @@ import math
 from dataclasses import dataclass, field
 
 
+def heading_frame_to_ned(
+    forward_m_s: float, right_m_s: float, yaw_rad: float
+) -> tuple[float, float]:
+    """Rotate a horizontal heading-frame vector into north/east: what both autopilots do with
+    the body frames the companion sends (PX4 BODY_NED, ArduCopter BODY_OFFSET_NED: yaw only)."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return c * forward_m_s - s * right_m_s, s * forward_m_s + c * right_m_s
+
+
 @dataclass(frozen=True)
 class PositionNed:
     north_m: float
@@ -37,6 +46,7 @@ class Attitude:
     roll_rad: float
     pitch_rad: float
     yaw_rad: float
+    yaw_rate_rad_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -65,16 +75,32 @@ class VelocityCommand:
 
 @dataclass(frozen=True)
 class Telemetry:
-    """Latest-value snapshot of the vehicle, as decoded from its telemetry streams."""
+    """Latest-value snapshot of the vehicle, as decoded from its telemetry streams.
+
+    Each value carries the time it arrived (`*_time_s`, the companion's monotonic clock):
+    `time_s` is the newest message of any kind, so it says nothing about the position's age.
+    `home_ned` is the autopilot's home in its local frame (HOME_POSITION), `estimator_ok` its
+    own verdict on the position estimate (None until it says: PX4 ESTIMATOR_STATUS, ArduPilot
+    EKF_STATUS_REPORT). Battery fields are None while unknown.
+    """
 
     time_s: float = 0.0
     position_ned: PositionNed | None = None
     velocity_ned: VelocityNed | None = None
+    position_time_s: float = -math.inf
     attitude: Attitude | None = None
+    attitude_time_s: float = -math.inf
     armed: bool = False
     mode: str = "UNKNOWN"
     custom_mode: int = 0
     in_air: bool = False
     autopilot_connected: bool = False
-    last_heartbeat_s: float = 0.0
+    last_heartbeat_s: float = -math.inf
+    home_ned: PositionNed | None = None
+    estimator_ok: bool | None = None
+    estimator_detail: str = ""
+    estimator_time_s: float = -math.inf
+    battery_remaining_pct: float | None = None
+    battery_voltage_v: float | None = None
+    battery_time_s: float = -math.inf
     status_texts: tuple[str, ...] = field(default_factory=tuple)

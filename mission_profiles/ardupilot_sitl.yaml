@@ -2,8 +2,9 @@
 name: ardupilot-sitl-box
 vehicle:
   type: ardupilot
+  ardupilot_hold: LOITER                    # or BRAKE (stops without GPS, holds no position)
   connection: tcp:127.0.0.1:5760
-  system_id: 1
+  autopilot_system_id: 1
 limits:
   max_forward_m_s: 1.0
   max_lateral_m_s: 0.5
@@ -22,3 +23,6 @@ mission:
 sitl:
   scenario: box
   seed: 3
+safety:                                     # see px4_sitl.yaml for every trigger and its defaults
+  stop: {action: land, delay_s: 2.0}
+  geofence: {radius_m: 12.0, ceiling_m: 4.0}

@@ -5,7 +5,7 @@ vehicle:
   type: px4
   connection: /dev/ttyACM0
   baud: 921600
-  system_id: 1
+  autopilot_system_id: 1
 limits:
   max_forward_m_s: 0.5
   max_lateral_m_s: 0.3
@@ -25,3 +25,7 @@ mission:
   goal: {north_m: 3.0, east_m: 0.0}
   success_radius_m: 0.5
   timeout_s: 60
+safety:                                     # see px4_sitl.yaml for every trigger and its defaults
+  stop: {action: land, delay_s: 2.0}
+  geofence: {radius_m: 8.0, ceiling_m: 3.5}
+  battery: {min_remaining_pct: 30, action: land, delay_s: 1.0}

@@ -3,7 +3,7 @@ name: px4-sitl-box
 vehicle:
   type: px4
   connection: udpin:0.0.0.0:14540
-  system_id: 1
+  autopilot_system_id: 1
 limits:
   max_forward_m_s: 1.0
   max_lateral_m_s: 0.5
@@ -43,3 +43,23 @@ grounding:
   min_top1_p: 0.5
   min_margin: 0.2
   on_ambiguous: refuse       # refuse | ask
+safety:
+  # Every trigger hovers first for its delay_s, then takes its action (warn | hold | return |
+  # land); a mode change by a pilot or GCS always wins (the companion then sends nothing).
+  stop: {action: land, delay_s: 2.0}        # SIGINT/SIGTERM; a second SIGINT within delay_s: hold now
+  error: {action: hold, delay_s: 1.0}       # an exception anywhere in the mission
+  link: {action: hold, delay_s: 2.0}        # no heartbeat for vehicle.heartbeat_timeout_s
+  position: {timeout_s: 0.5, action: land, delay_s: 1.0}
+  estimator: {enabled: true, action: land, delay_s: 1.0}
+  geofence:
+    radius_m: 12.0                          # around home; the SITL rooms are at most 11 m across
+    # polygon: [{north_m: -5, east_m: -5}, {north_m: 5, east_m: -5}, {north_m: 5, east_m: 5}]
+    ceiling_m: 4.0                          # above home (default: limits.max_altitude_m + 1)
+    stopping_time_s: 1.0                    # commands that would reach the fence within this ...
+    buffer_m: 0.3                           # ... or come closer than this are cut to hover
+    action: hold
+    delay_s: 2.0
+  camera: {timeout_s: 1.0, frozen_after_s: 1.0, action: hold, delay_s: 5.0}   # when the planner uses it
+  planner: {hang_after_s: 2.0, action: hold, delay_s: 3.0}                    # stale: rates.stale_command_s
+  tracking: {max_error_m_s: 0.7, after_s: 1.5, action: hold, delay_s: 3.0}
+  battery: {min_remaining_pct: 20, action: land, delay_s: 1.0}

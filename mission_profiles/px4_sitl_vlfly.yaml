@@ -5,7 +5,7 @@ name: px4-sitl-box-vlfly
 vehicle:
   type: px4
   connection: udpin:0.0.0.0:14540
-  system_id: 1
+  autopilot_system_id: 1
 limits:
   max_forward_m_s: 1.0
   max_lateral_m_s: 0.5
@@ -61,3 +61,6 @@ planner:
   radius: 2                            # nodes scored either side of the closest one
   waypoint_index: 2                    # which of the 5 predicted waypoints to fly
   max_frame_age_s: 0.5                 # hover on older camera frames
+safety:                                     # see px4_sitl.yaml for every trigger and its defaults
+  stop: {action: land, delay_s: 2.0}
+  geofence: {radius_m: 12.0, ceiling_m: 4.0}

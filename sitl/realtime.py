@@ -21,7 +21,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sitl.autopilot.runner import VEHICLES, build_autopilot, parse_param, run_forever
+from sitl.autopilot.runner import (
+    VEHICLES,
+    add_fault_arguments,
+    build_autopilot,
+    parse_param,
+    run_forever,
+    signing_key_from,
+)
 from sitl.autopilot.transport import LinkSpec
 from sitl.world import SCENARIOS, CameraConfig, World
 
@@ -115,6 +122,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     ap.add_argument("--duration", type=float, default=None, help="exit after this many s")
     ap.add_argument("--log-level", default="WARNING")
+    add_fault_arguments(ap)
     return ap.parse_args(argv)
 
 
@@ -144,7 +152,14 @@ def main(argv: list[str] | None = None) -> int:
     vehicle = SimulatedVehicle(world, on_collision)
     try:
         autopilot = build_autopilot(
-            args.vehicle, vehicle, args.link, system_id=args.system_id, params=dict(args.param)
+            args.vehicle,
+            vehicle,
+            args.link,
+            system_id=args.system_id,
+            params=dict(args.param),
+            origin_offset_ned=args.origin_offset,
+            record_path=args.record,
+            signing_key=signing_key_from(args.signing_key),
         )
     except (OSError, ValueError) as error:
         print(f"error: cannot start the {args.vehicle} autopilot: {error}", file=sys.stderr)

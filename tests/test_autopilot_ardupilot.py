@@ -27,7 +27,23 @@ def ardupilot() -> Iterator[EmulatorProcess]:
 def companion(ardupilot: EmulatorProcess) -> Iterator[MavPeer]:
     with MavPeer(f"tcp:127.0.0.1:{ardupilot.port(0)}") as peer:
         assert peer.wait_heartbeat(10) is not None
+        peer.request_streams(10)
         yield peer
+
+
+def test_serial0_streams_nothing_but_heartbeat_and_status_until_asked(
+    ardupilot: EmulatorProcess,
+) -> None:
+    # Real ArduCopter SITL: MAVn stream rates are 0; a companion must ask (issue 22, point 8).
+    with MavPeer(f"tcp:127.0.0.1:{ardupilot.port(0)}") as peer:
+        assert peer.wait_heartbeat(10) is not None
+        peer.latest.clear()
+        peer.pump(2.5)
+        assert {"HEARTBEAT", "SYS_STATUS"} <= set(peer.latest)
+        assert set(peer.latest) <= {"HEARTBEAT", "SYS_STATUS", "STATUSTEXT"}
+        interval_us = 1e5  # 10 Hz
+        assert peer.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, interval_us) == 0
+        assert peer.recv("LOCAL_POSITION_NED", 3) is not None
 
 
 def set_mode(peer: MavPeer, mode: int) -> int | None:

@@ -37,6 +37,11 @@ def two_peers(request) -> Iterator[tuple[str, EmulatorProcess, MavPeer, MavPeer]
             links = ["--link", "tcp:0@ardupilot", "--link", f"udp:0:127.0.0.1:{gcs.local_port}"]
             emu = stack.enter_context(EmulatorProcess(["--vehicle", "ardupilot", *links]))
             companion = stack.enter_context(MavPeer(f"tcp:127.0.0.1:{emu.port(0)}"))
+            assert companion.wait_heartbeat(10) is not None
+            # SERIAL0 streams nothing until asked (as real ArduCopter): the debug counters.
+            interval_us = 1e6
+            assert companion.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 252, interval_us) == 0
+            companion.latest.pop("COMMAND_ACK")
         assert companion.wait_heartbeat(10) is not None
         assert gcs.wait_heartbeat(10) is not None
         gcs.heartbeat()
@@ -57,8 +62,13 @@ def test_gcs_mode_change_seen_by_companion(two_peers) -> None:
     assert companion.wait_heartbeat(5, cond=lambda m: m.custom_mode == second) is not None
     gcs.mav.send(back)
     assert companion.wait_heartbeat(5, cond=lambda m: m.custom_mode == back_mode) is not None
-    # The ACK went to the GCS that asked, not to the companion.
-    assert "COMMAND_ACK" not in companion.latest
+    # The ACK is the GCS's: ArduPilot answers on its link only; PX4 sends every ACK on every
+    # link, addressed to whoever asked (so a companion must match ACKs by target).
+    ack = companion.latest.get("COMMAND_ACK")
+    if kind == "px4":
+        assert ack is not None and (ack.target_system, ack.target_component) == (255, 190)
+    else:
+        assert ack is None
 
 
 def corrupted_inputs(peer: MavPeer) -> list[bytes]:

@@ -23,7 +23,8 @@ RTL = 84148224
 
 @pytest.fixture
 def companion() -> Iterator[MavPeer]:
-    with MavPeer.udp_listener() as peer:
+    # Heartbeats as a GCS: PX4 sends STATUSTEXT only on links where a GCS is heard.
+    with MavPeer.udp_listener(heartbeat_as=M.MAV_TYPE_GCS) as peer:
         yield peer
 
 
@@ -228,3 +229,17 @@ def test_body_frame_and_bad_setpoints(px4: EmulatorProcess, companion: MavPeer) 
     heading = math.atan2(moved[1], moved[0])
     assert heading == pytest.approx(yaw, abs=0.3)
     assert companion.latest["HEARTBEAT"].custom_mode == OFFBOARD
+
+
+def test_statustext_goes_only_to_links_where_a_gcs_is_heard() -> None:
+    # Real PX4 SIH: a companion heartbeating as an onboard computer gets no STATUSTEXT.
+    with MavPeer.udp_listener(heartbeat_as=M.MAV_TYPE_ONBOARD_CONTROLLER) as onboard:
+        args = ["--vehicle", "px4", "--link", f"udp:0:127.0.0.1:{onboard.local_port}@onboard"]
+        with EmulatorProcess([*args, "--ready-delay", "0.2"]):
+            assert onboard.wait_heartbeat(10) is not None
+            onboard.velocity_ned(1.0, 0.0, 0.0, frame=M.MAV_FRAME_LOCAL_OFFSET_NED)
+            assert onboard.recv("STATUSTEXT", 2.0) is None
+            onboard.heartbeat_as = M.MAV_TYPE_GCS
+            onboard.pump(1.2)  # past the 1 s throttle of that text
+            onboard.velocity_ned(1.0, 0.0, 0.0, frame=M.MAV_FRAME_LOCAL_OFFSET_NED)
+            assert onboard.recv("STATUSTEXT", 3.0, cond=lambda m: "frame 7" in m.text)

@@ -3,7 +3,12 @@ import math
 import pytest
 
 from companion.control.goal_seeker import GoalSeeker, SeekerLimits, heading_error_rad
-from companion.safety import SafetyLimits, SafetySupervisor, clamp_to_limits
+from companion.safety.limits import (
+    SafetyLimits,
+    clamp_to_limits,
+    command_problem,
+    enforce_altitude_band,
+)
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand
 
 LIMITS = SeekerLimits(1.0, 0.5, 0.5, 0.6)
@@ -56,20 +61,41 @@ def test_seeker_advances_waypoints():
     assert cmd.yaw_rate_rad_s > 0  # turn right towards east
 
 
-def test_clamp_reports_what_changed_and_kills_nan():
-    cmd = VelocityCommand(3.0, -2.0, float("nan"), 0.1, 0.0)
+def test_clamp_reports_what_changed():
+    cmd = VelocityCommand(3.0, -2.0, 0.2, 0.1, 0.0)
     clipped, reasons = clamp_to_limits(cmd, SAFETY)
-    assert (clipped.forward_m_s, clipped.right_m_s, clipped.down_m_s) == (1.0, -0.5, 0.0)
-    assert len(reasons) == 3
+    assert (clipped.forward_m_s, clipped.right_m_s, clipped.down_m_s) == (1.0, -0.5, 0.2)
+    assert len(reasons) == 2
 
 
-def test_supervisor_hovers_on_stale_telemetry_and_guards_altitude():
-    supervisor = SafetySupervisor(SAFETY)
-    stale = supervisor.filter(VelocityCommand(1, 0, 0, 0, 5.0), telemetry(time_s=0.0), 5.0)
-    assert stale.command.is_hover and "stale" in stale.reasons[0]
-    high = supervisor.filter(VelocityCommand(0, 0, -0.5, 0, 1.0), telemetry(altitude=3.1), 1.0)
-    assert high.command.down_m_s == 0.0
-    low = supervisor.filter(VelocityCommand(0, 0, 0.5, 0, 1.0), telemetry(altitude=0.3), 1.0)
-    assert low.command.down_m_s == 0.0
-    fine = supervisor.filter(VelocityCommand(0.5, 0, 0, 0, 1.0), telemetry(), 1.0)
-    assert not fine.changed
+@pytest.mark.parametrize(
+    ("command", "problem"),
+    [
+        (VelocityCommand(math.inf, 0, 0, 0, 1.0), "forward_m_s is inf"),
+        (VelocityCommand(0, -math.inf, 0, 0, 1.0), "right_m_s is -inf"),
+        (VelocityCommand(0, 0, math.nan, 0, 1.0), "down_m_s is nan"),
+        (VelocityCommand(0, 0, 0, math.nan, 1.0), "yaw_rate_rad_s is nan"),
+        (VelocityCommand(0.5, 0, 0, 0, math.nan), "time stamp is nan"),
+        (VelocityCommand(0.5, 0, 0, 0, 5.0), "in the future"),
+    ],
+)
+def test_commands_that_are_not_numbers_are_refused_not_clipped(command, problem):
+    # inf used to be clipped to the limit and flown at full speed; NaN time never went stale.
+    found = command_problem(command, now_s=1.0)
+    assert found is not None and problem in found
+    assert command_problem(VelocityCommand(0.5, 0, 0, 0, 0.99), now_s=1.0) is None
+
+
+def test_altitude_band_is_predictive_and_lets_the_vehicle_back_in():
+    climb = VelocityCommand(0, 0, -0.5, 0, 0.0)
+    near_ceiling, reasons = enforce_altitude_band(climb, 2.8, SAFETY, stopping_time_s=1.0)
+    assert near_ceiling.down_m_s == pytest.approx(-0.2) and reasons
+    at_ceiling, _ = enforce_altitude_band(climb, 3.1, SAFETY, stopping_time_s=1.0)
+    assert at_ceiling.down_m_s == 0.0
+    descend = VelocityCommand(0, 0, 0.5, 0, 0.0)
+    back_down, reasons = enforce_altitude_band(descend, 3.1, SAFETY, stopping_time_s=1.0)
+    assert back_down.down_m_s == 0.5 and not reasons
+    at_floor, _ = enforce_altitude_band(descend, 0.3, SAFETY, stopping_time_s=1.0)
+    assert at_floor.down_m_s == 0.0
+    fine, reasons = enforce_altitude_band(VelocityCommand(1, 0, 0, 0, 0), 1.2, SAFETY, 1.0)
+    assert fine.forward_m_s == 1.0 and not reasons

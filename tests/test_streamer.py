@@ -14,7 +14,7 @@ import pytest
 from companion.errors import OperatorTookOver
 from companion.streamer import SetpointStreamer
 from companion.types import VelocityCommand
-from companion.vehicle.base import Vehicle, VehicleCounters
+from companion.vehicle.base import CompanionHealth, SafeMode, Vehicle, VehicleCounters
 
 
 def run_async(fn: Callable[[], Coroutine[Any, Any, None]]) -> Callable[[], None]:
@@ -66,6 +66,21 @@ class RecordingVehicle(Vehicle):
         return None
 
     async def hand_back(self) -> None:
+        return None
+
+    async def enter_safe_mode(self, mode: SafeMode) -> None:
+        return None
+
+    def send_safe_mode_blind(self, mode: SafeMode) -> None:
+        return None
+
+    async def wait_landed(self, timeout_s: float) -> None:
+        return None
+
+    def send_statustext(self, severity: str, text: str) -> None:
+        return None
+
+    def set_health(self, health: CompanionHealth) -> None:
         return None
 
     @property

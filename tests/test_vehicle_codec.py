@@ -110,44 +110,25 @@ def test_body_frd_command_maps_to_message_fields_level() -> None:
         assert fields.type_mask == 1479
         assert (fields.vx_m_s, fields.vy_m_s, fields.vz_m_s) == (1.5, -0.5, 0.25)
         assert fields.yaw_rate_rad_s == 0.3
-    # With zero tilt, compensation changes nothing.
-    same = codec.velocity_setpoint_fields(
-        command, codec.MAV_FRAME_BODY_NED, roll_rad=0.0, pitch_rad=0.0
-    )
-    assert (same.vx_m_s, same.vy_m_s, same.vz_m_s) == pytest.approx((1.5, -0.5, 0.25))
 
 
-def _rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Body->NED rotation, aerospace ZYX order (what PX4's Dcm(Quat) is)."""
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(roll),
-        math.sin(roll),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(yaw),
-        math.sin(yaw),
-    )
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    return rz @ ry @ rx
+def _px4_body_ned(vx: float, vy: float, vz: float, yaw: float) -> np.ndarray:
+    """PX4 main `mavlink_receiver.cpp` for BODY_NED velocity: vx, vy rotated by the yaw of the
+    attitude, vz passed through (whatever the roll and pitch)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * vx - s * vy, s * vx + c * vy, vz])
 
 
-@pytest.mark.parametrize(("roll", "pitch", "yaw"), [(0.1, -0.2, 0.7), (-0.3, 0.25, -2.0)])
-def test_tilt_compensation_makes_px4_full_rotation_equal_yaw_only(
-    roll: float, pitch: float, yaw: float
-) -> None:
+@pytest.mark.parametrize("yaw", [0.7, -2.0])
+def test_px4_body_ned_setpoint_means_what_the_command_means(yaw: float) -> None:
+    # Forward flight must not gain a vertical component (it used to be pre-rotated by roll and
+    # pitch, which real PX4 does not undo: the climb then ignored the altitude band).
     command = VelocityCommand(1.0, 0.4, -0.2, 0.0, time_s=0.0)
-    fields = codec.velocity_setpoint_fields(
-        command, codec.MAV_FRAME_BODY_NED, roll_rad=roll, pitch_rad=pitch
-    )
-    sent = np.array([fields.vx_m_s, fields.vy_m_s, fields.vz_m_s])
-    px4_ned = _rotation(roll, pitch, yaw) @ sent  # what PX4 does with BODY_NED
-    wanted_ned = _rotation(0.0, 0.0, yaw) @ np.array([1.0, 0.4, -0.2])  # yaw-only meaning
-    np.testing.assert_allclose(px4_ned, wanted_ned, atol=1e-12)
-    # and the horizontal part agrees with the 2-D helper
+    fields = codec.velocity_setpoint_fields(command, codec.MAV_FRAME_BODY_NED)
+    assert fields.vz_m_s == -0.2
+    px4_ned = _px4_body_ned(fields.vx_m_s, fields.vy_m_s, fields.vz_m_s, yaw)
     north, east = codec.heading_frame_to_ned(1.0, 0.4, yaw)
-    assert (north, east) == pytest.approx(tuple(wanted_ned[:2]))
+    np.testing.assert_allclose(px4_ned, [north, east, -0.2], atol=1e-12)
 
 
 def test_heading_frame_to_ned_quarter_turns() -> None:
@@ -160,7 +141,7 @@ def test_flavour_differences() -> None:
     assert isinstance(px4, Px4Flavour) and isinstance(apm, ArduCopterFlavour)
     assert (px4.autopilot, apm.autopilot) == (12, 3)
     assert (px4.velocity_frame, apm.velocity_frame) == (8, 9)
-    assert px4.tilt_compensate and not apm.tilt_compensate
+    assert px4.home_in_local_frame and not apm.home_in_local_frame
     assert px4.needs_prestream and not apm.needs_prestream
     assert px4.companion_mode() == 393216 and apm.companion_mode() == 4
     assert px4.hold_mode() == 50593792 and apm.hold_mode() == 5

@@ -70,6 +70,7 @@ class ScriptedAutopilot:
         self.commands: list[tuple[int, int, tuple[float, ...]]] = []
         self.setpoints: list[tuple[float, Any]] = []
         self.companion_heartbeats: list[Any] = []
+        self.intervals: dict[int, float] = {}  # SET_MESSAGE_INTERVAL requests: id -> us
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -195,6 +196,8 @@ class ScriptedAutopilot:
             self.target_down_m = -altitude
         elif command == 21:
             self.custom_mode = codec.PX4_LAND.custom_mode
+        elif command == 511:  # SET_MESSAGE_INTERVAL: accepted (the peer streams all anyway)
+            self.intervals[int(p[0])] = p[1]
         else:
             return mavlink2.MAV_RESULT_UNSUPPORTED
         return mavlink2.MAV_RESULT_ACCEPTED
@@ -223,6 +226,7 @@ def make_vehicle(peer: ScriptedAutopilot, flavour: str, **kwargs: Any) -> Mavlin
         "link_timeout_s": 2.0,
         "command_timeout_s": 0.3,
         "prestream_s": 0.6,
+        "autopilot_system_id": PEER_SYSID,
     }
     options.update(kwargs)
     return MavlinkVehicle(peer.url, flavour, **options)
@@ -278,13 +282,15 @@ async def test_command_is_resent_with_confirmation_until_acked(
 ) -> None:
     px4_peer.ignore[400] = 2
     async with make_vehicle(px4_peer, "px4") as vehicle:
+        before = vehicle.counters  # connect()'s stream requests are commands too
         await vehicle.arm()
         assert vehicle.telemetry.armed
         arms = px4_peer.commands_of(400)
         assert [confirmation for _, confirmation, _ in arms] == [0, 1, 2]
         assert arms[-1][2][0] == 1.0
         counters = vehicle.counters
-        assert counters.commands_sent == 3 and counters.commands_acked == 1
+        assert counters.commands_sent - before.commands_sent == 3
+        assert counters.commands_acked - before.commands_acked == 1
 
 
 @run_async
@@ -322,8 +328,8 @@ async def test_velocity_message_frame_mask_and_fields(flavour: str, frame: int) 
             assert msg.yaw_rate == pytest.approx(0.2)
             assert (msg.x, msg.y, msg.z, msg.afx, msg.afy, msg.afz, msg.yaw) == (0,) * 7
 
-            # Tilted nose-down: PX4 (full-attitude frame) gets a pre-rotated vector,
-            # ArduPilot (yaw-only frame) the command as is.
+            # Tilted nose-down: both autopilots rotate body velocities by yaw only (PX4
+            # BODY_NED included), so the command goes out as it is, with no vertical part.
             peer.pitch_rad = -0.2
             await vehicle.wait_until(
                 lambda t: t.attitude is not None and t.attitude.pitch_rad < -0.1, 5.0
@@ -331,11 +337,7 @@ async def test_velocity_message_frame_mask_and_fields(flavour: str, frame: int) 
             await vehicle.send_velocity(VelocityCommand(1.0, 0.0, 0.0, 0.0, time_s=0.0))
             await eventually(lambda: len(peer.setpoints) >= 2)
             tilted = peer.setpoints[1][1]
-            if flavour == "px4":
-                expected = codec.tilt_compensate(1.0, 0.0, 0.0, 0.0, -0.2)
-            else:
-                expected = (1.0, 0.0, 0.0)
-            assert (tilted.vx, tilted.vy, tilted.vz) == pytest.approx(expected, abs=1e-6)
+            assert (tilted.vx, tilted.vy, tilted.vz) == (1.0, 0.0, 0.0)
             assert vehicle.counters.setpoints_sent == 2
 
 

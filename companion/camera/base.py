@@ -132,6 +132,10 @@ class FrameSource(abc.ABC):
             self._latest_taken = True
             return self._latest
 
+    def peek(self) -> Frame | None:
+        """The newest frame without counting it as read (for monitors, not the planner)."""
+        return self._latest
+
     async def wait_first_frame(self, timeout_s: float = 5.0) -> Frame:
         """Wait for a frame; raise LinkLostError when none arrives within ``timeout_s``."""
         frame = self.latest()

@@ -4,9 +4,10 @@ Contract in one paragraph: a Vehicle is an async context manager (connect on ent
 exit). Telemetry is read once by the backend and kept in a latest-value cache that any number
 of consumers subscribe to through bounded queues (a slow consumer loses old snapshots, never
 slows the reader). Commands either succeed or raise one of the errors in `companion.errors`.
-When someone other than the companion (pilot, GCS, an autopilot failsafe) moves the vehicle out
-of the companion's mode, `operator_took_over` is set and stays set; the companion then stops
-commanding motion and never takes control back by itself.
+From arming to disarming, when anyone other than the companion (pilot, GCS, an autopilot
+failsafe) changes the flight mode, `operator_took_over` is set and stays set; from then on every
+command that would move the vehicle or change its mode raises `OperatorTookOver`: the companion
+never takes control back by itself.
 
 This module has no MAVLink in it, so a Tello backend can reuse the fan-out machinery below.
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import enum
 from abc import ABC, abstractmethod
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, replace
@@ -37,6 +39,22 @@ class CommandTimeout(VehicleRejected):
         self.attempts = attempts
 
 
+class SafeMode(enum.StrEnum):
+    """The autopilot's own modes the safety supervisor hands the vehicle to."""
+
+    HOLD = "hold"  # PX4 AUTO.LOITER, ArduCopter LOITER (or BRAKE)
+    RETURN = "return"  # RTL
+    LAND = "land"
+
+
+class CompanionHealth(enum.StrEnum):
+    """What the companion's own HEARTBEAT says about it (MAV_STATE), so a GCS shows it."""
+
+    STANDBY = "standby"  # not flying a mission (before take-off, after it, operator in charge)
+    ACTIVE = "active"  # flying the mission
+    CRITICAL = "critical"  # a failsafe is acting
+
+
 @dataclass(frozen=True)
 class ModeChange:
     """A flight-mode change seen in telemetry; `by_companion` False means someone else did it."""
@@ -54,8 +72,13 @@ class VehicleCounters:
 
     messages_received: int = 0
     bad_packets: int = 0  # undecodable bytes / bad CRC, dropped
+    bad_datagrams: int = 0  # UDP datagrams from the autopilot that held any bad bytes
     read_errors: int = 0  # socket errors / failed reconnects in the reader
     unknown_messages: int = 0  # valid frame, message id not in our dialect
+    foreign_datagrams: int = 0  # UDP datagrams from an address other than the autopilot's
+    foreign_messages: int = 0  # valid messages from another system / component, ignored
+    invalid_values: int = 0  # decodable messages with impossible content (NaN position, ...)
+    signature_rejected: int = 0  # unsigned, wrongly signed or replayed (signing on)
     heartbeats_sent: int = 0
     setpoints_sent: int = 0
     commands_sent: int = 0  # every transmission, retries included
@@ -231,6 +254,29 @@ class Vehicle(ABC):
     @abstractmethod
     async def land(self) -> None:
         """Land; returns once landed (and disarmed, if the autopilot disarms by itself)."""
+
+    @abstractmethod
+    async def enter_safe_mode(self, mode: SafeMode) -> None:
+        """Hand the vehicle to the autopilot's hold / return / land; returns once the vehicle
+        shows that mode. Raises OperatorTookOver after a takeover (never overrides a pilot)."""
+
+    @abstractmethod
+    def send_safe_mode_blind(self, mode: SafeMode) -> None:
+        """Send the command for `mode` once, without waiting for an answer (a dead downlink:
+        the uplink may still work)."""
+
+    @abstractmethod
+    async def wait_landed(self, timeout_s: float) -> None:
+        """Return once on the ground (and disarmed, if the autopilot disarms by itself).
+        TimeoutError after `timeout_s`, OperatorTookOver if a pilot takes over meanwhile."""
+
+    @abstractmethod
+    def send_statustext(self, severity: str, text: str) -> None:
+        """Tell the GCS: `severity` is a MAV_SEVERITY name without prefix ("warning")."""
+
+    @abstractmethod
+    def set_health(self, health: CompanionHealth) -> None:
+        """What the companion's own heartbeat reports from now on."""
 
     @abstractmethod
     async def hand_back(self) -> None:

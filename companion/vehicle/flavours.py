@@ -10,10 +10,22 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.errors import ConfigError
 from companion.vehicle import mavlink_codec as codec
+from companion.vehicle.base import SafeMode
+
+# Estimator solution bits shared by ESTIMATOR_STATUS (PX4) and EKF_STATUS_REPORT (ArduPilot).
+_NEEDED_ESTIMATOR_BITS = {
+    mavlink.ESTIMATOR_ATTITUDE: "attitude",
+    mavlink.ESTIMATOR_VELOCITY_HORIZ: "horizontal velocity",
+    mavlink.ESTIMATOR_POS_HORIZ_REL: "relative horizontal position",
+}
+
+
+def _missing_bits(flags: int) -> list[str]:
+    return [name for bit, name in _NEEDED_ESTIMATOR_BITS.items() if not flags & bit]
 
 
 @dataclass(frozen=True)
@@ -36,8 +48,26 @@ class Flavour:
     name: str
     autopilot: int  # HEARTBEAT.autopilot this flavour expects
     velocity_frame: int
-    tilt_compensate: bool  # frame rotated by full attitude -> pre-rotate by roll/pitch
     needs_prestream: bool  # must setpoints flow before the companion mode is accepted?
+    home_in_local_frame: bool  # HOME_POSITION.x/y/z give home in the local frame
+    estimator_message: str  # the message that carries the estimator's own verdict
+
+    def telemetry_rates_hz(self) -> dict[int, float]:
+        """Message id -> rate the companion asks for with SET_MESSAGE_INTERVAL on connect."""
+        raise NotImplementedError
+
+    def estimator_verdict(self, flags: int) -> tuple[bool, str]:
+        """(usable, what is missing) for the estimator message's flags."""
+        missing = _missing_bits(flags)
+        return not missing, ("no " + ", ".join(missing)) if missing else f"flags 0x{flags:x}"
+
+    def automatic_successors(self, custom_mode: int) -> frozenset[int]:
+        """Modes the autopilot moves on to by itself from `custom_mode` (not a takeover)."""
+        return frozenset()
+
+    def safe_mode_command(self, mode: SafeMode) -> tuple[CommandLong, int]:
+        """(the command, the custom_mode the heartbeat then shows) for hold / return / land."""
+        raise NotImplementedError
 
     def mode_name(self, custom_mode: int) -> str:
         raise NotImplementedError
@@ -71,8 +101,35 @@ class Px4Flavour(Flavour):
     name: str = "px4"
     autopilot: int = mavlink.MAV_AUTOPILOT_PX4  # 12
     velocity_frame: int = codec.MAV_FRAME_BODY_NED  # 8; PX4 accepts only frames 1 and 8
-    tilt_compensate: bool = True  # PX4 rotates BODY_NED by the full attitude quaternion
     needs_prestream: bool = True  # OFFBOARD is refused until setpoints have streamed ~1 s
+    home_in_local_frame: bool = True  # HOME_POSITION.x/y/z: home relative to the EKF origin
+    estimator_message: str = "ESTIMATOR_STATUS"
+
+    def telemetry_rates_hz(self) -> dict[int, float]:
+        # PX4's onboard link already streams most of these; asking is idempotent and makes
+        # the rates the companion relies on explicit (and covers links in other modes).
+        return {
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION: 1.0,
+            mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 2.0,
+        }
+
+    def automatic_successors(self, custom_mode: int) -> frozenset[int]:
+        # AUTO.TAKEOFF ends in AUTO.LOITER; AUTO.RTL may finish in AUTO.LAND.
+        return {
+            codec.PX4_TAKEOFF.custom_mode: frozenset({codec.PX4_LOITER.custom_mode}),
+            codec.PX4_RTL.custom_mode: frozenset({codec.PX4_LAND.custom_mode}),
+        }.get(custom_mode, frozenset())
+
+    def safe_mode_command(self, mode: SafeMode) -> tuple[CommandLong, int]:
+        if mode is SafeMode.LAND:
+            return self.land_command(), codec.PX4_LAND.custom_mode
+        target = codec.PX4_LOITER if mode is SafeMode.HOLD else codec.PX4_RTL
+        return self.set_mode_command(target.custom_mode), target.custom_mode
 
     def mode_name(self, custom_mode: int) -> str:
         return codec.px4_decode_custom_mode(custom_mode).name
@@ -111,9 +168,40 @@ class ArduCopterFlavour(Flavour):
     name: str = "ardupilot"
     autopilot: int = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA  # 3
     velocity_frame: int = codec.MAV_FRAME_BODY_OFFSET_NED  # 9; rotated by yaw only
-    tilt_compensate: bool = False
     needs_prestream: bool = False  # GUIDED accepts the mode first, setpoints after
+    home_in_local_frame: bool = False  # ArduPilot's HOME_POSITION has x = y = z = 0
+    estimator_message: str = "EKF_STATUS_REPORT"
     hold: str = "LOITER"  # or "BRAKE" (no GPS needed to stop, but it will not hold position)
+
+    def telemetry_rates_hz(self) -> dict[int, float]:
+        # Stock ArduCopter streams nothing but HEARTBEAT / SYS_STATUS on most ports (MAVn
+        # rates 0): without these requests no position ever arrives.
+        return {
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20.0,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: 20.0,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+            mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2.0,
+        }
+
+    def estimator_verdict(self, flags: int) -> tuple[bool, str]:
+        if flags & mavlink.EKF_UNINITIALIZED:
+            return False, "EKF not initialised"
+        return super().estimator_verdict(flags)
+
+    def automatic_successors(self, custom_mode: int) -> frozenset[int]:
+        # RTL lands within RTL; GUIDED takeoff stays GUIDED: nothing changes mode by itself.
+        return frozenset()
+
+    def safe_mode_command(self, mode: SafeMode) -> tuple[CommandLong, int]:
+        number = {
+            SafeMode.HOLD: self.hold_mode(),
+            SafeMode.RETURN: codec.ARDUCOPTER_MODES["RTL"],
+            SafeMode.LAND: codec.ARDUCOPTER_MODES["LAND"],
+        }[mode]
+        return self.set_mode_command(number), number
 
     def mode_name(self, custom_mode: int) -> str:
         return codec.arducopter_mode_name(custom_mode)

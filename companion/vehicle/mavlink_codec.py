@@ -9,12 +9,13 @@ ArduCopter `mode.h`) and cross-checked against pymavlink's own tables in the tes
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.types import VelocityCommand
+from companion.types import VelocityCommand, heading_frame_to_ned
+
+__all__ = ["heading_frame_to_ned"]  # kept here too: the frame the wire fields are in
 
 # --- PX4 custom modes: HEARTBEAT.custom_mode = main << 16 | sub << 24 -------------------------
 
@@ -149,7 +150,7 @@ def arducopter_mode_number(name: str) -> int:
 
 MAV_FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED  # 1
 MAV_FRAME_LOCAL_OFFSET_NED = mavlink.MAV_FRAME_LOCAL_OFFSET_NED  # 7
-MAV_FRAME_BODY_NED = mavlink.MAV_FRAME_BODY_NED  # 8: PX4 rotates by the full attitude
+MAV_FRAME_BODY_NED = mavlink.MAV_FRAME_BODY_NED  # 8: PX4 rotates velocity by yaw only
 MAV_FRAME_BODY_OFFSET_NED = mavlink.MAV_FRAME_BODY_OFFSET_NED  # 9: ArduCopter rotates by yaw only
 MAV_FRAME_BODY_FRD = mavlink.MAV_FRAME_BODY_FRD  # 12
 
@@ -211,55 +212,19 @@ class SetpointFields:
     yaw_rate_rad_s: float
 
 
-def tilt_compensate(
-    forward_m_s: float, right_m_s: float, down_m_s: float, roll_rad: float, pitch_rad: float
-) -> tuple[float, float, float]:
-    """Express a heading-frame vector (yaw-only, level) in the tilted body frame.
+def velocity_setpoint_fields(command: VelocityCommand, frame: int) -> SetpointFields:
+    """Map our body command to message fields: forward->vx, right->vy, down->vz, unrotated.
 
-    PX4 rotates BODY_NED velocity by the full attitude R = Rz(yaw) Ry(pitch) Rx(roll), so a
-    "forward" setpoint from a vehicle pitched nose-down also points down. Sending
-    (Ry(pitch) Rx(roll))^T v makes PX4's rotation come out as Rz(yaw) v: the same yaw-only
-    meaning ArduCopter gives its body frames, so our `VelocityCommand` means one thing everywhere.
+    Both autopilots rotate body-frame velocities by yaw only (PX4 BODY_NED in
+    `mavlink_receiver.cpp`, vz passed through; ArduCopter BODY_OFFSET_NED by
+    `body_to_earth2D`), which is exactly what `VelocityCommand` means: no roll or pitch
+    compensation, or forward flight would gain a vertical component past the altitude band.
     """
-    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
-    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
-    x, y, z = forward_m_s, right_m_s, down_m_s
-    # (Ry Rx)^T = Rx^T Ry^T ; Ry^T v first, then Rx^T.
-    x1 = cp * x - sp * z
-    z1 = sp * x + cp * z
-    y2 = cr * y + sr * z1
-    z2 = -sr * y + cr * z1
-    return x1, y2, z2
-
-
-def velocity_setpoint_fields(
-    command: VelocityCommand,
-    frame: int,
-    *,
-    roll_rad: float | None = None,
-    pitch_rad: float | None = None,
-) -> SetpointFields:
-    """Map our body FRD command to message fields: forward->vx, right->vy, down->vz.
-
-    Pass roll/pitch (from telemetry) for a frame the autopilot rotates by the full attitude
-    (PX4 BODY_NED) to get yaw-only semantics; leave them None for yaw-only frames.
-    """
-    vx, vy, vz = command.forward_m_s, command.right_m_s, command.down_m_s
-    if roll_rad is not None and pitch_rad is not None:
-        vx, vy, vz = tilt_compensate(vx, vy, vz, roll_rad, pitch_rad)
     return SetpointFields(
         coordinate_frame=frame,
         type_mask=TYPE_MASK_VELOCITY_YAW_RATE,
-        vx_m_s=vx,
-        vy_m_s=vy,
-        vz_m_s=vz,
+        vx_m_s=command.forward_m_s,
+        vy_m_s=command.right_m_s,
+        vz_m_s=command.down_m_s,
         yaw_rate_rad_s=command.yaw_rate_rad_s,
     )
-
-
-def heading_frame_to_ned(
-    forward_m_s: float, right_m_s: float, yaw_rad: float
-) -> tuple[float, float]:
-    """Rotate a horizontal heading-frame vector into north/east (what a yaw-only frame does)."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return c * forward_m_s - s * right_m_s, s * forward_m_s + c * right_m_s

@@ -1,10 +1,16 @@
-"""`Vehicle` over MAVLink (pymavlink), for PX4 and ArduCopter.
+"""`Vehicle` over MAVLink (pymavlink's wire codec), for PX4 and ArduCopter.
 
-Shape: pymavlink sockets are blocking-style objects, so one dedicated reader thread calls
-`recv_match` and hands every decoded message to the event loop with `call_soon_threadsafe`;
-everything else (telemetry cache, command/ACK matching, takeover detection, heartbeats, the link
-watchdog) runs on the loop, so no state is shared between threads except pymavlink's socket,
-which tolerates one reader thread and one writer thread.
+Shape: one dedicated reader thread reads bytes from the transport (`mavlink_link.py`), parses
+them with its own pymavlink parser and hands every decoded message to the event loop with
+`call_soon_threadsafe`; everything else (telemetry cache, command/ACK matching, takeover
+detection, heartbeats, the link watchdog) runs on the loop, which also owns the encoder used
+for sending. No MAVLink state is shared between the two threads.
+
+Identity: only the autopilot the profile names (system id, component 1 by default) is listened
+to; heartbeats and data from any other system, component or UDP address are dropped and
+counted, and on `udpin:` the companion sends only to the address the autopilot's heartbeat came
+from. With a signing key, MAVLink 2 signing is on both ways and unsigned, wrongly signed,
+replayed and MAVLink 1 packets are dropped and counted.
 
 Per-autopilot facts live in `flavours.py`, wire encodings in `mavlink_codec.py`.
 """
@@ -13,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import math
 import threading
 import time
@@ -20,14 +27,30 @@ from collections.abc import Awaitable, Callable
 from dataclasses import asdict, replace
 from typing import Any
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.errors import ConfigError, LinkLostError, OperatorTookOver, VehicleRejected
+from companion.errors import (
+    ConfigError,
+    LinkLostError,
+    NotReadyError,
+    OperatorTookOver,
+    VehicleRejected,
+)
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
 from companion.vehicle import mavlink_codec as codec
-from companion.vehicle.base import CommandTimeout, ModeChange, Vehicle, VehicleCounters
+from companion.vehicle.base import (
+    CommandTimeout,
+    CompanionHealth,
+    ModeChange,
+    SafeMode,
+    Vehicle,
+    VehicleCounters,
+)
 from companion.vehicle.flavours import AUTOPILOT_NAMES, CommandLong, Flavour, flavour_for
+from companion.vehicle.mavlink_link import Address, Transport, open_transport
+from companion.vehicle.signing import setup_signing
+
+log = logging.getLogger(__name__)
 
 ONBOARD_COMPONENT_ID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 _IN_AIR_STATES = {
@@ -47,15 +70,23 @@ _FLAVOUR_OF_AUTOPILOT = {
     mavlink2.MAV_AUTOPILOT_PX4: "px4",
     mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
 }
+_HEALTH_STATE = {
+    CompanionHealth.STANDBY: mavlink2.MAV_STATE_STANDBY,
+    CompanionHealth.ACTIVE: mavlink2.MAV_STATE_ACTIVE,
+    CompanionHealth.CRITICAL: mavlink2.MAV_STATE_CRITICAL,
+}
+_STATUSTEXT_LEN = 50
 
 
 class MavlinkVehicle(Vehicle):
-    """A PX4 or ArduCopter vehicle reached through a pymavlink URL.
+    """A PX4 or ArduCopter vehicle reached through a pymavlink-style URL.
 
     url: `udpin:0.0.0.0:14540` (PX4 SITL offboard port), `udpout:host:port`, `udp:...`,
     `tcp:127.0.0.1:5760` (ArduCopter SITL), or a serial device `/dev/ttyACM0` (with `baud`).
-    system_id: our MAVLink system id; None adopts the vehicle's once its heartbeat is heard
-    (until then heartbeats go out as system 1).
+    autopilot_system_id / autopilot_component_id: whom to listen to (MAVLink ids of the
+    flight controller). companion_system_id: our own id (None: the autopilot's, as MAVLink
+    recommends for an onboard computer); companion_component_id: ours (191).
+    signing_key: 32 bytes turn MAVLink 2 signing on.
     """
 
     def __init__(
@@ -63,8 +94,10 @@ class MavlinkVehicle(Vehicle):
         url: str,
         flavour: str = "px4",
         *,
-        system_id: int | None = None,
-        component_id: int = ONBOARD_COMPONENT_ID,
+        autopilot_system_id: int = 1,
+        autopilot_component_id: int = 1,
+        companion_system_id: int | None = None,
+        companion_component_id: int = ONBOARD_COMPONENT_ID,
         baud: int = 57600,
         heartbeat_period_s: float = 1.0,
         link_timeout_s: float = 4.0,
@@ -73,13 +106,16 @@ class MavlinkVehicle(Vehicle):
         prestream_s: float = 1.0,
         takeoff_tolerance_m: float = 0.3,
         ardupilot_hold: str = "LOITER",
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
+        request_telemetry: bool = True,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__()
         self.url = url
         self.flavour: Flavour = flavour_for(flavour, ardupilot_hold=ardupilot_hold)
-        self._fixed_system_id = system_id
-        self._component_id = component_id
+        self.autopilot_id = (autopilot_system_id, autopilot_component_id)
+        self.companion_id = (companion_system_id or autopilot_system_id, companion_component_id)
         self._baud = baud
         self._heartbeat_period_s = heartbeat_period_s
         self._link_timeout_s = link_timeout_s
@@ -87,22 +123,29 @@ class MavlinkVehicle(Vehicle):
         self._command_attempts = command_attempts
         self._prestream_s = prestream_s
         self._takeoff_tolerance_m = takeoff_tolerance_m
+        self._signing_key = signing_key
+        self._signing_link_id = signing_link_id
+        self._request_telemetry = request_telemetry
         self._clock = clock
         self._boot_s = clock()
 
-        self._conn: Any = None
+        self._transport: Transport | None = None
+        self._mav: Any = None  # encoder, used on the loop thread only
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reader: threading.Thread | None = None
         self._stop_reader = threading.Event()
         self._tasks: list[asyncio.Task[None]] = []
         self._identified: asyncio.Future[None] | None = None
+        self._heard_others: dict[tuple[int, int], int] = {}  # other autopilots: id -> type
 
-        self._target_system: int | None = None
-        self._target_component: int | None = None
+        self._identified_ok = False
         self._have_landed_state = False
         self._last_custom_mode: int | None = None
-        self._has_control = False  # companion requested and got OFFBOARD / GUIDED
+        self._commanding = False  # from arm to disarm: any mode we did not ask for = takeover
+        self._has_control = False  # the companion asked for and got OFFBOARD / GUIDED
         self._pending_modes: set[int] = set()  # modes the companion asked for, not yet seen
+        self._ground_position: PositionNed | None = None  # where the vehicle was armed
+        self._health = CompanionHealth.STANDBY
         self._last_setpoint_s = -math.inf
         self._stream_start_s = math.inf
         self._prestreamed = asyncio.Event()  # setpoints have flowed for prestream_s
@@ -110,17 +153,28 @@ class MavlinkVehicle(Vehicle):
         self._pending_ack: tuple[int, asyncio.Future[int]] | None = None
         self._ack_in_progress = False
         self._pending_param: tuple[str, asyncio.Future[float]] | None = None
+        self._statustext_id = 0
         self._counts: dict[str, int] = asdict(VehicleCounters())
+        self.telemetry_requests: dict[str, str] = {}  # message -> what the autopilot answered
 
     # --- lifecycle -------------------------------------------------------------------------
 
     async def connect(self, timeout_s: float = 30) -> None:
-        if self._conn is not None:
+        if self._transport is not None:
             raise RuntimeError("MavlinkVehicle is already connected; it is not reentrant")
         self._loop = asyncio.get_running_loop()
         self._identified = self._loop.create_future()
-        # Opening TCP/serial blocks (pymavlink retries a refused TCP connect), so not on the loop.
-        self._conn = await asyncio.to_thread(self._open)
+        # Opening TCP/serial blocks, so not on the loop.
+        try:
+            self._transport = await asyncio.to_thread(open_transport, self.url, baud=self._baud)
+        except OSError as exc:
+            raise LinkLostError(f"cannot open {self.url}: {exc.strerror or exc}") from None
+        system, component = self.companion_id
+        self._mav = mavlink2.MAVLink(_Writer(self), srcSystem=system, srcComponent=component)
+        if self._signing_key is not None:
+            setup_signing(
+                self._mav, self._signing_key, link_id=self._signing_link_id, sign_outgoing=True
+            )
         self._stop_reader.clear()
         self._reader = threading.Thread(target=self._read_forever, name="mavlink-reader")
         self._reader.daemon = True  # never keep the interpreter alive; close() joins it
@@ -131,34 +185,29 @@ class MavlinkVehicle(Vehicle):
         ]
         try:
             await asyncio.wait_for(asyncio.shield(self._identified), timeout_s)
+            if self._request_telemetry:
+                await self.request_telemetry()
         except TimeoutError:
             await self.close()
-            raise LinkLostError(
-                f"no {self.flavour.name} autopilot heartbeat on {self.url} within {timeout_s} s"
-            ) from None
+            raise LinkLostError(self._not_heard_message(timeout_s)) from None
         except BaseException:
             await self.close()
             raise
 
-    def _open(self) -> Any:
-        conn = mavutil.mavlink_connection(
-            self.url,
-            baud=self._baud,
-            source_system=self._fixed_system_id or 1,
-            source_component=self._component_id,
-            retries=1,
-            # TCP: let pymavlink reconnect after EOF (else its reader spins on a dead socket).
-            autoreconnect=self.url.startswith("tcp:"),
+    def _not_heard_message(self, timeout_s: float) -> str:
+        system, component = self.autopilot_id
+        text = (
+            f"no {self.flavour.name} autopilot heartbeat from system {system} component "
+            f"{component} on {self.url} within {timeout_s} s"
         )
-        # MAVLink 2 from the first byte, without pymavlink's global MAVLINK20 environment switch:
-        # a v2 parser (it also reads v1 frames) on this connection only.
-        conn.mav = mavlink2.MAVLink(
-            conn, srcSystem=self._fixed_system_id or 1, srcComponent=self._component_id
-        )
-        conn.mav.robust_parsing = True
-        conn.WIRE_PROTOCOL_VERSION = "2.0"
-        conn.first_byte = False
-        return conn
+        if self._heard_others:
+            others = ", ".join(f"system {s} component {c}" for s, c in self._heard_others)
+            text += f" (heard {others}: check vehicle.autopilot_system_id)"
+        if self._counts["signature_rejected"]:
+            text += (
+                f" ({self._counts['signature_rejected']} packets refused by signing: check the key)"
+            )
+        return text
 
     async def close(self) -> None:
         for task in self._tasks:
@@ -171,18 +220,18 @@ class MavlinkVehicle(Vehicle):
         if self._reader is not None:
             await asyncio.to_thread(self._reader.join, 2.0)
             self._reader = None
-        if self._conn is not None:
-            with contextlib.suppress(OSError):
-                self._conn.close()
-            self._conn = None
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
         self._fail_pending(LinkLostError("vehicle connection closed"))
         if self._hub.latest.autopilot_connected:
             self._hub.update(autopilot_connected=False)
         self._has_control = False
+        self._commanding = False
 
     @property
     def is_connected(self) -> bool:
-        return self._conn is not None and self._hub.latest.autopilot_connected
+        return self._transport is not None and self._hub.latest.autopilot_connected
 
     @property
     def counters(self) -> VehicleCounters:
@@ -196,86 +245,131 @@ class MavlinkVehicle(Vehicle):
     @property
     def target(self) -> tuple[int, int] | None:
         """(system id, component id) of the autopilot, once heard."""
-        if self._target_system is None or self._target_component is None:
-            return None
-        return self._target_system, self._target_component
+        return self.autopilot_id if self._identified_ok else None
+
+    @property
+    def peer_address(self) -> Address | None:
+        """The UDP address the companion sends to (None before the autopilot is heard)."""
+        return None if self._transport is None else self._transport.peer
+
+    @property
+    def home(self) -> PositionNed | None:
+        """Home in the local frame: the autopilot's own (PX4), else where the vehicle armed."""
+        return self._hub.latest.home_ned or self._ground_position
 
     # --- reader thread -> loop -------------------------------------------------------------
 
     def _read_forever(self) -> None:
-        conn, loop, clock = self._conn, self._loop, self._clock
-        assert loop is not None
+        transport, loop, clock = self._transport, self._loop, self._clock
+        assert transport is not None and loop is not None
+        parser = mavlink2.MAVLink(None, *self.companion_id)
+        parser.robust_parsing = True
+        if self._signing_key is not None:
+            setup_signing(parser, self._signing_key, link_id=0, sign_outgoing=False)
         while not self._stop_reader.is_set():
             try:
-                msg = conn.recv_match(blocking=True, timeout=0.1)
-            except Exception:  # socket errors, a failed TCP reconnect: count, keep reading
+                chunks = transport.read(0.1)
+            except Exception:  # socket errors, a failed reconnect: count, keep reading
                 if self._stop_reader.is_set():
                     return
-                loop.call_soon_threadsafe(self._count, "read_errors")
+                self._post(loop, self._count, "read_errors")
                 time.sleep(0.1)
                 continue
-            if msg is not None:
-                try:
-                    loop.call_soon_threadsafe(self._on_message, msg, clock())
-                except RuntimeError:  # loop closed under us
-                    return
+            for data, address in chunks:
+                if not transport.accepts(address):
+                    self._post(loop, self._count, "foreign_datagrams")
+                    continue
+                messages, bad = _parse(parser, data, transport.datagrams)
+                now = clock()
+                if bad:
+                    self._post(loop, self._count_bad, bad, transport.datagrams)
+                for msg in messages:
+                    if not self._post(loop, self._on_message, msg, now, address):
+                        return
+
+    @staticmethod
+    def _post(loop: asyncio.AbstractEventLoop, fn: Callable[..., None], *args: Any) -> bool:
+        try:
+            loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:  # loop closed under us
+            return False
+        return True
 
     def _count(self, name: str, n: int = 1) -> None:
         self._counts[name] += n
 
-    def _on_message(self, msg: Any, now_s: float) -> None:
+    def _count_bad(self, bad: list[str], datagram: bool) -> None:
+        for reason in bad:
+            if "signature" in reason:
+                self._counts["signature_rejected"] += 1
+            else:
+                self._counts["bad_packets"] += 1
+        if datagram:
+            self._counts["bad_datagrams"] += 1
+
+    def _on_message(self, msg: Any, now_s: float, address: Address | None) -> None:
         kind = msg.get_type()
-        if kind == "BAD_DATA":
-            self._counts["bad_packets"] += 1
-            return
         if kind.startswith("UNKNOWN"):
             self._counts["unknown_messages"] += 1
+            return
+        peer = None if self._transport is None else self._transport.peer
+        if peer is not None and address is not None and address != peer:
+            self._counts["foreign_datagrams"] += 1  # arrived before the peer was pinned
+            return
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot_id:
+            self._counts["foreign_messages"] += 1
+            if kind == "HEARTBEAT":
+                self._note_other_heartbeat(msg)
             return
         self._counts["messages_received"] += 1
         try:
             if kind == "HEARTBEAT":
-                self._on_heartbeat(msg, now_s)
+                self._on_heartbeat(msg, now_s, address)
                 return
-            if (msg.get_srcSystem(), msg.get_srcComponent()) != self.target:
-                return  # GCS, cameras, our own echo: not telemetry of our vehicle
+            if not self._identified_ok:
+                return  # nothing counts before the autopilot's own heartbeat
             handler = _HANDLERS.get(kind)
             if handler is not None:
                 handler(self, msg, now_s)
-        except (AttributeError, TypeError, ValueError):  # a decodable but nonsensical message
-            self._counts["bad_packets"] += 1
+        except (AttributeError, TypeError, ValueError, OverflowError):
+            self._counts["invalid_values"] += 1  # decodable but nonsensical
 
-    def _on_heartbeat(self, msg: Any, now_s: float) -> None:
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if self.target is None:
-            if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID or msg.type in _NOT_AUTOPILOT_TYPES:
+    def _note_other_heartbeat(self, msg: Any) -> None:
+        if msg.type not in _NOT_AUTOPILOT_TYPES and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID:
+            self._heard_others[(msg.get_srcSystem(), msg.get_srcComponent())] = msg.autopilot
+
+    def _on_heartbeat(self, msg: Any, now_s: float, address: Address | None) -> None:
+        if msg.autopilot != self.flavour.autopilot or msg.type in _NOT_AUTOPILOT_TYPES:
+            if self._identified_ok:
+                self._counts["invalid_values"] += 1  # our autopilot's id, another kind: spoof?
                 return
-            if msg.autopilot != self.flavour.autopilot:
-                heard = AUTOPILOT_NAMES.get(msg.autopilot, f"MAV_AUTOPILOT {msg.autopilot}")
-                other = _FLAVOUR_OF_AUTOPILOT.get(msg.autopilot, "neither: unsupported")
-                self._resolve_identified(
-                    ConfigError(
-                        f"vehicle flavour is {self.flavour.name!r} but the autopilot on "
-                        f"{self.url} is {heard}; set the vehicle flavour to {other!r} "
-                        "(allowed: 'px4', 'ardupilot')"
-                    )
+            heard = AUTOPILOT_NAMES.get(msg.autopilot, f"MAV_AUTOPILOT {msg.autopilot}")
+            other = _FLAVOUR_OF_AUTOPILOT.get(msg.autopilot, "neither: unsupported")
+            self._resolve_identified(
+                ConfigError(
+                    f"vehicle flavour is {self.flavour.name!r} but the autopilot on "
+                    f"{self.url} is {heard}; set vehicle.type to {other!r} "
+                    "(allowed: 'px4', 'ardupilot')"
                 )
-                return
-            self._target_system, self._target_component = src
-            if self._fixed_system_id is None:
-                self._conn.mav.srcSystem = src[0]  # same system id as the vehicle
-        elif src != self.target:
+            )
             return
+        if not self._identified_ok:
+            self._identified_ok = True
+            if self._transport is not None:
+                self._transport.pin(address)
         armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         custom_mode = int(msg.custom_mode)
-        mode = self.flavour.mode_name(custom_mode)
         t = self._hub.latest
+        if t.armed and not armed:
+            self._commanding = False  # disarmed: takeover watch ends with the flight
+            self._has_control = False
         in_air = t.in_air if self._have_landed_state else self._guess_in_air(armed, t)
         self._hub.publish(
             replace(
                 t,
                 time_s=now_s,
                 armed=armed,
-                mode=mode,
+                mode=self.flavour.mode_name(custom_mode),
                 custom_mode=custom_mode,
                 in_air=in_air,
                 autopilot_connected=True,
@@ -291,14 +385,11 @@ class MavlinkVehicle(Vehicle):
     def _on_mode_changed(self, previous: int, custom_mode: int, now_s: float) -> None:
         by_companion = custom_mode in self._pending_modes
         self._pending_modes.discard(custom_mode)
+        automatic = custom_mode in self.flavour.automatic_successors(previous)
         new_name = self.flavour.mode_name(custom_mode)
-        if (
-            self._has_control
-            and not by_companion
-            and not self.flavour.is_companion_mode(custom_mode)
-        ):
+        if self._commanding and not by_companion and not automatic:
             # Pilot, GCS or an autopilot failsafe moved the vehicle: the companion lets go and
-            # stays let go (only an explicit start_velocity_control() takes control again).
+            # stays let go; nothing in the companion takes control back by itself.
             self._has_control = False
             self._flag_takeover(new_name)
         self._notify_mode_change(
@@ -306,7 +397,7 @@ class MavlinkVehicle(Vehicle):
                 old_mode=self.flavour.mode_name(previous),
                 new_mode=new_name,
                 custom_mode=custom_mode,
-                by_companion=by_companion,
+                by_companion=by_companion or automatic,
                 time_s=now_s,
             )
         )
@@ -320,31 +411,72 @@ class MavlinkVehicle(Vehicle):
         else:
             fut.set_exception(error)
 
-    @staticmethod
-    def _guess_in_air(armed: bool, t: Telemetry) -> bool:
-        # Without EXTENDED_SYS_STATE: armed and clearly above the home altitude.
-        return armed and t.position_ned is not None and t.position_ned.down_m < -0.3
+    def _guess_in_air(self, armed: bool, t: Telemetry) -> bool:
+        # Without EXTENDED_SYS_STATE: armed and clearly above home.
+        if not armed or t.position_ned is None:
+            return False
+        home = self.home
+        return t.position_ned.down_m - (home.down_m if home else 0.0) < -0.3
 
     def _on_local_position(self, msg: Any, now_s: float) -> None:
-        t = self._hub.latest
-        position = PositionNed(float(msg.x), float(msg.y), float(msg.z))
+        values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        if not all(math.isfinite(v) for v in values):
+            self._counts["invalid_values"] += 1
+            return  # a NaN position is no position: it ages like a missing one
         t = replace(
-            t,
+            self._hub.latest,
             time_s=now_s,
-            position_ned=position,
+            position_ned=PositionNed(float(msg.x), float(msg.y), float(msg.z)),
             velocity_ned=VelocityNed(float(msg.vx), float(msg.vy), float(msg.vz)),
+            position_time_s=now_s,
         )
         if not self._have_landed_state:
             t = replace(t, in_air=self._guess_in_air(t.armed, t))
         self._hub.publish(t)
 
     def _on_attitude(self, msg: Any, now_s: float) -> None:
-        attitude = Attitude(float(msg.roll), float(msg.pitch), float(msg.yaw))
-        self._hub.update(time_s=now_s, attitude=attitude)
+        values = (msg.roll, msg.pitch, msg.yaw, msg.yawspeed)
+        if not all(math.isfinite(v) for v in values):
+            self._counts["invalid_values"] += 1
+            return
+        attitude = Attitude(*(float(v) for v in values))
+        self._hub.update(time_s=now_s, attitude=attitude, attitude_time_s=now_s)
 
     def _on_extended_sys_state(self, msg: Any, now_s: float) -> None:
         self._have_landed_state = True
         self._hub.update(time_s=now_s, in_air=msg.landed_state in _IN_AIR_STATES)
+
+    def _on_sys_status(self, msg: Any, now_s: float) -> None:
+        pct = None if msg.battery_remaining < 0 else float(msg.battery_remaining)
+        volts = None if msg.voltage_battery in (0, 0xFFFF) else msg.voltage_battery / 1000.0
+        self._hub.update(
+            time_s=now_s, battery_remaining_pct=pct, battery_voltage_v=volts, battery_time_s=now_s
+        )
+
+    def _on_battery_status(self, msg: Any, now_s: float) -> None:
+        if msg.id != 0:
+            return  # the first battery is the one SYS_STATUS reports too
+        cells = [v for v in msg.voltages if v not in (0xFFFF, 0)]
+        volts = sum(cells) / 1000.0 if cells else self._hub.latest.battery_voltage_v
+        pct = None if msg.battery_remaining < 0 else float(msg.battery_remaining)
+        self._hub.update(
+            time_s=now_s, battery_remaining_pct=pct, battery_voltage_v=volts, battery_time_s=now_s
+        )
+
+    def _on_home_position(self, msg: Any, now_s: float) -> None:
+        if not self.flavour.home_in_local_frame:
+            return  # ArduPilot sends x = y = z = 0: home is where it armed
+        values = (msg.x, msg.y, msg.z)
+        if not all(math.isfinite(v) for v in values):
+            self._counts["invalid_values"] += 1
+            return
+        self._hub.update(time_s=now_s, home_ned=PositionNed(*(float(v) for v in values)))
+
+    def _on_estimator(self, msg: Any, now_s: float) -> None:
+        ok, detail = self.flavour.estimator_verdict(int(msg.flags))
+        self._hub.update(
+            time_s=now_s, estimator_ok=ok, estimator_detail=detail, estimator_time_s=now_s
+        )
 
     def _on_statustext(self, msg: Any, now_s: float) -> None:
         texts = (*self._hub.latest.status_texts, str(msg.text))[-_STATUS_TEXTS_KEPT:]
@@ -353,6 +485,11 @@ class MavlinkVehicle(Vehicle):
     def _on_command_ack(self, msg: Any, now_s: float) -> None:
         pending = self._pending_ack
         if pending is None or pending[0] != msg.command or pending[1].done():
+            return
+        # PX4 sends every ACK on every link: only ours (or an unaddressed one) counts.
+        target = (msg.target_system, msg.target_component)
+        if target != (0, 0) and target != self.companion_id:
+            self._counts["foreign_messages"] += 1
             return
         if msg.result == mavlink2.MAV_RESULT_IN_PROGRESS:
             self._ack_in_progress = True
@@ -368,15 +505,15 @@ class MavlinkVehicle(Vehicle):
 
     async def _heartbeat_forever(self) -> None:
         period = self._heartbeat_period_s
-        next_s = self._loop.time() if self._loop else 0.0
+        next_s = asyncio.get_running_loop().time()
         while True:
             self._send(
-                self._conn.mav.heartbeat_send,
+                self._mav.heartbeat_send,
                 mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
                 mavlink2.MAV_AUTOPILOT_INVALID,
                 0,
                 0,
-                mavlink2.MAV_STATE_ACTIVE,
+                _HEALTH_STATE[self._health],
             )
             self._counts["heartbeats_sent"] += 1
             next_s += period
@@ -398,6 +535,8 @@ class MavlinkVehicle(Vehicle):
         self._hub.fail_waiters(error)
 
     def _send(self, method: Callable[..., None], *args: Any) -> None:
+        if self._mav is None:
+            return
         try:
             method(*args)
         except OSError:
@@ -405,13 +544,15 @@ class MavlinkVehicle(Vehicle):
 
     def _require_target(self) -> tuple[int, int]:
         target = self.target
-        if target is None or self._conn is None:
+        if target is None or self._transport is None:
             raise LinkLostError("not connected to the autopilot")
         return target
 
     # --- command protocol ------------------------------------------------------------------
 
-    async def command(self, cmd: CommandLong, *, timeout_s: float | None = None) -> None:
+    async def command(
+        self, cmd: CommandLong, *, timeout_s: float | None = None, attempts: int | None = None
+    ) -> None:
         """Send COMMAND_LONG until its COMMAND_ACK; raise unless the result is ACCEPTED.
 
         Each resend increments the confirmation field (MAVLink command protocol). An
@@ -419,16 +560,17 @@ class MavlinkVehicle(Vehicle):
         """
         system, component = self._require_target()
         timeout = self._command_timeout_s if timeout_s is None else timeout_s
+        max_attempts = self._command_attempts if attempts is None else attempts
         async with self._command_lock:
             future: asyncio.Future[int] = asyncio.get_running_loop().create_future()
             self._pending_ack = (cmd.command, future)
             self._ack_in_progress = False
             try:
                 attempt = 0
-                while attempt < self._command_attempts:
+                while attempt < max_attempts:
                     if not self._ack_in_progress:
                         self._send(
-                            self._conn.mav.command_long_send,
+                            self._mav.command_long_send,
                             system,
                             component,
                             cmd.command,
@@ -452,6 +594,68 @@ class MavlinkVehicle(Vehicle):
             raise VehicleRejected(cmd.command, result, _result_name(result))
         self._counts["commands_acked"] += 1
 
+    async def request_telemetry(self) -> dict[str, str]:
+        """Ask for every stream the companion reads (SET_MESSAGE_INTERVAL), as MAVSDK does:
+        stock ArduCopter streams almost nothing on most ports until asked. Returns (and keeps
+        in `telemetry_requests`) what the autopilot answered for each message."""
+        for msg_id, rate_hz in self.flavour.telemetry_rates_hz().items():
+            name = mavlink2.mavlink_map[msg_id].msgname
+            interval_us = 1e6 / rate_hz
+            cmd = CommandLong(
+                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                (float(msg_id), interval_us, 0.0, 0.0, 0.0, 0.0, 0.0),
+            )
+            try:
+                await self.command(cmd, timeout_s=0.5, attempts=2)
+                self.telemetry_requests[name] = "accepted"
+            except VehicleRejected as error:
+                self.telemetry_requests[name] = _result_name(error.result) or "no answer"
+        refused = {k: v for k, v in self.telemetry_requests.items() if v != "accepted"}
+        if refused and self.flavour.name == "ardupilot":
+            self._request_data_streams()  # older ArduPilot: the stream groups instead
+        if refused:
+            log.warning("telemetry requests not accepted: %s", refused)
+        return dict(self.telemetry_requests)
+
+    def _request_data_streams(self) -> None:
+        system, component = self._require_target()
+        for stream, rate in ((mavlink2.MAV_DATA_STREAM_POSITION, 20),
+                             (mavlink2.MAV_DATA_STREAM_EXTRA1, 20),
+                             (mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS, 2),
+                             (mavlink2.MAV_DATA_STREAM_EXTRA3, 2)):  # fmt: skip
+            self._send(self._mav.request_data_stream_send, system, component, stream, rate, 1)
+
+    async def wait_ready(self, timeout_s: float, *, max_age_s: float = 1.0) -> Telemetry:
+        """Wait until the streams the companion flies on arrive (position, attitude) and the
+        autopilot's estimator, if it reports one, says its position is usable. Raises
+        NotReadyError naming what is missing, before anything arms."""
+
+        def ready(t: Telemetry) -> bool:
+            now = self._clock()
+            return (
+                now - t.position_time_s <= max_age_s
+                and now - t.attitude_time_s <= max_age_s
+                and t.estimator_ok is not False
+            )
+
+        try:
+            return await self.wait_until(ready, timeout_s)
+        except TimeoutError:
+            pass
+        t, now = self._hub.latest, self._clock()
+        missing = []
+        if not now - t.position_time_s <= max_age_s:
+            missing.append("LOCAL_POSITION_NED")
+        if not now - t.attitude_time_s <= max_age_s:
+            missing.append("ATTITUDE")
+        if t.estimator_ok is False:
+            missing.append(f"a usable position estimate ({t.estimator_detail})")
+        answers = ", ".join(f"{k}: {v}" for k, v in self.telemetry_requests.items()) or "none"
+        raise NotReadyError(
+            f"the {self.flavour.name} autopilot on {self.url} is not ready to fly after "
+            f"{timeout_s:.0f} s: no {' and no '.join(missing)} (stream requests: {answers})"
+        )
+
     async def set_param(self, name: str, value: float) -> float:
         """PARAM_SET a float parameter and wait for the PARAM_VALUE echo; returns the value."""
         system, component = self._require_target()
@@ -461,7 +665,7 @@ class MavlinkVehicle(Vehicle):
             try:
                 for _ in range(self._command_attempts):
                     self._send(
-                        self._conn.mav.param_set_send,
+                        self._mav.param_set_send,
                         system,
                         component,
                         name.encode(),
@@ -491,23 +695,42 @@ class MavlinkVehicle(Vehicle):
         self._counts["commands_acked"] += 1
         return echoed
 
+    async def _request_mode(
+        self, cmd: CommandLong, custom_mode: int, *, confirm_timeout_s: float = 5.0
+    ) -> None:
+        """Send a mode-changing command and wait until the heartbeat shows `custom_mode`."""
+        self._pending_modes.add(custom_mode)
+        try:
+            await self.command(cmd)
+            try:
+                await self._wait_or_takeover(
+                    lambda t: t.custom_mode == custom_mode, confirm_timeout_s
+                )
+            except TimeoutError:
+                raise VehicleRejected(
+                    cmd.command,
+                    mavlink2.MAV_RESULT_ACCEPTED,
+                    f"accepted, but the vehicle never showed {self.flavour.mode_name(custom_mode)}",
+                ) from None
+        finally:
+            # Seen (and discarded) or never coming: either way no longer ours to expect.
+            self._pending_modes.discard(custom_mode)
+
     async def set_mode(self, custom_mode: int, *, confirm_timeout_s: float = 5.0) -> None:
         """Request a flight mode and wait until the heartbeat shows it."""
-        self._pending_modes = {custom_mode}
-        cmd = self.flavour.set_mode_command(custom_mode)
-        await self.command(cmd)
-        try:
-            await self.wait_until(lambda t: t.custom_mode == custom_mode, confirm_timeout_s)
-        except TimeoutError:
-            raise VehicleRejected(
-                cmd.command,
-                mavlink2.MAV_RESULT_ACCEPTED,
-                f"accepted, but the vehicle never showed {self.flavour.mode_name(custom_mode)}",
-            ) from None
+        if self._operator_took_over.is_set():
+            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+        await self._request_mode(
+            self.flavour.set_mode_command(custom_mode),
+            custom_mode,
+            confirm_timeout_s=confirm_timeout_s,
+        )
 
     async def _wait_or_takeover(
         self, predicate: Callable[[Telemetry], bool], timeout_s: float
     ) -> Telemetry:
+        if self._operator_took_over.is_set():
+            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
         wait = asyncio.ensure_future(self.wait_until(predicate, timeout_s))
         takeover = asyncio.ensure_future(self._operator_took_over.wait())
         try:
@@ -518,7 +741,7 @@ class MavlinkVehicle(Vehicle):
                 wait.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await wait
-        if not wait.done():
+        if not wait.done() or wait.cancelled():
             raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
         return wait.result()
 
@@ -538,19 +761,26 @@ class MavlinkVehicle(Vehicle):
                 retryable = error.result in (
                     mavlink2.MAV_RESULT_FAILED,
                     mavlink2.MAV_RESULT_TEMPORARILY_REJECTED,
+                    mavlink2.MAV_RESULT_ACCEPTED,  # accepted, then undone (ArduCopter at boot)
                 )
                 if not retryable or self._clock() >= deadline_s:
-                    reason = "; ".join(self.telemetry.status_texts[-2:])
+                    reason = "; ".join(self.telemetry.status_texts[-2:]) or str(error)
                     raise VehicleRejected(error.command, error.result, reason) from None
                 await asyncio.sleep(0.5)
 
     async def arm(self, ready_timeout_s: float = 20.0) -> None:
         """Arm, retrying while the autopilot says it is not ready yet (EKF / GPS warm-up).
 
+        From here to disarm, any mode change the companion did not ask for is a takeover.
         ArduCopter is put in GUIDED first (its documented companion sequence); a refusal that
         outlasts `ready_timeout_s` raises `VehicleRejected` with the autopilot's last reason.
         """
+        if self._operator_took_over.is_set():
+            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
         deadline = self._clock() + ready_timeout_s
+        t = self._hub.latest
+        self._ground_position = t.position_ned
+        self._commanding = True
         if self.flavour.name == "ardupilot":
             guided = self.flavour.companion_mode()
             await self._retry_while_not_ready(lambda: self.set_mode(guided), deadline)
@@ -558,13 +788,15 @@ class MavlinkVehicle(Vehicle):
         cmd = self.flavour.arm_command(True)
         await self._retry_while_not_ready(lambda: self.command(cmd), deadline)
         try:
-            await self.wait_until(lambda t: t.armed, 5.0)
+            await self._wait_or_takeover(lambda t: t.armed, 5.0)
         except TimeoutError:
             raise VehicleRejected(
                 cmd.command, mavlink2.MAV_RESULT_ACCEPTED, "accepted, but never showed armed"
             ) from None
+        self._ground_position = self._hub.latest.position_ned or self._ground_position
 
-    async def takeoff(self, altitude_m: float) -> None:
+    async def takeoff(self, altitude_m: float, timeout_s: float | None = None) -> None:
+        """Climb to `altitude_m` above home (not above the EKF origin)."""
         param, cmd = self.flavour.takeoff_commands(altitude_m)
         if param is not None:
             await self.set_param(*param)
@@ -574,16 +806,20 @@ class MavlinkVehicle(Vehicle):
             self._has_control = True
         else:
             # PX4 goes AUTO.TAKEOFF, then AUTO.LOITER by itself at the altitude.
-            self._pending_modes = {codec.PX4_TAKEOFF.custom_mode, codec.PX4_LOITER.custom_mode}
+            self._pending_modes.add(codec.PX4_TAKEOFF.custom_mode)
         await self.command(cmd)
-        target_down_m = -(altitude_m - self._takeoff_tolerance_m)
+        home = self.home
+        home_down = home.down_m if home is not None else 0.0
+        target_down_m = home_down - (altitude_m - self._takeoff_tolerance_m)
         await self._wait_or_takeover(
             lambda t: t.position_ned is not None and t.position_ned.down_m <= target_down_m,
-            30.0 + altitude_m / 0.5,
+            timeout_s if timeout_s is not None else 30.0 + altitude_m / 0.5,
         )
 
     async def start_velocity_control(self) -> None:
-        self._clear_takeover()
+        """Enter OFFBOARD / GUIDED. Never after a takeover: that is the pilot's vehicle now."""
+        if self._operator_took_over.is_set():
+            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
         mode = self.flavour.companion_mode()
         if self.in_companion_mode:
             self._has_control = True
@@ -613,16 +849,10 @@ class MavlinkVehicle(Vehicle):
         if self._operator_took_over.is_set():
             raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
         system, component = self._require_target()
-        roll = pitch = None
-        attitude = self._hub.latest.attitude
-        if self.flavour.tilt_compensate and attitude is not None:
-            roll, pitch = attitude.roll_rad, attitude.pitch_rad
-        f = codec.velocity_setpoint_fields(
-            command, self.flavour.velocity_frame, roll_rad=roll, pitch_rad=pitch
-        )
+        f = codec.velocity_setpoint_fields(command, self.flavour.velocity_frame)
         now = self._clock()
         self._send(
-            self._conn.mav.set_position_target_local_ned_send,
+            self._mav.set_position_target_local_ned_send,
             int((now - self._boot_s) * 1000) & 0xFFFFFFFF,
             system,
             component,
@@ -651,18 +881,33 @@ class MavlinkVehicle(Vehicle):
     async def hover(self) -> None:
         await self.send_velocity(VelocityCommand.hover(self._clock()))
 
-    async def land(self) -> None:
+    async def enter_safe_mode(self, mode: SafeMode) -> None:
+        if self._operator_took_over.is_set():
+            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+        cmd, custom_mode = self.flavour.safe_mode_command(mode)
+        if self._hub.latest.custom_mode == custom_mode and self._hub.latest.autopilot_connected:
+            self._has_control = False
+            return
+        await self._request_mode(cmd, custom_mode)
         self._has_control = False
-        cmd = self.flavour.land_command()
-        self._pending_modes = {
-            codec.PX4_LAND.custom_mode
-            if self.flavour.name == "px4"
-            else codec.ARDUCOPTER_MODES["LAND"]
-        }
-        await self.command(cmd)
-        await self.wait_until(lambda t: not t.in_air, 120.0)
+
+    def send_safe_mode_blind(self, mode: SafeMode) -> None:
+        cmd, custom_mode = self.flavour.safe_mode_command(mode)
+        self._pending_modes.add(custom_mode)
+        if self._transport is None:
+            return
+        system, component = self.autopilot_id
+        self._send(self._mav.command_long_send, system, component, cmd.command, 0, *cmd.params)
+        self._counts["commands_sent"] += 1
+
+    async def wait_landed(self, timeout_s: float) -> None:
+        await self._wait_or_takeover(lambda t: not t.in_air, timeout_s)
         with contextlib.suppress(TimeoutError):
-            await self.wait_until(lambda t: not t.armed, 10.0)  # if the autopilot disarms
+            await self._wait_or_takeover(lambda t: not t.armed, 10.0)  # if it disarms itself
+
+    async def land(self) -> None:
+        await self.enter_safe_mode(SafeMode.LAND)
+        await self.wait_landed(120.0)
 
     async def hand_back(self) -> None:
         had_control, self._has_control = self._has_control, False
@@ -670,7 +915,62 @@ class MavlinkVehicle(Vehicle):
             return  # the operator owns the vehicle now; nothing to hand back
         t = self._hub.latest
         if (had_control or self.in_companion_mode) and t.armed:
-            await self.set_mode(self.flavour.hold_mode())
+            await self.enter_safe_mode(SafeMode.HOLD)
+
+    def send_statustext(self, severity: str, text: str) -> None:
+        """STATUSTEXT, in 50-character chunks sharing one id when longer (MAVLink 2)."""
+        level = getattr(mavlink2, f"MAV_SEVERITY_{severity.upper()}", mavlink2.MAV_SEVERITY_INFO)
+        data = text.encode("utf-8", "replace")
+        chunks = [data[i : i + _STATUSTEXT_LEN] for i in range(0, len(data), _STATUSTEXT_LEN)]
+        if len(chunks) == 1:
+            self._send(self._mav.statustext_send, level, chunks[0], 0, 0)
+            return
+        self._statustext_id = self._statustext_id % 0xFFFF + 1
+        for seq, chunk in enumerate(chunks[:8]):
+            self._send(self._mav.statustext_send, level, chunk, self._statustext_id, seq)
+
+    def set_health(self, health: CompanionHealth) -> None:
+        self._health = health
+
+
+class _Writer:
+    """The file object pymavlink's encoder writes packed frames to."""
+
+    def __init__(self, vehicle: MavlinkVehicle) -> None:
+        self._vehicle = vehicle
+
+    def write(self, data: bytes) -> None:
+        transport = self._vehicle._transport
+        if transport is not None:
+            transport.write(bytes(data))
+
+
+def _parse(parser: mavlink2.MAVLink, data: bytes, datagram: bool) -> tuple[list[Any], list[str]]:
+    """Decode one chunk; returns the good messages and the reasons of the bad ones. A datagram
+    is parsed on its own: a frame never spans datagrams, so leftover bytes are a bad frame."""
+    try:
+        messages = parser.parse_buffer(data) or []
+    except Exception as exc:  # pymavlink raises on some pathological input
+        _reset(parser)
+        return [], [f"parser error {type(exc).__name__}"]
+    good, bad = [], []
+    for msg in messages:
+        if msg.get_type() == "BAD_DATA":
+            bad.append(str(getattr(msg, "reason", "bad data")))
+        else:
+            good.append(msg)
+    if datagram and len(parser.buf) > parser.buf_index:
+        bad.append("truncated frame in datagram")
+        _reset(parser)
+    return good, bad
+
+
+def _reset(parser: mavlink2.MAVLink) -> None:
+    """Drop a pymavlink parser's partial frame (its documented state: buf, buf_index)."""
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False
 
 
 def _result_name(result: int) -> str:
@@ -682,6 +982,11 @@ _HANDLERS: dict[str, Callable[[MavlinkVehicle, Any, float], None]] = {
     "LOCAL_POSITION_NED": MavlinkVehicle._on_local_position,
     "ATTITUDE": MavlinkVehicle._on_attitude,
     "EXTENDED_SYS_STATE": MavlinkVehicle._on_extended_sys_state,
+    "SYS_STATUS": MavlinkVehicle._on_sys_status,
+    "BATTERY_STATUS": MavlinkVehicle._on_battery_status,
+    "HOME_POSITION": MavlinkVehicle._on_home_position,
+    "ESTIMATOR_STATUS": MavlinkVehicle._on_estimator,
+    "EKF_STATUS_REPORT": MavlinkVehicle._on_estimator,
     "STATUSTEXT": MavlinkVehicle._on_statustext,
     "COMMAND_ACK": MavlinkVehicle._on_command_ack,
     "PARAM_VALUE": MavlinkVehicle._on_param_value,

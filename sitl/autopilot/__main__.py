@@ -17,11 +17,13 @@ import threading
 from sitl.autopilot.base import GeoHome
 from sitl.autopilot.runner import (
     VEHICLES,
+    add_fault_arguments,
     ardupilot_default_links,
     build_autopilot,
     parse_param,
     px4_default_links,
     run_forever,
+    signing_key_from,
 )
 from sitl.autopilot.transport import LinkSpec
 from sitl.dynamics import Multirotor
@@ -63,6 +65,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--home", type=_triple, default=None, help="fake GPS home lat,lon,alt")
     ap.add_argument("--duration", type=float, default=None, help="exit after this many s")
     ap.add_argument("--log-level", default="WARNING")
+    add_fault_arguments(ap)
     return ap.parse_args(argv)
 
 
@@ -101,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
             home=home,
             ready_delay_s=args.ready_delay,
             params=dict(args.param),
+            origin_offset_ned=args.origin_offset,
+            record_path=args.record,
+            signing_key=signing_key_from(args.signing_key),
         )
     except OSError as exc:
         print(f"error: cannot open the MAVLink links {specs}: {exc}", file=sys.stderr)

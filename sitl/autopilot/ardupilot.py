@@ -11,8 +11,9 @@ GCS failsafe (FS_GCS_*) counting only MAV_GCS_SYSID heartbeats; a simple altitud
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -62,6 +63,8 @@ FRAMES = {
 BODY_FRAMES = {M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED}
 
 COPTER_VERSION = (4, 5, 7)
+HOVER_CURRENT_A = 10.0  # what the battery model draws in the air
+EKF_DEAD_RECKONING_S = 3.0  # position kept after the GPS goes (until FS_EKF_THRESH)
 LAND_DISARM_DELAY_S = 1.0  # land detector + disarm after touchdown
 
 
@@ -92,6 +95,7 @@ class ArduCopterAutopilot(EmulatedAutopilot):
         home: GeoHome | None = None,
         ready_delay_s: float = 2.0,
         boot_time_s: float | None = None,
+        **kwargs: Any,
     ) -> None:
         super().__init__(
             vehicle,
@@ -102,6 +106,7 @@ class ArduCopterAutopilot(EmulatedAutopilot):
             home=home,
             ready_delay_s=ready_delay_s,
             boot_time_s=boot_time_s,
+            **kwargs,
         )
         self.mode = STABILIZE
         self._guided = self._hold_state(0.0)
@@ -114,10 +119,74 @@ class ArduCopterAutopilot(EmulatedAutopilot):
         self._gcs_failsafe = False
         self._fence_breached = False
         self._ekf_announced = False
+        self._consumed_mah = 0.0
+        self._gps_lost_since: float | None = None
+        self._ekf_failsafe = False
+        self._last_control_s: float | None = None
 
     # ------------------------------------------------------------------ identity
     def custom_mode(self) -> int:
         return self.mode
+
+    def mode_name(self) -> str:
+        return MODE_NAMES.get(self.mode, f"MODE{self.mode}")
+
+    def accepts_unsigned(self, link_index: int) -> Callable[[int], bool] | None:
+        # ArduPilot takes everything unsigned on channel 0 (SERIAL0: USB, or TCP 5760 in
+        # SITL), and RADIO_STATUS / RADIO anywhere (GCS_Signing.cpp).
+        if link_index == 0:
+            return lambda msg_id: True
+        return lambda msg_id: msg_id in (M.MAVLINK_MSG_ID_RADIO_STATUS, M.MAVLINK_MSG_ID_RADIO)
+
+    def gps_fix(self, now_s: float) -> bool:
+        return self.is_ready(now_s) and self._gps_lost_since is None
+
+    def position_valid(self, now_s: float) -> bool:
+        """EKF3 dead-reckons a short while without GPS, then has no relative position (and
+        LOCAL_POSITION_NED stops: `send_local_position` needs one)."""
+        if not self.is_ready(now_s):
+            return False
+        lost = self._gps_lost_since
+        return lost is None or now_s - lost < EKF_DEAD_RECKONING_S
+
+    def _battery_pct(self, now_s: float) -> float:
+        capacity = self.params.get("BATT_CAPACITY")
+        return 100.0 if capacity <= 0 else max(0.0, 100.0 - 100.0 * self._consumed_mah / capacity)
+
+    def _simulate_sensors(self, now_s: float) -> None:
+        dt = 0.0 if self._last_control_s is None else max(0.0, now_s - self._last_control_s)
+        self._last_control_s = now_s
+        if self.armed and not self.vehicle.state.on_ground:
+            self._consumed_mah += HOVER_CURRENT_A * 1000.0 * dt / 3600.0
+        if not self.params.get_int("SIM_GPS1_ENABLE"):
+            if self._gps_lost_since is None:
+                self._gps_lost_since = now_s
+                self.send_statustext(SEV_WARNING, "GPS 1: no fix", now_s=now_s)
+        elif self._gps_lost_since is not None:
+            self._gps_lost_since = None
+            self.send_statustext(SEV_INFO, "GPS 1: detected", now_s=now_s)
+
+    def _ekf_failsafe_check(self, now_s: float) -> None:
+        """No position in a mode that needs it: FS_EKF_ACTION (1: LAND, the default)."""
+        bad = self.armed and not self.position_valid(now_s) and self.mode in GPS_MODES
+        if not bad:
+            if self._ekf_failsafe and self.position_valid(now_s):
+                self._ekf_failsafe = False
+                self.send_statustext(SEV_INFO, "EKF Failsafe Cleared", now_s=now_s)
+            return
+        if self._ekf_failsafe or self.vehicle.state.on_ground:
+            return
+        self._ekf_failsafe = True
+        self.send_statustext(SEV_CRITICAL, "EKF Failsafe: changed to LAND Mode", now_s=now_s)
+        if self.params.get_int("FS_EKF_ACTION") in (1, 3):
+            self._set_mode(LAND, now_s)
+
+    def home_position_local(self) -> np.ndarray:
+        return np.zeros(3)  # ArduPilot's HOME_POSITION carries lat/lon/alt only
+
+    def battery(self, now_s: float) -> tuple[float, float]:
+        volts = self.params.get("SIM_BATT_VOLTAGE")
+        return self._battery_pct(now_s), volts
 
     def base_mode(self) -> int:
         mode = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -290,7 +359,7 @@ class ArduCopterAutopilot(EmulatedAutopilot):
         if not self.vehicle.state.on_ground or not math.isfinite(alt_rel_m) or alt_rel_m <= 0:
             return FAILED
         target = self.local_position()
-        target[2] = -alt_rel_m
+        target[2] = self.home_local()[2] - alt_rel_m  # param7 is above home, not the origin
         self._guided = _Guided("takeoff", now_s, target, np.zeros(3))
         return ACCEPTED
 
@@ -308,6 +377,8 @@ class ArduCopterAutopilot(EmulatedAutopilot):
         if self.is_ready(now_s) and not self._ekf_announced:
             self._ekf_announced = True
             self.send_statustext(SEV_INFO, "EKF3 IMU0 is using GPS")
+        self._simulate_sensors(now_s)
+        self._ekf_failsafe_check(now_s)
         self._gcs_failsafe_check(now_s)
         self._fence_check(now_s)
         self._auto_disarm(now_s)
@@ -367,7 +438,7 @@ class ArduCopterAutopilot(EmulatedAutopilot):
 
     def _land_velocity(self, target: np.ndarray) -> np.ndarray:
         vel = self.hold_velocity(target, self._speeds()[0], 0.0, 0.0)
-        alt = float(-self.local_position()[2])
+        alt = self.altitude_above_home()
         vel[2] = self.params.get("LAND_SPEED") / 100.0 if alt < 10.0 else self._speeds()[2]
         return vel
 
@@ -402,7 +473,7 @@ class ArduCopterAutopilot(EmulatedAutopilot):
             return
         if self.vehicle.state.on_ground:
             return
-        pos = self.local_position()
+        pos = self.relative_to_home()
         ftype = self.params.get_int("FENCE_TYPE")
         breach = (ftype & 1 and -pos[2] > self.params.get("FENCE_ALT_MAX")) or (
             ftype & 2 and float(np.hypot(pos[0], pos[1])) > self.params.get("FENCE_RADIUS")

@@ -17,7 +17,9 @@ from typing import Protocol
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from sitl.autopilot.fuzz import FuzzSender
 from sitl.autopilot.params import ParamError, ParamStore
+from sitl.autopilot.recorder import FlightRecorder
 from sitl.autopilot.transport import Link
 
 log = logging.getLogger(__name__)
@@ -198,6 +200,7 @@ STREAM_PROFILES: dict[str, dict[str, float]] = {
         "VFR_HUD": 10.0,
         "HOME_POSITION": 0.5,
         "BATTERY_STATUS": 0.5,
+        "ESTIMATOR_STATUS": 1.0,
         "NAMED_VALUE_INT": 1.0,
     },
     "normal": {
@@ -214,9 +217,15 @@ STREAM_PROFILES: dict[str, dict[str, float]] = {
         "BATTERY_STATUS": 0.5,
         "NAMED_VALUE_INT": 1.0,
     },
-    # What a GCS typically gets from ArduCopter after REQUEST_DATA_STREAM (SRx_ rates),
-    # position/attitude at 10 Hz so a companion can fly without configuring anything.
+    # Stock ArduCopter on a port nobody configured (MAVn stream rates 0, SERIAL0 in SITL):
+    # HEARTBEAT and SYS_STATUS only. A companion must ask for the rest.
     "ardupilot": {
+        "HEARTBEAT": 1.0,
+        "SYS_STATUS": 1.0,
+    },
+    # What a GCS gets from ArduCopter once it has asked (REQUEST_DATA_STREAM), as MAVProxy
+    # and QGroundControl do on connecting.
+    "ardupilot_gcs": {
         "HEARTBEAT": 1.0,
         "ATTITUDE": 10.0,
         "LOCAL_POSITION_NED": 10.0,
@@ -256,6 +265,8 @@ MSG_IDS = {
         "BATTERY_STATUS",
         "NAMED_VALUE_INT",
         "AUTOPILOT_VERSION",
+        "ESTIMATOR_STATUS",
+        "EKF_STATUS_REPORT",
     )
 }
 MSG_NAMES = {v: k for k, v in MSG_IDS.items()}
@@ -299,6 +310,9 @@ class EmulatedAutopilot:
     autopilot_type: int = M.MAV_AUTOPILOT_GENERIC
     vehicle_type: int = M.MAV_TYPE_QUADROTOR
     default_profile: str = "normal"
+    # PX4 publishes every COMMAND_ACK on every MAVLink instance (addressed to the sender);
+    # ArduPilot answers on the channel the command came in on.
+    ack_on_every_link: bool = False
 
     def __init__(
         self,
@@ -311,6 +325,9 @@ class EmulatedAutopilot:
         home: GeoHome | None = None,
         ready_delay_s: float = 1.0,
         boot_time_s: float | None = None,
+        origin_offset_ned: Sequence[float] = (0.0, 0.0, 0.0),
+        recorder: FlightRecorder | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.links = list(links)
@@ -322,8 +339,23 @@ class EmulatedAutopilot:
         self.boot_time_s = boot_time_s
         self.stats = AutopilotStats()
         self.armed = False
-        # Local frame origin = where the vehicle started (PX4/EKF origin at power-on).
+        self.recorder = recorder
+        # Home = where the vehicle started. The local frame's origin (the EKF origin) is set
+        # at power-on and need not be home: PX4's home sits wherever the estimate was at
+        # arming. `origin_offset_ned` puts the origin that far from home (world NED), so
+        # that altitudes "above the origin" and "above home" differ, as on a real vehicle.
         self.home_ned = np.array(vehicle.state.position_ned, dtype=float)
+        self.origin_ned = self.home_ned + np.asarray(origin_offset_ned, dtype=float)
+        if signing_key is not None:
+            for index, link in enumerate(self.links):
+                link.enable_signing(
+                    signing_key, link_id=index, accept_unsigned=self.accepts_unsigned(index)
+                )
+        self._last_now_s = 0.0
+        self._recorded_mode: int | None = None
+        self._recorded_armed = False
+        self._fuzz: FuzzSender | None = None
+        self.fuzz_sent: dict[str, int] = {}
         self._streams = {id(link): self._make_streams(link) for link in self.links}
         self._tick_cache: dict[str, list[Msg]] = {}
         self._tick_cache_time: float | None = None
@@ -341,7 +373,9 @@ class EmulatedAutopilot:
             "ALTITUDE": lambda t: [self._altitude(t)],
             "VFR_HUD": lambda t: [self._vfr_hud()],
             "HOME_POSITION": lambda t: [self._home_position(t)],
-            "BATTERY_STATUS": lambda t: [self._battery_status()],
+            "BATTERY_STATUS": lambda t: [self._battery_status(t)],
+            "ESTIMATOR_STATUS": self._estimator_status,
+            "EKF_STATUS_REPORT": self._ekf_status_report,
             "NAMED_VALUE_INT": self._debug_counters,
             "AUTOPILOT_VERSION": lambda t: [self.autopilot_version()],
         }
@@ -378,6 +412,49 @@ class EmulatedAutopilot:
 
     def on_param_changed(self, name: str, now_s: float) -> None:
         """Hook for parameters whose change has side effects."""
+        if name == "SIM_MAV_FUZZ" and self.params.get_int(name) > 0:
+            self._fuzz = FuzzSender(self, self.params.get_int(name), seed=int(now_s * 1000))
+            self.params.set(name, 0)
+
+    def accepts_unsigned(self, link_index: int) -> Callable[[int], bool] | None:
+        """With signing on, which unsigned messages a link still takes (None: none). Both
+        autopilots take RADIO_STATUS unsigned (a radio cannot sign)."""
+        return lambda msg_id: msg_id == M.MAVLINK_MSG_ID_RADIO_STATUS
+
+    def position_valid(self, now_s: float) -> bool:
+        """Whether the estimator has a local position (LOCAL_POSITION_NED is sent only then)."""
+        return self.is_ready(now_s)
+
+    def estimator_flags(self, now_s: float) -> int:
+        """ESTIMATOR_STATUS_FLAGS / EKF_STATUS_FLAGS (the same low bits) for the estimate now."""
+        if not self.is_ready(now_s):
+            return M.ESTIMATOR_ATTITUDE
+        flags = (
+            M.ESTIMATOR_ATTITUDE
+            | M.ESTIMATOR_VELOCITY_VERT
+            | M.ESTIMATOR_POS_VERT_ABS
+            | M.ESTIMATOR_POS_VERT_AGL
+        )
+        if self.position_valid(now_s):
+            flags |= (
+                M.ESTIMATOR_VELOCITY_HORIZ
+                | M.ESTIMATOR_POS_HORIZ_REL
+                | M.ESTIMATOR_PRED_POS_HORIZ_REL
+            )
+        if self.gps_fix(now_s):
+            flags |= M.ESTIMATOR_POS_HORIZ_ABS | M.ESTIMATOR_PRED_POS_HORIZ_ABS
+        return flags
+
+    def gps_fix(self, now_s: float) -> bool:
+        return self.is_ready(now_s)
+
+    def home_position_local(self) -> np.ndarray:
+        """What HOME_POSITION.x/y/z says (PX4: home in the local frame; ArduPilot: zeros)."""
+        return self.home_local()
+
+    def battery(self, now_s: float) -> tuple[float, float]:
+        """(remaining %, voltage V) of the simulated battery."""
+        return 100.0, 16.2
 
     # ------------------------------------------------------------------ runner entry points
     def poll_links(self, now_s: float) -> int:
@@ -393,7 +470,21 @@ class EmulatedAutopilot:
                     self.stats.rejected_messages += 1
                     link.stats.rejected_messages += 1
                     log.exception("error handling %s on %s", msg.get_type(), link.name)
+                self._forward(msg, link)
         return count
+
+    def _forward(self, msg: Msg, origin: Link) -> None:
+        """Route a message to the other links unless it was for this autopilot alone, as PX4
+        (MAV_x_FORWARD, on for the SITL links) and ArduPilot's router do: a companion's
+        STATUSTEXT reaches the GCS, a GCS command for the companion reaches the companion."""
+        target_system = getattr(msg, "target_system", 0)
+        target_component = getattr(msg, "target_component", 0)
+        if target_system == self.system_id and target_component == self.component_id:
+            return
+        raw = msg.get_msgbuf()
+        for link in self.links:
+            if link is not origin and link.has_peer:
+                link.send_raw(raw)
 
     def update(self, now_s: float) -> None:
         """Run modes and failsafes, and hand the resulting velocity target to the vehicle."""
@@ -405,6 +496,39 @@ class EmulatedAutopilot:
         self.vehicle.set_velocity_target_ned(
             float(vel[0]), float(vel[1]), float(vel[2]), float(yaw_rate)
         )
+        if self.recorder is not None:
+            self._record_state(now_s)
+        if self._fuzz is not None and self._fuzz.send_due(now_s):
+            self._fuzz = None
+
+    def _record_state(self, now_s: float) -> None:
+        rec = self.recorder
+        assert rec is not None
+        mode = self.custom_mode()
+        if mode != self._recorded_mode:
+            rec.write("mode", now_s, mode=self.mode_name(), custom_mode=mode)
+            self._recorded_mode = mode
+        if self.armed != self._recorded_armed:
+            rec.write("armed", now_s, armed=self.armed)
+            self._recorded_armed = self.armed
+        if rec.pose_due(now_s):
+            st = self.vehicle.state
+            rel = self.relative_to_home()
+            rec.write(
+                "pose",
+                now_s,
+                ned=[round(float(v), 3) for v in rel],
+                vel=[round(float(v), 3) for v in st.velocity_ned],
+                yaw=round(float(st.yaw_rad), 3),
+                on_ground=bool(st.on_ground),
+            )
+
+    def mode_name(self) -> str:
+        return str(self.custom_mode())
+
+    def record(self, kind: str, now_s: float, **fields: object) -> None:
+        if self.recorder is not None:
+            self.recorder.write(kind, now_s, **fields)
 
     def send_due(self, now_s: float) -> None:
         """Send the telemetry due at now_s on every link."""
@@ -412,16 +536,21 @@ class EmulatedAutopilot:
         if self._tick_cache_time != now_s:
             self._tick_cache = {}
             self._tick_cache_time = now_s
+        position_ok = self.position_valid(now_s)
         for link in self.links:
             if not link.has_peer:
                 continue
             for name in self._streams[id(link)].due(now_s):
+                if name == "LOCAL_POSITION_NED" and not position_ok:
+                    continue  # both autopilots stop it when the estimator has no position
                 for msg in self._message(name, now_s):
                     link.send(msg)
 
     def close(self) -> None:
         for link in self.links:
             link.close()
+        if self.recorder is not None:
+            self.recorder.close()
 
     # ------------------------------------------------------------------ dispatch
     def handle(self, msg: Msg, link: Link, now_s: float) -> None:
@@ -430,9 +559,31 @@ class EmulatedAutopilot:
         mtype = msg.get_type()
         if mtype == "HEARTBEAT":
             self.peer_heartbeats[(msg.get_srcSystem(), msg.get_srcComponent())] = now_s
+            if msg.type == M.MAV_TYPE_GCS:
+                link.last_gcs_heartbeat_s = now_s
         elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
             if self._for_me(msg.target_system):
+                self.record(
+                    "setpoint",
+                    now_s,
+                    link=link.name,
+                    src=[msg.get_srcSystem(), msg.get_srcComponent()],
+                    frame=int(msg.coordinate_frame),
+                    mask=int(msg.type_mask),
+                    v=[float(msg.vx), float(msg.vy), float(msg.vz)],
+                    yaw_rate=float(msg.yaw_rate),
+                    signed=msg.get_signed(),
+                )
                 self.handle_setpoint(msg, link, now_s)
+        elif mtype == "STATUSTEXT":
+            self.record(
+                "statustext",
+                now_s,
+                link=link.name,
+                src=[msg.get_srcSystem(), msg.get_srcComponent()],
+                severity=int(msg.severity),
+                text=str(msg.text),
+            )
         elif mtype == "COMMAND_LONG":
             if self._for_me(msg.target_system, msg.target_component):
                 params = [
@@ -490,6 +641,7 @@ class EmulatedAutopilot:
         self.stats.rejected_messages += 1
         link.stats.rejected_messages += 1
         log.info("%s: rejected message: %s", link.name, why)
+        self.record("rejected", self._last_now_s, link=link.name, why=why)
 
     # ------------------------------------------------------------------ commands
     def _command(self, msg: Msg, cmd: int, p: list[float], link: Link, now_s: float) -> None:
@@ -504,11 +656,20 @@ class EmulatedAutopilot:
             result = DENIED
         if result is None:
             result = UNSUPPORTED
-        link.send(
-            M.MAVLink_command_ack_message(
-                cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-            )
+        self.record(
+            "command",
+            now_s,
+            link=link.name,
+            src=[msg.get_srcSystem(), msg.get_srcComponent()],
+            command=cmd,
+            params=[float(v) if math.isfinite(v) else str(v) for v in p],
+            result=int(result),
         )
+        ack = M.MAVLink_command_ack_message(
+            cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        for out in self.links if self.ack_on_every_link else [link]:
+            out.send(ack)
 
     def _common_command(self, cmd: int, p: list[float], link: Link, now_s: float) -> int | None:
         if cmd == M.MAV_CMD_REQUEST_MESSAGE:
@@ -617,12 +778,19 @@ class EmulatedAutopilot:
                 return
             self._text_last[throttle_key] = now_s
         log.info("STATUSTEXT[%d] %s", severity, text)
+        self.record("statustext_out", now_s if now_s is not None else -1.0, text=text)
         msg = M.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0)
         for out in [link] if link is not None else self.links:
-            out.send(msg)
+            if self.statustext_to(out):
+                out.send(msg)
+
+    def statustext_to(self, link: Link) -> bool:
+        """Whether STATUSTEXT goes out on `link` (PX4: only where a GCS heartbeat arrived)."""
+        return True
 
     # ------------------------------------------------------------------ state helpers
     def _start_clock(self, now_s: float) -> None:
+        self._last_now_s = now_s
         if self.boot_time_s is None:
             self.boot_time_s = now_s
 
@@ -634,7 +802,18 @@ class EmulatedAutopilot:
         return now_s - (self.boot_time_s or now_s) >= self.ready_delay_s
 
     def local_position(self) -> np.ndarray:
+        """Position in the local frame: relative to the EKF origin (not necessarily home)."""
+        return np.asarray(self.vehicle.state.position_ned, dtype=float) - self.origin_ned
+
+    def home_local(self) -> np.ndarray:
+        """Home in the local frame."""
+        return self.home_ned - self.origin_ned
+
+    def relative_to_home(self) -> np.ndarray:
         return np.asarray(self.vehicle.state.position_ned, dtype=float) - self.home_ned
+
+    def altitude_above_home(self) -> float:
+        return float(-self.relative_to_home()[2])
 
     def manual_input(self, now_s: float, timeout_s: float = 0.5) -> tuple[float, ...] | None:
         """Latest MANUAL_CONTROL as fractions (x, y, z, r) in [-1, 1] (z: 0.5 = centre)."""
@@ -660,19 +839,20 @@ class EmulatedAutopilot:
     ) -> np.ndarray:
         """Return-to-launch as both autopilots fly it: climb to the return altitude, fly home
         at it, then land with the autopilot's own landing law (phase in ``self._rtl_phase``)."""
-        pos = self.local_position()
-        alt = float(-pos[2])
+        pos, home = self.local_position(), self.home_local()
+        alt = self.altitude_above_home()
+        return_down = home[2] - max(alt, return_alt_m)
         if self._rtl_phase == "climb":
             if alt >= return_alt_m - 0.2:
                 self._rtl_phase = "return"
-            target = np.array([pos[0], pos[1], -max(alt, return_alt_m)])
+            target = np.array([pos[0], pos[1], return_down])
             return self.hold_velocity(target, max_xy, max_up, max_dn)
         if self._rtl_phase == "return":
-            if float(np.hypot(pos[0], pos[1])) < 0.3:
+            if float(np.hypot(pos[0] - home[0], pos[1] - home[1])) < 0.3:
                 self._rtl_phase = "land"
-            target = np.array([0.0, 0.0, -max(alt, return_alt_m)])
+            target = np.array([home[0], home[1], return_down])
             return self.hold_velocity(target, max_xy, max_up, max_dn)
-        return land_velocity(np.array([0.0, 0.0, pos[2]]))
+        return land_velocity(np.array([home[0], home[1], pos[2]]))
 
     def version_message(
         self,
@@ -739,7 +919,7 @@ class EmulatedAutopilot:
 
     def _geodetic(self) -> tuple[float, float, float]:
         """Flat-earth lat/lon/alt of the vehicle around the fake home (fine for a room)."""
-        north, east, down = self.local_position()
+        north, east, down = self.relative_to_home()
         lat = self.geo_home.lat_deg + math.degrees(north / EARTH_RADIUS_M)
         lon = self.geo_home.lon_deg + math.degrees(
             east / (EARTH_RADIUS_M * math.cos(math.radians(self.geo_home.lat_deg)))
@@ -774,7 +954,7 @@ class EmulatedAutopilot:
             int(lat * 1e7),
             int(lon * 1e7),
             int(alt * 1000),
-            int(-self.local_position()[2] * 1000),
+            int(self.altitude_above_home() * 1000),
             *(int(np.clip(v * 100, -32767, 32767)) for v in vel),
             hdg,
         )
@@ -819,15 +999,17 @@ class EmulatedAutopilot:
             else sensors & ~(M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_PREARM_CHECK)
         )
         drops = sum(link.stats.dropped for link in self.links)
+        pct, volts = self.battery(now_s)
         return M.MAVLink_sys_status_message(
-            sensors, sensors, healthy, 200, 16_200, 500, 100, 0, min(drops, 65535), 0, 0, 0, 0
-        )
+            sensors, sensors, healthy, 200, int(volts * 1000), 500, round(pct), 0,
+            min(drops, 65535), 0, 0, 0, 0,
+        )  # fmt: skip
 
     def _extended_sys_state(self) -> Msg:
         return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
 
     def _altitude(self, now_s: float) -> Msg:
-        rel = float(-self.local_position()[2])
+        rel = self.altitude_above_home()
         amsl = self.geo_home.alt_amsl_m + rel
         return M.MAVLink_altitude_message(
             int((now_s - (self.boot_time_s or now_s)) * 1e6), amsl, amsl, rel, rel, math.nan, -1.0
@@ -837,20 +1019,21 @@ class EmulatedAutopilot:
         vel = np.asarray(self.vehicle.state.velocity_ned, dtype=float)
         ground = float(np.hypot(vel[0], vel[1]))
         hdg = int(math.degrees(float(self.vehicle.state.yaw_rad)) % 360.0)
-        alt = self.geo_home.alt_amsl_m - float(self.local_position()[2])
+        alt = self.geo_home.alt_amsl_m + self.altitude_above_home()
         return M.MAVLink_vfr_hud_message(
             ground, ground, hdg, 50 if self.armed else 0, alt, float(-vel[2])
         )
 
     def _home_position(self, now_s: float) -> Msg:
         h = self.geo_home
+        x, y, z = (float(v) for v in self.home_position_local())
         return M.MAVLink_home_position_message(
             int(h.lat_deg * 1e7),
             int(h.lon_deg * 1e7),
             int(h.alt_amsl_m * 1000),
-            0.0,
-            0.0,
-            0.0,
+            x,
+            y,
+            z,
             [1.0, 0.0, 0.0, 0.0],
             0.0,
             0.0,
@@ -858,18 +1041,33 @@ class EmulatedAutopilot:
             int((now_s - (self.boot_time_s or now_s)) * 1e6),
         )
 
-    def _battery_status(self) -> Msg:
+    def _battery_status(self, now_s: float) -> Msg:
+        pct, volts = self.battery(now_s)
+        cell_mv = int(volts * 1000 / 4)
         return M.MAVLink_battery_status_message(
             0,
             M.MAV_BATTERY_FUNCTION_ALL,
             M.MAV_BATTERY_TYPE_LIPO,
             2500,
-            [4050, 4050, 4050, 4050, *([65535] * 6)],
+            [cell_mv] * 4 + [65535] * 6,
             500,
             -1,
             -1,
-            100,
+            round(pct),
         )
+
+    def _estimator_status(self, now_s: float) -> list[Msg]:
+        flags = self.estimator_flags(now_s)
+        usec = int((now_s - (self.boot_time_s or now_s)) * 1e6)
+        return [
+            M.MAVLink_estimator_status_message(usec, flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0, 0.5, 0.8)
+        ]
+
+    def _ekf_status_report(self, now_s: float) -> list[Msg]:
+        flags = self.estimator_flags(now_s)
+        if not self.is_ready(now_s):
+            flags |= M.EKF_CONST_POS_MODE  # no aiding yet: ArduPilot's EKF at boot
+        return [M.MAVLink_ekf_status_report_message(flags, 0.05, 0.05, 0.05, 0.05, 0.0, 0.0)]
 
     def _debug_counters(self, now_s: float) -> list[Msg]:
         """Drop counters as NAMED_VALUE_INT (a debug channel tests and operators can read).
@@ -893,6 +1091,8 @@ class EmulatedAutopilot:
             "ignored_setpoints": self.stats.ignored_setpoints,
             "commands": self.stats.commands,
             "bad_packets": sum(link.stats.bad_packets for link in self.links),
+            "unsigned_rejected": sum(link.stats.unsigned_rejected for link in self.links),
+            "fuzz_sent": dict(self.fuzz_sent),
             "unknown_packets": sum(link.stats.unknown_packets for link in self.links),
             "links": {
                 link.name: {
@@ -902,6 +1102,7 @@ class EmulatedAutopilot:
                     "bad": link.stats.bad_packets,
                     "unknown": link.stats.unknown_packets,
                     "rejected": link.stats.rejected_messages,
+                    "unsigned_rejected": link.stats.unsigned_rejected,
                     "bad_reasons": dict(link.stats.bad_reasons),
                 }
                 for link in self.links

@@ -139,6 +139,14 @@ def px4_params() -> list[ParamSpec]:
         ParamSpec("NAV_DLL_ACT", 0, i32, 0, 6),
         ParamSpec("MAV_SYS_ID", 1, i32, 1, 250),
         ParamSpec("SYS_AUTOSTART", 4001, i32, 0, 9_999_999),
+        # Estimator and simulation (SIH) parameters the fault tests use, as on real PX4 SITL.
+        ParamSpec("EKF2_NOAID_TOUT", 5_000_000, i32, 500_000, 10_000_000),  # us
+        ParamSpec("SYS_FAILURE_EN", 0, i32, 0, 1),
+        ParamSpec("SIM_GPS_USED", 10, i32, 0, 50),  # satellites; under 4: no fix
+        ParamSpec("SIM_BAT_DRAIN", 60.0, min_value=1.0, max_value=86400.0),  # s, 100 % -> min
+        ParamSpec("SIM_BAT_MIN_PCT", 50.0, min_value=0.0, max_value=100.0),
+        ParamSpec("COM_LOW_BAT_ACT", 0, i32, 0, 3),
+        ParamSpec("SIM_MAV_FUZZ", 0, i32, 0, 1_000_000),  # emulator only: see sitl.autopilot.fuzz
     ]
 
 
@@ -167,4 +175,10 @@ def ardupilot_params() -> list[ParamSpec]:
         ParamSpec("DISARM_DELAY", 10, i8, 0, 127),
         ParamSpec("SYSID_THISMAV", 1, PARAM_TYPE_INT32, 1, 255),
         ParamSpec("FRAME_CLASS", 1, i8, 0, 20),
+        # EKF, battery and SITL fault parameters, as on real ArduCopter SITL.
+        ParamSpec("FS_EKF_ACTION", 1, i8, 0, 3),  # 1: LAND when the EKF fails in a GPS mode
+        ParamSpec("BATT_CAPACITY", 3300.0, min_value=0.0, max_value=1e6),  # mAh
+        ParamSpec("SIM_GPS1_ENABLE", 1, i8, 0, 1),
+        ParamSpec("SIM_BATT_VOLTAGE", 12.6, min_value=0.0, max_value=100.0),
+        ParamSpec("SIM_MAV_FUZZ", 0, PARAM_TYPE_INT32, 0, 1_000_000),  # emulator only
     ]

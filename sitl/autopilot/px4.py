@@ -14,6 +14,7 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -109,11 +110,15 @@ SUPPORTED_MODES = {
 _OBL_ACTIONS = {0: POSCTL, 1: ALTCTL, 2: Px4Mode(MAIN_MANUAL), 3: RTL, 4: LAND, 5: LOITER}
 
 PX4_VERSION = (1, 15, 4)
+GCS_HEARTBEAT_TIMEOUT_S = 5.0
+# PX4 SITL battery (SIH: 4 cells; BAT_V_EMPTY / BAT_V_CHARGED defaults).
+BAT_N_CELLS, BAT_V_EMPTY, BAT_V_CHARGED = 4, 3.6, 4.05
 
 
 class Px4Autopilot(EmulatedAutopilot):
     autopilot_type = M.MAV_AUTOPILOT_PX4
     default_profile = "normal"
+    ack_on_every_link = True
 
     def __init__(
         self,
@@ -125,6 +130,7 @@ class Px4Autopilot(EmulatedAutopilot):
         home: GeoHome | None = None,
         ready_delay_s: float = 1.0,
         boot_time_s: float | None = None,
+        **kwargs: Any,
     ) -> None:
         super().__init__(
             vehicle,
@@ -135,6 +141,7 @@ class Px4Autopilot(EmulatedAutopilot):
             home=home,
             ready_delay_s=ready_delay_s,
             boot_time_s=boot_time_s,
+            **kwargs,
         )
         self.mode = LOITER  # PX4 SITL without RC boots in Hold
         self.setpoint: PositionSetpoint | None = None
@@ -148,10 +155,55 @@ class Px4Autopilot(EmulatedAutopilot):
         self._took_off = False
         self._landed_since: float | None = None
         self._rtl_phase = "climb"
+        self._battery_pct = 100.0
+        self._gps_lost_since: float | None = None
+        self._last_control_s: float | None = None
+
+    # ------------------------------------------------------------------ estimator and battery
+    def gps_fix(self, now_s: float) -> bool:
+        return self.is_ready(now_s) and self._gps_lost_since is None
+
+    def position_valid(self, now_s: float) -> bool:
+        """EKF2 dead-reckons without GPS for EKF2_NOAID_TOUT, then has no local position."""
+        if not self.is_ready(now_s):
+            return False
+        lost = self._gps_lost_since
+        return lost is None or now_s - lost < self.params.get("EKF2_NOAID_TOUT") * 1e-6
+
+    def _simulate_sensors(self, now_s: float) -> None:
+        dt = 0.0 if self._last_control_s is None else max(0.0, now_s - self._last_control_s)
+        self._last_control_s = now_s
+        # SIH: armed, the battery drains from 100 % to SIM_BAT_MIN_PCT in SIM_BAT_DRAIN s.
+        floor = self.params.get("SIM_BAT_MIN_PCT")
+        if self.armed and self._battery_pct > floor:
+            rate = (100.0 - floor) / self.params.get("SIM_BAT_DRAIN")
+            self._battery_pct = max(floor, self._battery_pct - rate * dt)
+        if self.params.get_int("SIM_GPS_USED") < 4:  # SensorGpsSim: no 3D fix under 4
+            if self._gps_lost_since is None:
+                self._gps_lost_since = now_s
+                self.send_statustext(SEV_WARNING, "GPS fix lost", now_s=now_s)
+        elif self._gps_lost_since is not None:
+            self._gps_lost_since = None
+            self.send_statustext(SEV_INFO, "GPS fix regained", now_s=now_s)
 
     # ------------------------------------------------------------------ identity
     def custom_mode(self) -> int:
         return self.mode.custom_mode
+
+    def mode_name(self) -> str:
+        return self.mode.name
+
+    def statustext_to(self, link: Link) -> bool:
+        # PX4 sends STATUSTEXT only on links that heard a GCS heartbeat recently
+        # (`Mavlink::is_gcs_connected`): a companion heartbeating as an onboard computer on the
+        # API link gets none (seen on real PX4 SIH).
+        seen = link.last_gcs_heartbeat_s
+        return seen is not None and self._last_now_s - seen < GCS_HEARTBEAT_TIMEOUT_S
+
+    def battery(self, now_s: float) -> tuple[float, float]:
+        return self._battery_pct, BAT_N_CELLS * (
+            BAT_V_EMPTY + (BAT_V_CHARGED - BAT_V_EMPTY) * self._battery_pct / 100.0
+        )
 
     def base_mode(self) -> int:
         mode = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -335,7 +387,7 @@ class Px4Autopilot(EmulatedAutopilot):
         if not self.armed:
             self.send_statustext(SEV_CRITICAL, "Takeoff denied: disarmed")
             return TEMPORARILY_REJECTED
-        current_rel = float(-self.local_position()[2])
+        current_rel = self.altitude_above_home()
         min_rel = current_rel + self.params.get("MIS_TAKEOFF_ALT")
         if math.isfinite(alt_amsl_m):
             rel = alt_amsl_m - self.geo_home.alt_amsl_m
@@ -349,7 +401,7 @@ class Px4Autopilot(EmulatedAutopilot):
         self._takeoff_alt_m = rel
         self._set_mode(TAKEOFF, now_s)
         self._hold_target = self.local_position()
-        self._hold_target[2] = -rel
+        self._hold_target[2] = self.home_local()[2] - rel
         return ACCEPTED
 
     # ------------------------------------------------------------------ mode machine
@@ -359,6 +411,7 @@ class Px4Autopilot(EmulatedAutopilot):
 
     def control(self, now_s: float) -> tuple[np.ndarray, float]:
         st = self.vehicle.state
+        self._simulate_sensors(now_s)
         self._failsafes(now_s)
         self._stick_override(now_s)
         self._auto_disarm(now_s)
@@ -376,9 +429,9 @@ class Px4Autopilot(EmulatedAutopilot):
         if mode == TAKEOFF:
             speed = self.params.get("MPC_TKO_SPEED")
             vel = self.hold_velocity(self._hold_target, cruise, speed, max_dn)
-            if abs(float(-self.local_position()[2]) - self._takeoff_alt_m) < 0.1:
+            if abs(self.altitude_above_home() - self._takeoff_alt_m) < 0.1:
                 self._set_mode(LOITER, now_s)
-                self._hold_target[2] = -self._takeoff_alt_m
+                self._hold_target[2] = self.home_local()[2] - self._takeoff_alt_m
             return vel, self.yaw_rate_towards(self._hold_yaw)
         if mode == LAND:
             return self._land_velocity(self._hold_target, cruise), self.yaw_rate_towards(

@@ -12,10 +12,12 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from sitl.autopilot.ardupilot import ArduCopterAutopilot
 from sitl.autopilot.base import EmulatedAutopilot, GeoHome, VehicleLike
 from sitl.autopilot.px4 import Px4Autopilot
+from sitl.autopilot.recorder import FlightRecorder
 from sitl.autopilot.transport import LinkSpec, open_link
 
 log = logging.getLogger(__name__)
@@ -54,6 +56,43 @@ def ardupilot_default_links(
     return links
 
 
+def add_fault_arguments(ap: argparse.ArgumentParser) -> None:
+    """The options both simulators share for what the real autopilots do differently."""
+    ap.add_argument(
+        "--origin-offset",
+        type=_triple_arg,
+        default=(0.0, 0.0, 0.0),
+        help="EKF origin N,E,D metres from home (PX4 sets home at arming, not at the origin)",
+    )
+    ap.add_argument("--record", type=Path, default=None, help="JSON lines of what it observes")
+    ap.add_argument(
+        "--signing-key", type=Path, default=None, help="MAVLink 2 signing key file (hex/passphrase)"
+    )
+
+
+def signing_key_from(path: Path | None) -> bytes | None:
+    """The key in a key file, in the companion's formats (the same file on both sides)."""
+    if path is None:
+        return None
+    from companion.errors import ConfigError
+    from companion.vehicle.signing import load_signing_key
+
+    try:
+        return load_signing_key(path)
+    except ConfigError as exc:
+        raise ValueError(str(exc)) from None
+
+
+def _triple_arg(text: str) -> tuple[float, float, float]:
+    try:
+        parts = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected N,E,D, got {text!r}") from None
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected N,E,D, got {text!r}")
+    return parts[0], parts[1], parts[2]
+
+
 def parse_param(text: str) -> tuple[str, float]:
     """`NAME=VALUE` from the command line (argparse type for --param)."""
     name, sep, value = text.partition("=")
@@ -74,8 +113,15 @@ def build_autopilot(
     home: GeoHome | None = None,
     ready_delay_s: float | None = None,
     params: dict[str, float] | None = None,
+    origin_offset_ned: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    record_path: Path | None = None,
+    signing_key: bytes | None = None,
 ) -> EmulatedAutopilot:
-    """Open the links and make a `Px4Autopilot` or `ArduCopterAutopilot` for `vehicle`."""
+    """Open the links and make a `Px4Autopilot` or `ArduCopterAutopilot` for `vehicle`.
+
+    `record_path`: write what the autopilot observes there (see `FlightRecorder`);
+    `signing_key`: MAVLink 2 signing on every link (unsigned input refused and counted).
+    """
     if kind not in VEHICLES:
         raise ValueError(f"vehicle must be one of {VEHICLES}, got {kind!r}")
     if link_specs is None:
@@ -90,7 +136,16 @@ def build_autopilot(
         raise
     cls = Px4Autopilot if kind == "px4" else ArduCopterAutopilot
     kwargs = {} if ready_delay_s is None else {"ready_delay_s": ready_delay_s}
-    autopilot = cls(vehicle, links, system_id=system_id, home=home, **kwargs)
+    autopilot = cls(
+        vehicle,
+        links,
+        system_id=system_id,
+        home=home,
+        origin_offset_ned=origin_offset_ned,
+        recorder=FlightRecorder(record_path) if record_path is not None else None,
+        signing_key=signing_key,
+        **kwargs,
+    )
     for name, value in (params or {}).items():
         if name not in autopilot.params:
             autopilot.close()

@@ -101,13 +101,23 @@ class EmulatorProcess:
 class MavPeer:
     """A raw pymavlink peer. `udpin` listens (like MAVSDK udpin://); `tcp` connects."""
 
-    def __init__(self, url: str, source_system: int = 245, source_component: int = 191) -> None:
+    def __init__(
+        self,
+        url: str,
+        source_system: int = 245,
+        source_component: int = 191,
+        heartbeat_as: int | None = None,
+    ) -> None:
         self.conn = mavutil.mavlink_connection(
             url, source_system=source_system, source_component=source_component, autoreconnect=True
         )
         self.mav = self.conn.mav
         self.latest: dict[str, object] = {}  # last message of each type seen
         self.statustexts: list[tuple[float, int, str]] = []  # (monotonic time, severity, text)
+        # MAV_TYPE to heartbeat as, at 1 Hz while receiving (MAV_TYPE_GCS: PX4 then sends this
+        # link STATUSTEXT, as it does only to GCS links); None: no heartbeats.
+        self.heartbeat_as = heartbeat_as
+        self._next_heartbeat_s = 0.0
 
     @classmethod
     def udp_listener(cls, **kw) -> MavPeer:
@@ -142,6 +152,9 @@ class MavPeer:
                 return msg
 
     def _recv_one(self, timeout_s: float):
+        if self.heartbeat_as is not None and time.monotonic() >= self._next_heartbeat_s:
+            self._next_heartbeat_s = time.monotonic() + 1.0
+            self.mav.heartbeat_send(self.heartbeat_as, MAV_MSG.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         msg = self.conn.recv_match(blocking=timeout_s > 0, timeout=max(timeout_s, 0.0))
         if msg is None or msg.get_type() == "BAD_DATA":
             return None
@@ -177,6 +190,11 @@ class MavPeer:
                 next_send += 1.0 / rate_hz
             self._recv_one(max(0.0, min(next_send, end) - time.monotonic()))
         return last
+
+    def request_streams(self, rate_hz: int = 10, target_system: int = 1) -> None:
+        """REQUEST_DATA_STREAM for every group, as MAVProxy does on connecting (stock
+        ArduCopter streams almost nothing on a port until asked)."""
+        self.mav.request_data_stream_send(target_system, 1, MAV_MSG.MAV_DATA_STREAM_ALL, rate_hz, 1)
 
     def wait_heartbeat(self, timeout_s: float = 10.0, cond=None):
         return self.recv("HEARTBEAT", timeout_s, cond=cond)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import socket
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -72,6 +73,7 @@ class LinkStats:
     bad_packets: int = 0  # CRC errors, garbage bytes, truncated frames
     unknown_packets: int = 0  # well-framed but unknown message id
     rejected_messages: int = 0  # well-formed but invalid content (NaN, bad frame, ...)
+    unsigned_rejected: int = 0  # signing on: unsigned, wrongly signed or replayed packets
     bad_reasons: dict[str, int] = field(default_factory=dict)
 
     @property
@@ -99,6 +101,34 @@ class Link:
         # The MAVLink object writes packed frames to self.write (it calls file.write).
         self.mav = mavlink2.MAVLink(self, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
+        self.last_gcs_heartbeat_s: float | None = None  # a GCS-type peer heartbeat on this link
+        self._signing: tuple[bytes, Callable[[int], bool] | None] | None = None
+
+    def enable_signing(
+        self, key: bytes, *, link_id: int, accept_unsigned: Callable[[int], bool] | None = None
+    ) -> None:
+        """Sign what this link sends and refuse unsigned input (unless `accept_unsigned`)."""
+        self._signing = (key, accept_unsigned)
+        self._link_id = link_id
+        self._sign(self.mav, sign_outgoing=True)
+
+    def _sign(self, parser: mavlink2.MAVLink, *, sign_outgoing: bool) -> None:
+        if self._signing is None:
+            return
+        from companion.vehicle.signing import setup_signing
+
+        key, accept = self._signing
+        setup_signing(
+            parser, key, link_id=self._link_id, sign_outgoing=sign_outgoing, accept_unsigned=accept
+        )
+
+    def send_raw(self, data: bytes) -> None:
+        """Put bytes on the wire as they are (forwarded frames keep their ids and signature)."""
+        try:
+            self.write(bytes(data))
+            self.stats.tx_packets += 1
+        except OSError as exc:
+            log.debug("%s: raw send failed: %s", self.name, exc)
 
     # --- transport, implemented by subclasses -------------------------------------------
     def write(self, data: bytes) -> None:
@@ -145,7 +175,10 @@ class Link:
                 _reset_parser(parser)
             for msg in msgs:
                 mtype = msg.get_type()
-                if mtype == "BAD_DATA":
+                if mtype == "BAD_DATA" and "signature" in str(getattr(msg, "reason", "")):
+                    self.stats.unsigned_rejected += 1  # unsigned, wrongly signed or replayed
+                    log.info("%s: dropped a packet that failed signing", self.name)
+                elif mtype == "BAD_DATA":
                     self._count_bad(str(getattr(msg, "reason", "bad data")).split(" in ")[0])
                 elif mtype.startswith(_UNKNOWN_PREFIX):
                     self.stats.unknown_packets += 1
@@ -254,6 +287,7 @@ class TcpServerLink(Link):
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             parser = mavlink2.MAVLink(None, self.mav.srcSystem, self.mav.srcComponent)
             parser.robust_parsing = True
+            self._sign(parser, sign_outgoing=False)
             self._clients.append((sock, parser))
             log.info("%s: client %s connected", self.name, addr)
 

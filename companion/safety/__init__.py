@@ -1,0 +1,8 @@
+"""The companion's safety: the last gate every command passes, and the owner of every exit.
+
+- `limits`: pure command limits (axes, altitude band, refusal of non-numbers);
+- `geofence`: the fence and the predictive cut before it;
+- `failsafe`: the pure state machine (triggers, delays, escalation, operator takeover);
+- `monitors`: the conditions found in one snapshot of the mission;
+- `supervisor`: the asyncio task that ticks with the setpoint stream and applies decisions.
+"""

@@ -1,0 +1,449 @@
+"""The safety supervisor: the last gate every command passes, on its own timer.
+
+It ticks with the setpoint stream (it is the stream's `source`), so what it decides reaches the
+wire in the same tick: each tick reads the telemetry, camera and navigator status, asks the
+monitors what is wrong, asks the `Failsafe` what to do, and returns the setpoint to send (the
+navigator's command through the limits and the fence, a hover, or nothing). Actions that give
+the vehicle to the autopilot (hold, return, land) run as one hand-over task at a time; a more
+severe one replaces a milder one. The runner never decides safety itself: it tells the
+supervisor what happened (a command, an arrival, an exception, a signal) and waits until the
+supervisor says the mission has reached a final state.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import enum
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from types import TracebackType
+from typing import Any, Self
+
+from companion.errors import LinkLostError, OperatorTookOver, VehicleRejected
+from companion.safety.failsafe import Action, Decision, Failsafe, State, Trigger, TriggerPolicy
+from companion.safety.geofence import Geofence, cut_to_fence
+from companion.safety.limits import (
+    SafetyLimits,
+    clamp_to_limits,
+    command_problem,
+    enforce_altitude_band,
+)
+from companion.safety.monitors import (
+    CameraStatus,
+    FrozenPictureDetector,
+    MonitorInputs,
+    MonitorThresholds,
+    PlannerStatus,
+    TrackingMonitor,
+    altitude_above_home_m,
+    evaluate,
+    position_problem,
+    position_relative_to_home,
+)
+from companion.streamer import SetpointStreamer
+from companion.types import PositionNed, VelocityCommand
+from companion.vehicle.base import CompanionHealth, SafeMode, Vehicle
+
+log = logging.getLogger(__name__)
+
+_SAFE_MODE = {
+    Action.HOLD: SafeMode.HOLD,
+    Action.RETURN: SafeMode.RETURN,
+    Action.LAND: SafeMode.LAND,
+}
+
+
+class Phase(enum.StrEnum):
+    PREFLIGHT = "preflight"  # connected, not armed: a trigger here means "do not take off"
+    TAKEOFF = "takeoff"  # arming and climbing: the autopilot flies, no setpoints
+    MISSION = "mission"  # setpoints flow: the navigator's, or hovers
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    limits: SafetyLimits
+    fence: Geofence
+    fence_stopping_time_s: float
+    fence_buffer_m: float
+    thresholds: MonitorThresholds
+    policies: Mapping[Trigger, TriggerPolicy]
+    rate_hz: float = 20.0
+    handover_timeout_s: float = 10.0  # retrying a refused mode request, then stop streaming
+    landing_timeout_s: float = 120.0  # waiting for touchdown after a land / return
+    blind_attempts: int = 3  # mode commands sent without waiting when the downlink is dead
+
+
+@dataclass
+class SupervisorCounters:
+    ticks: int = 0
+    limited_ticks: int = 0  # the navigator's command was clipped (limits, band)
+    fence_cuts: int = 0  # ... or cut to hover by the predictive fence
+    refused_commands: int = 0  # NaN, inf, time stamps in the future
+    hover_ticks: int = 0
+    internal_errors: int = 0  # the supervisor's own tick raised (it then holds)
+
+
+@dataclass
+class SupervisorReport:
+    """What the supervisor did, for the mission report."""
+
+    final_state: str
+    end: str  # how the mission ended, in words (landed, in hold, operator, ...)
+    deciding_trigger: str | None
+    timeline: list[dict[str, Any]] = field(default_factory=list)
+    counters: dict[str, int] = field(default_factory=dict)
+    closest_fence_margin_m: float | None = None
+    hand_over_mode: str | None = None
+
+
+class SafetySupervisor:
+    """Async context manager owning the setpoint stream; see the module docstring."""
+
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        config: SupervisorConfig,
+        *,
+        camera: Any = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.vehicle = vehicle
+        self.config = config
+        self.camera = camera
+        self.clock = clock
+        self.failsafe = Failsafe(dict(config.policies))
+        self.phase = Phase.PREFLIGHT
+        self.home: PositionNed | None = None
+        self.planner = PlannerStatus()
+        self.mission_started_s: float | None = None
+        self.counters = SupervisorCounters()
+        self.closest_fence_margin_m = math.inf
+        self.final = asyncio.Event()  # the mission reached a state nothing can change
+        self.streamer = SetpointStreamer(
+            vehicle, rate_hz=config.rate_hz, clock=clock, source=self._tick
+        )
+        self._frozen = FrozenPictureDetector()
+        self._tracking = TrackingMonitor(config.thresholds.tracking_error_m_s)
+        self._conditions: dict[Trigger, str] = {}
+        self._events: dict[Trigger, str] = {}  # latched by the runner: arrival, stop, error
+        self._hand_over: asyncio.Task[None] | None = None
+        self._hand_over_action = Action.NONE
+        self._hand_over_trigger: Trigger | None = None
+        self._mode_reached = False  # the hand-over's mode is shown: stop streaming
+        self._last_sent: VelocityCommand | None = None
+        self._end = ""
+        self._was_armed = False
+        self._stop_requests = 0
+
+    # --- lifecycle ---------------------------------------------------------------------------
+
+    async def __aenter__(self) -> Self:
+        await self.streamer.__aenter__()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.streamer.__aexit__(exc_type, exc, tb)
+        task, self._hand_over = self._hand_over, None
+        if task is not None and not task.done():
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+    # --- what the runner tells the supervisor -------------------------------------------------
+
+    def enter_phase(self, phase: Phase) -> None:
+        log.info("phase: %s", phase)
+        self.phase = phase
+        if phase is Phase.TAKEOFF:
+            self.mission_started_s = self.clock()
+        if phase is Phase.MISSION:
+            self.planner = PlannerStatus(last_command_s=self.clock())
+
+    def set_home(self, home: PositionNed) -> None:
+        self.home = home
+
+    def planner_started(self) -> None:
+        self.planner = replace(self.planner, call_started_s=self.clock())
+
+    def planner_returned(self, command: VelocityCommand) -> None:
+        now = self.clock()
+        problem = command_problem(command, now)
+        if problem is not None:
+            self.counters.refused_commands += 1
+            self.planner = replace(self.planner, call_started_s=None, error=None, invalid=problem)
+            return
+        self.planner = PlannerStatus(command, now, None, None, None)
+
+    def planner_failed(self, error: BaseException) -> None:
+        self.planner = replace(self.planner, call_started_s=None, error=repr(error))
+
+    def arrived(self, reason: str = "goal reached") -> None:
+        self._events[Trigger.ARRIVED] = reason
+
+    def report_error(self, error: BaseException) -> None:
+        """An exception anywhere in the mission: the failsafe decides what follows."""
+        log.error("mission error: %r", error)
+        self._events.setdefault(Trigger.MISSION_ERROR, f"{type(error).__name__}: {error}")
+
+    def request_stop(self) -> int:
+        """SIGINT / SIGTERM: the first asks for a controlled stop, a second (within the stop's
+        hover) for hold at once; returns how many stops were asked."""
+        self._stop_requests += 1
+        if self._stop_requests == 1:
+            self._events[Trigger.STOP] = "stop requested (signal)"
+        else:
+            self._events[Trigger.STOP_NOW] = "second stop request: hold now"
+        return self._stop_requests
+
+    async def wait_final(self, timeout_s: float) -> bool:
+        """Wait until the mission is in a final state; False on timeout."""
+        try:
+            await asyncio.wait_for(self.final.wait(), timeout_s)
+        except TimeoutError:
+            return False
+        return True
+
+    @property
+    def hovering_possible(self) -> bool:
+        return self.phase is Phase.MISSION
+
+    # --- the tick ------------------------------------------------------------------------------
+
+    def _tick(self, now_s: float) -> VelocityCommand | None:
+        self.counters.ticks += 1
+        try:
+            return self._decide_and_apply(now_s)
+        except Exception:  # a bug here must not leave the last command in force
+            self.counters.internal_errors += 1
+            log.exception("safety supervisor tick failed: holding")
+            self._start_hand_over(Action.HOLD, "supervisor error", Trigger.MISSION_ERROR)
+            return None if self._mode_reached else VelocityCommand.hover(now_s)
+
+    def _decide_and_apply(self, now_s: float) -> VelocityCommand | None:
+        telemetry = self.vehicle.telemetry
+        decision = self._decide(now_s, telemetry)
+        if decision.transition is not None:
+            self._announce(decision)
+        if decision.state is State.OPERATOR:
+            self._cancel_hand_over()
+            self._finish("operator has the vehicle")
+            return None
+        if decision.state is State.DONE:
+            return None
+        if decision.action.hands_over:
+            self._start_hand_over(decision.action, decision.reason, decision.trigger)
+        if self.phase is not Phase.MISSION or self._mode_reached:
+            return None
+        if decision.action is Action.NONE:
+            command = self._filtered(now_s, telemetry)
+        else:
+            command = VelocityCommand.hover(now_s)
+        if command.is_hover:
+            self.counters.hover_ticks += 1
+        self._last_sent = command
+        return command
+
+    def _decide(self, now_s: float, telemetry: Any) -> Decision:
+        if self._was_armed and not telemetry.armed and self.failsafe.state is not State.DONE:
+            if not self._hand_over_action.hands_over or self._hand_over_action is Action.HOLD:
+                # Disarmed while flying and not by our own landing: someone else did it.
+                return self.failsafe.update(now_s, {}, takeover="DISARMED")
+        self._was_armed = self._was_armed or telemetry.armed
+        camera = self._camera_status(now_s, telemetry)
+        if self.phase is Phase.MISSION and not self._mode_reached:
+            tracking_s = self._tracking.update(now_s, self._last_sent, telemetry)
+        else:
+            self._tracking.reset()
+            tracking_s = 0.0
+        inputs = MonitorInputs(
+            now_s=now_s,
+            telemetry=telemetry,
+            home=self.home or telemetry.home_ned,
+            navigating=self.phase is Phase.MISSION
+            and not self.failsafe.is_final
+            and Trigger.ARRIVED not in self._events,
+            mission_started_s=self.mission_started_s,
+            planner=self.planner,
+            camera=camera,
+            tracking_error_s=tracking_s,
+        )
+        conditions = evaluate(inputs, self.config.thresholds, self.config.fence)
+        if self.phase is Phase.PREFLIGHT:
+            # On the ground only what forbids a take-off counts (a stop, an error, the link).
+            conditions = {
+                k: v
+                for k, v in conditions.items()
+                if k in (Trigger.LINK, Trigger.BATTERY, Trigger.GEOFENCE)
+            }
+        conditions.update(self._events)
+        conditions = {k: v for k, v in conditions.items() if k in self.config.policies}
+        self._conditions = conditions
+        takeover = self.vehicle.takeover_mode if self.vehicle.operator_took_over.is_set() else None
+        return self.failsafe.update(
+            now_s, conditions, takeover=takeover, can_hover=self.hovering_possible
+        )
+
+    def _camera_status(self, now_s: float, telemetry: Any) -> CameraStatus | None:
+        if self.camera is None:
+            return None
+        frame = self.camera.peek()
+        if frame is None:
+            return CameraStatus(None, 0.0)
+        frozen = self._frozen.update(now_s, frame.image_rgb, frame.sequence, telemetry)
+        return CameraStatus(max(0.0, time.time() - frame.receive_time_s), frozen)
+
+    def _filtered(self, now_s: float, telemetry: Any) -> VelocityCommand:
+        """The navigator's latest command through the limits, the band and the fence."""
+        command = self.planner.last_command
+        th = self.config.thresholds
+        if command is None or not now_s - (self.planner.last_command_s or -math.inf) <= (
+            th.planner_stale_s
+        ):
+            return VelocityCommand.hover(now_s)
+        if position_problem(telemetry, now_s, th.position_timeout_s) is not None:
+            return VelocityCommand.hover(now_s)
+        command, reasons = clamp_to_limits(command, self.config.limits)
+        home = self.home or telemetry.home_ned
+        position = telemetry.position_ned
+        altitude = altitude_above_home_m(position, home)
+        stopping = self.config.fence_stopping_time_s
+        command, band = enforce_altitude_band(command, altitude, self.config.limits, stopping)
+        if band or reasons:
+            self.counters.limited_ticks += 1
+        if self.config.fence.enabled and home is not None:
+            rel = position_relative_to_home(position, home)
+            margin = self.config.fence.margin_m(rel.north_m, rel.east_m, -rel.down_m)
+            self.closest_fence_margin_m = min(self.closest_fence_margin_m, margin)
+            yaw = telemetry.attitude.yaw_rad if telemetry.attitude is not None else 0.0
+            command, cut = cut_to_fence(
+                command,
+                self.config.fence,
+                north_m=rel.north_m,
+                east_m=rel.east_m,
+                altitude_m=-rel.down_m,
+                yaw_rad=yaw,
+                stopping_time_s=stopping,
+                buffer_m=self.config.fence_buffer_m,
+            )
+            if cut:
+                self.counters.fence_cuts += 1
+                log.debug("fence: %s", "; ".join(cut))
+        return command
+
+    # --- applying decisions --------------------------------------------------------------------
+
+    def _announce(self, decision: Decision) -> None:
+        transition = decision.transition
+        assert transition is not None
+        trigger = "" if transition.trigger is None else f" [{transition.trigger}]"
+        text = f"{transition.state} {transition.action.name}{trigger}: {transition.reason}"
+        level = logging.INFO if transition.action <= Action.WARN else logging.WARNING
+        log.log(level, "failsafe: %s", text)
+        health = CompanionHealth.ACTIVE
+        if transition.action >= Action.HOVER:
+            health = CompanionHealth.CRITICAL
+        if transition.state in (State.OPERATOR, State.DONE):
+            health = CompanionHealth.STANDBY
+        self.vehicle.set_health(health)
+        severity = "info" if transition.action <= Action.NONE else "warning"
+        if transition.action.hands_over:
+            severity = "critical"
+        self.vehicle.send_statustext(severity, "VLFly " + text)
+
+    def _start_hand_over(self, action: Action, reason: str, trigger: Trigger | None) -> None:
+        if action <= self._hand_over_action:
+            return
+        self._cancel_hand_over()
+        self._hand_over_action = action
+        self._hand_over_trigger = trigger
+        self._mode_reached = False
+        self._hand_over = asyncio.get_running_loop().create_task(
+            self._run_hand_over(action, reason), name=f"hand-over-{action.name.lower()}"
+        )
+
+    def _cancel_hand_over(self) -> None:
+        if self._hand_over is not None and not self._hand_over.done():
+            self._hand_over.cancel()
+
+    async def _run_hand_over(self, action: Action, reason: str) -> None:
+        mode = _SAFE_MODE[action]
+        vehicle = self.vehicle
+        if not vehicle.telemetry.armed and self.phase is Phase.PREFLIGHT:
+            self._finish(f"not taken off ({reason})")
+            return
+        deadline = self.clock() + self.config.handover_timeout_s
+        while True:
+            if not vehicle.is_connected:
+                for _ in range(self.config.blind_attempts):
+                    vehicle.send_safe_mode_blind(mode)
+                    await asyncio.sleep(0.1)
+                self._mode_reached = True  # stop streaming: the autopilot's failsafe acts
+                self._finish(f"link lost: {mode} sent {self.config.blind_attempts}x blind")
+                return
+            try:
+                await vehicle.enter_safe_mode(mode)
+                break
+            except OperatorTookOver:
+                return  # the next tick sees the takeover
+            except (VehicleRejected, LinkLostError, TimeoutError) as error:
+                if self.clock() >= deadline:
+                    self._mode_reached = True  # stop streaming: the autopilot's failsafe acts
+                    self._finish(f"{mode} refused ({error}); stopped streaming")
+                    return
+                log.warning("%s refused (%s); retrying", mode, error)
+                await asyncio.sleep(0.5)
+        self._mode_reached = True
+        log.warning("handed over: vehicle in %s", vehicle.telemetry.mode)
+        if mode is SafeMode.HOLD:
+            self._finish(f"in {vehicle.telemetry.mode}")
+            return
+        try:
+            await vehicle.wait_landed(self.config.landing_timeout_s)
+        except OperatorTookOver:
+            return
+        except (TimeoutError, LinkLostError) as error:
+            self._finish(f"{mode}: not landed ({type(error).__name__})")
+            return
+        self._finish("landed")
+
+    def _finish(self, end: str) -> None:
+        if self.final.is_set():
+            return
+        self._end = end
+        if self.failsafe.state is not State.OPERATOR:
+            decision = self.failsafe.finish(self.clock(), end)
+            if decision.transition is not None:
+                self._announce(decision)
+        log.warning("mission over: %s", end)
+        self.final.set()
+
+    # --- report ----------------------------------------------------------------------------
+
+    @property
+    def conditions(self) -> dict[Trigger, str]:
+        """The conditions found at the last tick."""
+        return dict(self._conditions)
+
+    def report(self) -> SupervisorReport:
+        decisive = self._hand_over_trigger
+        margin = self.closest_fence_margin_m
+        return SupervisorReport(
+            final_state=str(self.failsafe.state),
+            end=self._end,
+            deciding_trigger=None if decisive is None else str(decisive),
+            timeline=[t.as_dict() for t in self.failsafe.transitions],
+            counters=vars(self.counters).copy(),
+            closest_fence_margin_m=round(margin, 3) if math.isfinite(margin) else None,
+            hand_over_mode=None
+            if not self._hand_over_action.hands_over
+            else str(_SAFE_MODE[self._hand_over_action]),
+        )
