@@ -231,7 +231,9 @@ class MissionRunner:
                     self._error = error
                     sup.report_error(error)
                 limit = sup.config.handover_timeout_s + sup.config.landing_timeout_s + 30
-                await asyncio.wait({final, abandon}, timeout=limit)
+                await asyncio.wait(
+                    {final, abandon}, timeout=limit, return_when=asyncio.FIRST_COMPLETED
+                )
                 if not sup.final.is_set():
                     log.error("the mission did not reach a final state; leaving it as it is")
                 final.cancel()

@@ -48,7 +48,7 @@ def sitl(flavour: str, transport: str | None = None):
     """Start an emulator with the companion link (UDP for PX4, TCP or UDP for ArduPilot)."""
     gcs_port = free_udp_port()
     profile = "onboard" if flavour == "px4" else "ardupilot"
-    gcs_profile = "normal" if flavour == "px4" else "ardupilot"
+    gcs_profile = "normal" if flavour == "px4" else "ardupilot_gcs"  # a GCS that asked
     transport = transport or ("udp" if flavour == "px4" else "tcp")
     if transport == "udp":
         port = free_udp_port()
@@ -230,16 +230,18 @@ def test_garbage_to_either_side_is_dropped_and_counted(flavour):
             before = vehicle.telemetry.time_s
             await vehicle.wait_until(lambda t: t.time_s > before, timeout_s=2)
             await vehicle.land()
-            return vehicle.counters.bad_packets, vehicle.counters.messages_received
+            return vehicle.counters.foreign_datagrams, vehicle.counters.messages_received
 
     with sitl(flavour, transport="udp") as env:
         autopilot_port = env.emulator.port(0)
         with MavPeer(f"udpin:127.0.0.1:{env.gcs_port}") as gcs:
-            companion_bad, received = run(mission(env, autopilot_port))
+            companion_foreign, received = run(mission(env, autopilot_port))
             counter = gcs.recv(
                 "NAMED_VALUE_INT", 5, cond=lambda m: m.name == "BAD_ALL" and m.value > 0
             )
         stats = env.emulator.stop()
-    assert companion_bad >= 5 and received > 100
+    # The companion drops (and counts) every datagram not from the autopilot's address before
+    # parsing it; the autopilot parses what it gets and counts the bad ones.
+    assert companion_foreign == 5 * len(frames) and received > 100
     assert counter is not None and counter.value >= 5
     assert stats is not None and env.emulator.proc is None  # exited cleanly, printed its stats

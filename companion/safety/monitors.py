@@ -103,11 +103,15 @@ def evaluate(
     """The conditions that hold now, each with its reason."""
     t, now, th = inputs.telemetry, inputs.now_s, thresholds
     found: dict[Trigger, str] = {}
-    heartbeat_age = now - t.last_heartbeat_s
+    heartbeat_age, silent_s = now - t.last_heartbeat_s, now - t.time_s
+    problem = position_problem(t, now, th.position_timeout_s)
     if not t.autopilot_connected or not heartbeat_age <= th.link_timeout_s:
         found[Trigger.LINK] = f"no autopilot heartbeat for {heartbeat_age:.1f} s"
-    problem = position_problem(t, now, th.position_timeout_s)
-    if problem is not None:
+    elif problem is not None and not silent_s <= th.position_timeout_s:
+        # Nothing at all arrives (the autopilot streams attitude at 20-100 Hz): that is the
+        # link, not the position, and it is known long before heartbeats are missed.
+        found[Trigger.LINK] = f"no telemetry from the autopilot for {silent_s:.2f} s"
+    elif problem is not None:
         found[Trigger.POSITION] = problem
     if th.check_estimator and t.estimator_ok is False:
         found[Trigger.ESTIMATOR] = f"autopilot estimator not usable ({t.estimator_detail})"

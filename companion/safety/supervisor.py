@@ -382,7 +382,7 @@ class SafetySupervisor:
             return
         deadline = self.clock() + self.config.handover_timeout_s
         while True:
-            if not vehicle.is_connected:
+            if not vehicle.is_connected or Trigger.LINK in self._conditions:
                 for _ in range(self.config.blind_attempts):
                     vehicle.send_safe_mode_blind(mode)
                     await asyncio.sleep(0.1)
