@@ -213,7 +213,7 @@ def test_estimator_says_no_position_lands():
         await when(lambda: vehicle.mode == "OFFBOARD")
         vehicle.knobs.estimator_ok = False
 
-    result, vehicle = fly(profile(), ScriptedNavigator(), during=bad_estimate)
+    result, _vehicle = fly(profile(), ScriptedNavigator(), during=bad_estimate)
     assert ("LANDING", "LAND", "estimator") in timeline(result)
 
 
@@ -239,7 +239,7 @@ def test_link_lost_and_restored_within_the_delay_resumes():
         await asyncio.sleep(0.7)  # lost after 0.5 s, back before the 0.5 s hover is over
         vehicle.knobs.link_up = True
 
-    result, vehicle = fly(profile(), seeker(), during=blip)
+    result, _vehicle = fly(profile(), seeker(), during=blip)
     assert result.outcome == "reached"
     assert ("HOLD", "HOVER", "link") in timeline(result)
     assert ("NOMINAL", "NONE", None) in timeline(result)
@@ -305,7 +305,7 @@ def test_vehicle_that_does_not_follow_the_command_trips_tracking():
         await asyncio.sleep(0.5)
         vehicle.knobs.forced_velocity = (0.0, 1.2, 0.0)  # drifting east at 1.2 m/s
 
-    result, vehicle = fly(profile(), ScriptedNavigator(speed=0.0), during=deaf)
+    result, _vehicle = fly(profile(), ScriptedNavigator(speed=0.0), during=deaf)
     assert ("HOLD", "HOVER", "tracking") in timeline(result)
 
 
