@@ -54,6 +54,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         progress=progress_printer(),
     )
     print("mission finished:\n" + format_report(report, args.out))
+    if report["outcome"] == "stopped":
+        return exit_code("stopped")
     return 0 if report["reached_goal"] and report["collisions"] == 0 else 1
 
 

@@ -284,6 +284,10 @@ def _format_scan(seconds: float | None) -> str:
     return "" if seconds is None else f"; take-off scan {seconds:.1f} s"
 
 
+def _metres(value: float, missing: str) -> str:
+    return missing if value is None or not math.isfinite(value) else f"{value:.2f} m"
+
+
 def _format_failsafe(failsafe: dict[str, Any]) -> str:
     timeline = failsafe.get("timeline") or []
     steps = " -> ".join(f"{t['state']}/{t['action']}" for t in timeline) or "nominal throughout"
@@ -295,7 +299,7 @@ def format_report(report: dict[str, Any], out_dir: Path) -> str:
     rows = [
         ("outcome", report["outcome"]),
         ("reached goal", report["reached_goal"]),
-        ("arrival distance", f"{report['arrival_distance_m']:.2f} m"),
+        ("arrival distance", _metres(report["arrival_distance_m"], "never arrived")),
         ("final distance", f"{report['final_distance_m']:.2f} m (after landing)"),
         ("failsafe", _format_failsafe(report.get("failsafe") or {})),
         ("path length", f"{report['path_length_m']:.2f} m"),

@@ -185,7 +185,9 @@ class MissionRunner:
         self.clock = clock
         self.progress = progress or (lambda text: log.info("%s", text))
         config = supervisor_config(profile, uses_camera=uses_camera)
-        self.supervisor = SafetySupervisor(vehicle, config, camera=camera, clock=clock)
+        self.supervisor = SafetySupervisor(
+            vehicle, config, camera=camera, clock=clock, announce=self.progress
+        )
         self.track: list[TrackPoint] = []
         self.arrival_distance_m = math.nan
         self._worker = NavigatorWorker()
@@ -267,6 +269,7 @@ class MissionRunner:
         self.progress(f"airborne at {profile.limits.takeoff_altitude_m} m")
         sup.enter_phase(Phase.MISSION)  # the supervisor's hovers are the pre-stream
         await vehicle.start_velocity_control()
+        sup.navigation_started()
         self.progress(f"in {vehicle.telemetry.mode}: navigating")
         await self._navigate()
 

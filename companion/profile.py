@@ -53,7 +53,9 @@ class MavlinkVehicleConfig(_Strict):
         default=60.0, gt=0, description="for position, estimator and arming after connecting"
     )
     signing: SigningConfig | None = None
-    ardupilot_hold: Literal["LOITER", "BRAKE"] = "LOITER"
+    # The companion's hold on ArduCopter: BRAKE holds position without pilot input; LOITER
+    # follows the sticks (with no RC, as in SITL, it descends).
+    ardupilot_hold: Literal["LOITER", "BRAKE"] = "BRAKE"
 
     @model_validator(mode="before")
     @classmethod

@@ -2,7 +2,7 @@
 name: ardupilot-sitl-box
 vehicle:
   type: ardupilot
-  ardupilot_hold: LOITER                    # or BRAKE (stops without GPS, holds no position)
+  ardupilot_hold: BRAKE                     # holds position without the pilot; LOITER follows the sticks
   connection: tcp:127.0.0.1:5760
   autopilot_system_id: 1
 limits:

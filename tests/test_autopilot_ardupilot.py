@@ -13,7 +13,7 @@ from sitl.autopilot.testing import EmulatorProcess, MavPeer
 
 pytestmark = pytest.mark.sitl
 
-STABILIZE, GUIDED, LOITER, LAND = 0, 4, 5, 9
+STABILIZE, GUIDED, LOITER, LAND, BRAKE = 0, 4, 5, 9, 17
 
 
 @pytest.fixture
@@ -108,12 +108,26 @@ def test_guided_flight_timeout_and_land(ardupilot: EmulatorProcess, companion: M
     companion.pump(1.0)
     assert companion.latest["LOCAL_POSITION_NED"].z == pytest.approx(-2.0, abs=0.15)
 
-    assert set_mode(companion, LOITER) == M.MAV_RESULT_ACCEPTED
+    assert set_mode(companion, BRAKE) == M.MAV_RESULT_ACCEPTED
     before = companion.latest["LOCAL_POSITION_NED"]
     companion.stream_velocity(1.5, vn=1.0, frame=M.MAV_FRAME_BODY_OFFSET_NED)
     after = companion.latest["LOCAL_POSITION_NED"]
     assert math.hypot(after.x - before.x, after.y - before.y) < 0.15
-    assert companion.latest["HEARTBEAT"].custom_mode == LOITER
+    assert after.z == pytest.approx(before.z, abs=0.1)  # BRAKE holds without a pilot
+    assert companion.latest["HEARTBEAT"].custom_mode == BRAKE
+
+    # LOITER takes its throttle from the pilot: with none (SITL's throttle at 1000) it sinks,
+    # as seen on ArduCopter SITL; an RC override at mid stick holds it.
+    assert set_mode(companion, LOITER) == M.MAV_RESULT_ACCEPTED
+    companion.pump(0.8)
+    assert companion.latest["LOCAL_POSITION_NED"].z > before.z + 0.5
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        companion.mav.rc_channels_override_send(1, 1, 1500, 1500, 1500, 1500, 0, 0, 0, 0)
+        companion.pump(0.05)
+    held = companion.latest["LOCAL_POSITION_NED"].z
+    companion.pump(0.3)
+    assert companion.latest["LOCAL_POSITION_NED"].z == pytest.approx(held, abs=0.15)
 
     # GUIDED: body-frame (9) velocity + yaw rate flies forward while turning.
     assert set_mode(companion, GUIDED) == M.MAV_RESULT_ACCEPTED

@@ -4,6 +4,7 @@ autopilot, H.264/RTP camera) + companion process, over real sockets, on free por
 from __future__ import annotations
 
 import json
+import re
 import socket
 import subprocess
 import sys
@@ -58,12 +59,16 @@ def test_demo_takes_off_flies_to_the_goal_lands_and_reports(tmp_path, profile, s
     args += ["--gcs-port", str(free_udp_port())]
     done = vlfly(*args)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "reached goal    True" in done.stdout
+    assert re.search(r"reached goal +True", done.stdout)
+    assert "mission over: landed" in done.stderr  # the progress lines
     report = json.loads(report_path.read_text())
-    for key in ("reached_goal", "final_distance_m", "path_length_m", "collisions",
-                "setpoint_rate_hz", "duration_s"):  # fmt: skip
+    for key in ("reached_goal", "arrival_distance_m", "final_distance_m", "path_length_m",
+                "collisions", "setpoint_rate_hz", "duration_s", "failsafe"):  # fmt: skip
         assert key in report
-    assert report["reached_goal"] is True and report["final_distance_m"] <= 0.5
+    assert report["reached_goal"] is True and report["arrival_distance_m"] <= 0.5
+    # The mission ended through the supervisor: hover at the goal, land, done.
+    states = [(t["state"], t["trigger"]) for t in report["failsafe"]["timeline"]]
+    assert states[-3:] == [("HOLD", "arrived"), ("LANDING", "arrived"), ("DONE", "arrived")]
     assert report["collisions"] == 0
     assert report["setpoint_rate_hz"] == pytest.approx(20, rel=0.1)
     assert report["path_length_m"] >= 0.8 * report["shortest_path_m"]
@@ -100,7 +105,7 @@ def test_demo_with_the_vlfly_planner_flies_by_camera_at_the_plan_rate(tmp_path):
     assert report["setpoint_rate_hz"] == pytest.approx(20, rel=0.1)
     # Judged on the simulator's truth, not on the navigator's own arrival flag.
     assert report["reached_goal"] == (
-        report["outcome"] == "reached" and report["final_distance_m"] <= 0.5
+        report["outcome"] == "reached" and report["arrival_distance_m"] <= 0.5
     )
 
 

@@ -144,8 +144,8 @@ def test_flavour_differences() -> None:
     assert px4.home_in_local_frame and not apm.home_in_local_frame
     assert px4.needs_prestream and not apm.needs_prestream
     assert px4.companion_mode() == 393216 and apm.companion_mode() == 4
-    assert px4.hold_mode() == 50593792 and apm.hold_mode() == 5
-    assert flavour_for("ardupilot", ardupilot_hold="brake").hold_mode() == 17
+    assert px4.hold_mode() == 50593792 and apm.hold_mode() == 17  # BRAKE: no pilot needed
+    assert flavour_for("ardupilot", ardupilot_hold="loiter").hold_mode() == 5
 
     # DO_SET_MODE: param1 custom-mode flag, PX4 param2 main / param3 sub, ArduPilot param2 number
     offboard = px4.set_mode_command(px4.companion_mode())

@@ -71,6 +71,7 @@ class ScriptedAutopilot:
         self.setpoints: list[tuple[float, Any]] = []
         self.companion_heartbeats: list[Any] = []
         self.intervals: dict[int, float] = {}  # SET_MESSAGE_INTERVAL requests: id -> us
+        self.double_mode_acks = False
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -168,6 +169,11 @@ class ScriptedAutopilot:
                 self.ignore[msg.command] -= 1
                 return
             result = self._execute(msg.command, params, now)
+            if msg.command == 176 and self.double_mode_acks:
+                # PX4 SIH answers DO_SET_MODE twice, a rejection and an acceptance.
+                self.conn.mav.command_ack_send(
+                    msg.command, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+                )
             self.conn.mav.command_ack_send(msg.command, result)
 
     def _execute(self, command: int, p: tuple[float, ...], now: float) -> int:
@@ -441,7 +447,7 @@ async def test_ardupilot_guided_flight(apm_peer: ScriptedAutopilot) -> None:
         await eventually(lambda: len(apm_peer.setpoints) >= 1)
         assert apm_peer.setpoints[-1][1].coordinate_frame == 9
         await vehicle.hand_back()
-        assert vehicle.telemetry.mode == "LOITER"
+        assert vehicle.telemetry.mode == "BRAKE"  # the default hold: no pilot input needed
         await vehicle.land()
         assert vehicle.telemetry.mode == "LAND" and not vehicle.telemetry.armed
         assert not vehicle.operator_took_over.is_set()
@@ -481,3 +487,31 @@ async def test_subscribers_share_one_reader_and_drop_oldest(px4_peer: ScriptedAu
         assert fast == sorted(fast)
         await slow.aclose()
         assert len(vehicle._hub._queues) == 0
+
+
+@run_async
+async def test_mode_is_confirmed_from_the_heartbeat_when_px4_acks_twice(
+    px4_peer: ScriptedAutopilot,
+) -> None:
+    px4_peer.double_mode_acks = True
+    async with make_vehicle(px4_peer, "px4") as vehicle:
+        await vehicle.set_mode(codec.PX4_LAND.custom_mode)  # first ACK says rejected
+        assert vehicle.telemetry.mode == "AUTO.LAND"
+        px4_peer.deny.add(176)  # really refused: the heartbeat never shows it, so it raises
+        with pytest.raises(VehicleRejected):
+            await vehicle.set_mode(codec.PX4_LOITER.custom_mode)
+
+
+@run_async
+async def test_stream_requests_and_identity_pinning(px4_peer: ScriptedAutopilot) -> None:
+    async with make_vehicle(px4_peer, "px4") as vehicle:
+        # Every stream the companion reads was asked for (SET_MESSAGE_INTERVAL), accepted.
+        assert set(vehicle.telemetry_requests.values()) == {"accepted"}
+        assert {32, 30, 245, 1, 147, 242, 230} <= set(px4_peer.intervals)
+        # Another system's heartbeat on the same link is counted, never believed.
+        before = vehicle.counters.foreign_messages
+        other = mavlink2.MAVLink(px4_peer.conn, srcSystem=PEER_SYSID + 1, srcComponent=1)
+        for _ in range(3):
+            other.heartbeat_send(2, 12, 1 | 128, codec.PX4_POSCTL.custom_mode, 4)
+        await eventually(lambda: vehicle.counters.foreign_messages >= before + 3)
+        assert vehicle.telemetry.mode == "AUTO.LOITER" and not vehicle.telemetry.armed

@@ -110,8 +110,11 @@ class SafetySupervisor:
         *,
         camera: Any = None,
         clock: Callable[[], float] = time.monotonic,
+        announce: Callable[[str], None] | None = None,
     ) -> None:
         self.vehicle = vehicle
+        # Where transitions and hand-overs are told (the CLI's progress lines); always logged.
+        self.announce = announce or (lambda text: None)
         self.config = config
         self.camera = camera
         self.clock = clock
@@ -138,6 +141,7 @@ class SafetySupervisor:
         self._end = ""
         self._was_armed = False
         self._stop_requests = 0
+        self._navigating = False
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -165,8 +169,12 @@ class SafetySupervisor:
         self.phase = phase
         if phase is Phase.TAKEOFF:
             self.mission_started_s = self.clock()
-        if phase is Phase.MISSION:
-            self.planner = PlannerStatus(last_command_s=self.clock())
+
+    def navigation_started(self) -> None:
+        """The companion's mode is in (its pre-stream of hovers is over): the navigator's
+        commands are expected from now on, and their age counts."""
+        self._navigating = True
+        self.planner = PlannerStatus(last_command_s=self.clock())
 
     def set_home(self, home: PositionNed) -> None:
         self.home = home
@@ -259,7 +267,7 @@ class SafetySupervisor:
                 return self.failsafe.update(now_s, {}, takeover="DISARMED")
         self._was_armed = self._was_armed or telemetry.armed
         camera = self._camera_status(now_s, telemetry)
-        if self.phase is Phase.MISSION and not self._mode_reached:
+        if self._navigating and not self._mode_reached:
             tracking_s = self._tracking.update(now_s, self._last_sent, telemetry)
         else:
             self._tracking.reset()
@@ -268,7 +276,7 @@ class SafetySupervisor:
             now_s=now_s,
             telemetry=telemetry,
             home=self.home or telemetry.home_ned,
-            navigating=self.phase is Phase.MISSION
+            navigating=self._navigating
             and not self.failsafe.is_final
             and Trigger.ARRIVED not in self._events,
             mission_started_s=self.mission_started_s,
@@ -346,8 +354,8 @@ class SafetySupervisor:
         assert transition is not None
         trigger = "" if transition.trigger is None else f" [{transition.trigger}]"
         text = f"{transition.state} {transition.action.name}{trigger}: {transition.reason}"
-        level = logging.INFO if transition.action <= Action.WARN else logging.WARNING
-        log.log(level, "failsafe: %s", text)
+        log.info("failsafe: %s", text)
+        self.announce(f"failsafe: {text}")
         health = CompanionHealth.ACTIVE
         if transition.action >= Action.HOVER:
             health = CompanionHealth.CRITICAL
@@ -402,7 +410,8 @@ class SafetySupervisor:
                 log.warning("%s refused (%s); retrying", mode, error)
                 await asyncio.sleep(0.5)
         self._mode_reached = True
-        log.warning("handed over: vehicle in %s", vehicle.telemetry.mode)
+        log.info("handed over: vehicle in %s", vehicle.telemetry.mode)
+        self.announce(f"handed over: vehicle in {vehicle.telemetry.mode}")
         if mode is SafeMode.HOLD:
             self._finish(f"in {vehicle.telemetry.mode}")
             return
@@ -423,7 +432,8 @@ class SafetySupervisor:
             decision = self.failsafe.finish(self.clock(), end)
             if decision.transition is not None:
                 self._announce(decision)
-        log.warning("mission over: %s", end)
+        log.info("mission over: %s", end)
+        self.announce(f"mission over: {end}")
         self.final.set()
 
     # --- report ----------------------------------------------------------------------------

@@ -171,7 +171,9 @@ class ArduCopterFlavour(Flavour):
     needs_prestream: bool = False  # GUIDED accepts the mode first, setpoints after
     home_in_local_frame: bool = False  # ArduPilot's HOME_POSITION has x = y = z = 0
     estimator_message: str = "EKF_STATUS_REPORT"
-    hold: str = "LOITER"  # or "BRAKE" (no GPS needed to stop, but it will not hold position)
+    # BRAKE stops and holds position whatever the sticks say; LOITER follows the pilot's
+    # sticks, so with no RC (or SITL's throttle at 1000) it descends (seen on ArduCopter SITL).
+    hold: str = "BRAKE"
 
     def telemetry_rates_hz(self) -> dict[int, float]:
         # Stock ArduCopter streams nothing but HEARTBEAT / SYS_STATUS on most ports (MAVn
@@ -228,7 +230,7 @@ class ArduCopterFlavour(Flavour):
         return self.set_mode_command(codec.ARDUCOPTER_MODES["LAND"])
 
 
-def flavour_for(name: str, *, ardupilot_hold: str = "LOITER") -> Flavour:
+def flavour_for(name: str, *, ardupilot_hold: str = "BRAKE") -> Flavour:
     """'px4' | 'ardupilot' -> its strategy; anything else is a ConfigError naming the choices."""
     if name == "px4":
         return Px4Flavour()

@@ -105,7 +105,7 @@ class MavlinkVehicle(Vehicle):
         command_attempts: int = 4,
         prestream_s: float = 1.0,
         takeoff_tolerance_m: float = 0.3,
-        ardupilot_hold: str = "LOITER",
+        ardupilot_hold: str = "BRAKE",
         signing_key: bytes | None = None,
         signing_link_id: int = 0,
         request_telemetry: bool = True,
@@ -357,6 +357,8 @@ class MavlinkVehicle(Vehicle):
             self._identified_ok = True
             if self._transport is not None:
                 self._transport.pin(address)
+                # Answer at once: PX4 makes the first UDP sender its partner for good.
+                self._send_heartbeat()
         armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         custom_mode = int(msg.custom_mode)
         t = self._hub.latest
@@ -507,17 +509,20 @@ class MavlinkVehicle(Vehicle):
         period = self._heartbeat_period_s
         next_s = asyncio.get_running_loop().time()
         while True:
-            self._send(
-                self._mav.heartbeat_send,
-                mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
-                mavlink2.MAV_AUTOPILOT_INVALID,
-                0,
-                0,
-                _HEALTH_STATE[self._health],
-            )
-            self._counts["heartbeats_sent"] += 1
+            self._send_heartbeat()
             next_s += period
             await asyncio.sleep(max(0.0, next_s - asyncio.get_running_loop().time()))
+
+    def _send_heartbeat(self) -> None:
+        self._send(
+            self._mav.heartbeat_send,
+            mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+            mavlink2.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            _HEALTH_STATE[self._health],
+        )
+        self._counts["heartbeats_sent"] += 1
 
     async def _watch_link_forever(self) -> None:
         while True:
@@ -701,7 +706,14 @@ class MavlinkVehicle(Vehicle):
         """Send a mode-changing command and wait until the heartbeat shows `custom_mode`."""
         self._pending_modes.add(custom_mode)
         try:
-            await self.command(cmd)
+            try:
+                await self.command(cmd)
+            except VehicleRejected as error:
+                # PX4 answers DO_SET_MODE twice (a rejection and an acceptance, in either
+                # order, seen on PX4 SIH): the heartbeat is the truth.
+                if error.result == -1 or not await self._shows_mode(custom_mode, 1.0):
+                    raise
+                return
             try:
                 await self._wait_or_takeover(
                     lambda t: t.custom_mode == custom_mode, confirm_timeout_s
@@ -715,6 +727,13 @@ class MavlinkVehicle(Vehicle):
         finally:
             # Seen (and discarded) or never coming: either way no longer ours to expect.
             self._pending_modes.discard(custom_mode)
+
+    async def _shows_mode(self, custom_mode: int, timeout_s: float) -> bool:
+        try:
+            await self._wait_or_takeover(lambda t: t.custom_mode == custom_mode, timeout_s)
+        except TimeoutError:
+            return False
+        return True
 
     async def set_mode(self, custom_mode: int, *, confirm_timeout_s: float = 5.0) -> None:
         """Request a flight mode and wait until the heartbeat shows it."""

@@ -53,6 +53,8 @@ MODE_NAMES = {
     GUIDED_NOGPS: "GUIDED_NOGPS",
 }
 ARMABLE_MODES = {STABILIZE, ACRO, ALT_HOLD, GUIDED, LOITER, POSHOLD, GUIDED_NOGPS}
+PILOT_THROTTLE_MODES = {STABILIZE, ACRO, ALT_HOLD, LOITER, POSHOLD}
+NO_RC_DESCENT_M_S = 1.5
 GPS_MODES = {GUIDED, LOITER, RTL, POSHOLD, BRAKE, AUTO}
 FRAMES = {
     M.MAV_FRAME_LOCAL_NED,
@@ -63,8 +65,10 @@ FRAMES = {
 BODY_FRAMES = {M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED}
 
 COPTER_VERSION = (4, 5, 7)
-HOVER_CURRENT_A = 10.0  # what the battery model draws in the air
-EKF_DEAD_RECKONING_S = 3.0  # position kept after the GPS goes (until FS_EKF_THRESH)
+HOVER_CURRENT_A = 30.0  # SITL drew 28-39 A hovering: 98 -> 80 % in a minute
+# After SIM_GPS1_ENABLE 0 on ArduCopter SITL: flags lose the horizontal bits at +7.3 s, the EKF
+# failsafe switches to LAND at +8.0 s, LOCAL_POSITION_NED stops at +15.1 s.
+EKF_FLAGS_LOST_S, EKF_FAILSAFE_S, EKF_STOPS_AIDING_S = 7.3, 8.0, 15.1
 LAND_DISARM_DELAY_S = 1.0  # land detector + disarm after touchdown
 
 
@@ -122,6 +126,8 @@ class ArduCopterAutopilot(EmulatedAutopilot):
         self._consumed_mah = 0.0
         self._gps_lost_since: float | None = None
         self._ekf_failsafe = False
+        self._battery_low_since: float | None = None
+        self._battery_failsafe = False
         self._last_control_s: float | None = None
 
     # ------------------------------------------------------------------ identity
@@ -141,13 +147,26 @@ class ArduCopterAutopilot(EmulatedAutopilot):
     def gps_fix(self, now_s: float) -> bool:
         return self.is_ready(now_s) and self._gps_lost_since is None
 
+    def _gps_lost_for(self, now_s: float) -> float:
+        return 0.0 if self._gps_lost_since is None else now_s - self._gps_lost_since
+
     def position_valid(self, now_s: float) -> bool:
-        """EKF3 dead-reckons a short while without GPS, then has no relative position (and
-        LOCAL_POSITION_NED stops: `send_local_position` needs one)."""
+        """EKF3 without GPS: its horizontal flags go at +7.3 s (seen on ArduCopter SITL)."""
         if not self.is_ready(now_s):
             return False
-        lost = self._gps_lost_since
-        return lost is None or now_s - lost < EKF_DEAD_RECKONING_S
+        return self._gps_lost_since is None or self._gps_lost_for(now_s) < EKF_FLAGS_LOST_S
+
+    def local_position_streamed(self, now_s: float) -> bool:
+        # ... while LOCAL_POSITION_NED goes on, dead-reckoned, until "stopped aiding" (+15.1 s).
+        if not self.is_ready(now_s) or self.params.get_int("SIM_MAV_LPOS") == 0:
+            return False
+        return self._gps_lost_since is None or self._gps_lost_for(now_s) < EKF_STOPS_AIDING_S
+
+    def estimator_flags(self, now_s: float) -> int:
+        flags = super().estimator_flags(now_s) & ~M.ESTIMATOR_POS_VERT_AGL  # no rangefinder
+        if self._gps_lost_since is not None and not self.position_valid(now_s):
+            flags &= ~(M.ESTIMATOR_PRED_POS_HORIZ_REL | M.ESTIMATOR_PRED_POS_HORIZ_ABS)
+        return flags
 
     def _battery_pct(self, now_s: float) -> float:
         capacity = self.params.get("BATT_CAPACITY")
@@ -166,9 +185,30 @@ class ArduCopterAutopilot(EmulatedAutopilot):
             self._gps_lost_since = None
             self.send_statustext(SEV_INFO, "GPS 1: detected", now_s=now_s)
 
+    def _battery_failsafe_check(self, now_s: float) -> None:
+        """BATT_LOW_VOLT for BATT_LOW_TIMER: "Battery 1 is low", then BATT_FS_LOW_ACT."""
+        volts = self.params.get("SIM_BATT_VOLTAGE")
+        if volts > self.params.get("BATT_LOW_VOLT") or not self.armed:
+            self._battery_low_since = None
+            return
+        if self._battery_low_since is None:
+            self._battery_low_since = now_s
+        if self._battery_failsafe:
+            return
+        if now_s - self._battery_low_since < self.params.get_int("BATT_LOW_TIMER"):
+            return
+        self._battery_failsafe = True
+        self.send_statustext(SEV_WARNING, f"Battery 1 is low {volts:.2f}V", now_s=now_s)
+        self.send_statustext(SEV_WARNING, "Battery Failsafe", now_s=now_s)
+        action = self.params.get_int("BATT_FS_LOW_ACT")
+        if action in (1, 2) and not self.vehicle.state.on_ground:
+            self._set_mode(LAND if action == 1 else RTL, now_s)
+
     def _ekf_failsafe_check(self, now_s: float) -> None:
-        """No position in a mode that needs it: FS_EKF_ACTION (1: LAND, the default)."""
-        bad = self.armed and not self.position_valid(now_s) and self.mode in GPS_MODES
+        """No position in a mode that needs it: FS_EKF_ACTION (1: LAND, the default), once the
+        variances pass FS_EKF_THRESH (+8.0 s after the GPS went, on SITL)."""
+        lost = self._gps_lost_since is not None and self._gps_lost_for(now_s) >= EKF_FAILSAFE_S
+        bad = self.armed and lost and self.mode in GPS_MODES
         if not bad:
             if self._ekf_failsafe and self.position_valid(now_s):
                 self._ekf_failsafe = False
@@ -379,6 +419,7 @@ class ArduCopterAutopilot(EmulatedAutopilot):
             self.send_statustext(SEV_INFO, "EKF3 IMU0 is using GPS")
         self._simulate_sensors(now_s)
         self._ekf_failsafe_check(now_s)
+        self._battery_failsafe_check(now_s)
         self._gcs_failsafe_check(now_s)
         self._fence_check(now_s)
         self._auto_disarm(now_s)
@@ -395,11 +436,16 @@ class ArduCopterAutopilot(EmulatedAutopilot):
             return self._land_velocity(self._hold_target), self.yaw_rate_towards(self._hold_yaw)
         if self.mode == RTL:
             return self._rtl_control(max_xy, max_up, max_dn)
-        # LOITER, BRAKE, POSHOLD, ALT_HOLD, STABILIZE, GUIDED_NOGPS: hold (no pilot input).
-        return (
-            self.hold_velocity(self._hold_target, max_xy, max_up, max_dn),
-            self.yaw_rate_towards(self._hold_yaw),
-        )
+        vel = self.hold_velocity(self._hold_target, max_xy, max_up, max_dn)
+        if self.mode in PILOT_THROTTLE_MODES:
+            # Throttle from the pilot: with no RC (SITL's throttle reads 1000) these modes
+            # descend; seen on ArduCopter SITL, LOITER without an RC override sank 3 m in 2 s.
+            sticks = self.manual_input(now_s)
+            climb = -NO_RC_DESCENT_M_S if sticks is None else (sticks[2] - 0.5) * 2 * max_up
+            vel[2] = -climb
+            self._hold_target[2] = self.local_position()[2]
+        # BRAKE, GUIDED_NOGPS: hold where stopped, whatever the sticks.
+        return vel, self.yaw_rate_towards(self._hold_yaw)
 
     def _guided_control(
         self, now_s: float, max_xy: float, max_up: float, max_dn: float

@@ -422,8 +422,17 @@ class EmulatedAutopilot:
         return lambda msg_id: msg_id == M.MAVLINK_MSG_ID_RADIO_STATUS
 
     def position_valid(self, now_s: float) -> bool:
-        """Whether the estimator has a local position (LOCAL_POSITION_NED is sent only then)."""
+        """Whether the estimator has a local position (its flags say so)."""
         return self.is_ready(now_s)
+
+    def local_position_streamed(self, now_s: float) -> bool:
+        """Whether LOCAL_POSITION_NED goes out now: while there is a position, unless the
+        emulator-only SIM_MAV_LPOS is 0 (the stream stops, heartbeats go on)."""
+        return self.position_valid(now_s) and self.params.get_int("SIM_MAV_LPOS") != 0
+
+    def published_position_error(self, now_s: float) -> np.ndarray:
+        """What the estimate is off by (dead reckoning without GPS); zero by default."""
+        return np.zeros(3)
 
     def estimator_flags(self, now_s: float) -> int:
         """ESTIMATOR_STATUS_FLAGS / EKF_STATUS_FLAGS (the same low bits) for the estimate now."""
@@ -521,6 +530,7 @@ class EmulatedAutopilot:
                 vel=[round(float(v), 3) for v in st.velocity_ned],
                 yaw=round(float(st.yaw_rad), 3),
                 on_ground=bool(st.on_ground),
+                battery=round(self.battery(now_s)[0], 1),
             )
 
     def mode_name(self) -> str:
@@ -536,7 +546,7 @@ class EmulatedAutopilot:
         if self._tick_cache_time != now_s:
             self._tick_cache = {}
             self._tick_cache_time = now_s
-        position_ok = self.position_valid(now_s)
+        position_ok = self.local_position_streamed(now_s)
         for link in self.links:
             if not link.has_peer:
                 continue
@@ -617,6 +627,14 @@ class EmulatedAutopilot:
         elif mtype == "TIMESYNC":
             if msg.tc1 == 0:
                 link.send(M.MAVLink_timesync_message(int(now_s * 1e9), msg.ts1))
+        elif mtype == "RC_CHANNELS_OVERRIDE":
+            if self._for_me(msg.target_system, msg.target_component):
+                # Sticks as a GCS overrides them (MAVProxy's rc, a joystick in QGC): channels
+                # 1-4 as roll, pitch, throttle, yaw, 1000-2000 us, kept as MANUAL_CONTROL.
+                raw = (msg.chan2_raw, msg.chan1_raw, msg.chan3_raw, msg.chan4_raw)
+                if all(900 <= v <= 2100 for v in raw):
+                    pitch, roll, throttle, yaw = ((v - 1500) * 2 for v in raw)
+                    self.manual_control = (now_s, -pitch, roll, (throttle + 1000) / 2, yaw)
         elif mtype == "MANUAL_CONTROL":
             if self._for_me(msg.target):
                 vals = (msg.x, msg.y, msg.z, msg.r)
@@ -680,6 +698,8 @@ class EmulatedAutopilot:
             link.send(self.autopilot_version())
             return ACCEPTED
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if self.params.get_int("SIM_MAV_NOINT"):
+                return UNSUPPORTED  # emulator-only: firmware that streams what it likes
             return self._set_message_interval(int(p[0]), p[1], link)
         if cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
             name = MSG_NAMES.get(int(p[0]))
@@ -719,6 +739,8 @@ class EmulatedAutopilot:
         return ACCEPTED
 
     def _request_data_stream(self, msg: Msg, link: Link) -> None:
+        if self.params.get_int("SIM_MAV_NOINT"):
+            return
         ids = DATA_STREAM_GROUPS.keys() if msg.req_stream_id == 0 else [msg.req_stream_id]
         streams = self._streams[id(link)]
         for sid in ids:
@@ -939,7 +961,7 @@ class EmulatedAutopilot:
         )
 
     def _local_position(self, now_s: float) -> Msg:
-        pos = self.local_position()
+        pos = self.local_position() + self.published_position_error(now_s)
         vel = np.asarray(self.vehicle.state.velocity_ned, dtype=float)
         return M.MAVLink_local_position_ned_message(
             self.time_boot_ms(now_s), *(float(v) for v in pos), *(float(v) for v in vel)

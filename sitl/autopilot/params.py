@@ -145,8 +145,10 @@ def px4_params() -> list[ParamSpec]:
         ParamSpec("SIM_GPS_USED", 10, i32, 0, 50),  # satellites; under 4: no fix
         ParamSpec("SIM_BAT_DRAIN", 60.0, min_value=1.0, max_value=86400.0),  # s, 100 % -> min
         ParamSpec("SIM_BAT_MIN_PCT", 50.0, min_value=0.0, max_value=100.0),
-        ParamSpec("COM_LOW_BAT_ACT", 0, i32, 0, 3),
+        ParamSpec("COM_LOW_BAT_ACT", 3, i32, 0, 3),  # 3 (SITL): hold at critical, land at emergency
         ParamSpec("SIM_MAV_FUZZ", 0, i32, 0, 1_000_000),  # emulator only: see sitl.autopilot.fuzz
+        ParamSpec("SIM_MAV_LPOS", 1, i32, 0, 1),  # emulator only: 0 stops LOCAL_POSITION_NED
+        ParamSpec("SIM_MAV_NOINT", 0, i32, 0, 1),  # emulator only: 1 ignores stream requests
     ]
 
 
@@ -181,4 +183,9 @@ def ardupilot_params() -> list[ParamSpec]:
         ParamSpec("SIM_GPS1_ENABLE", 1, i8, 0, 1),
         ParamSpec("SIM_BATT_VOLTAGE", 12.6, min_value=0.0, max_value=100.0),
         ParamSpec("SIM_MAV_FUZZ", 0, PARAM_TYPE_INT32, 0, 1_000_000),  # emulator only
+        ParamSpec("SIM_MAV_LPOS", 1, i8, 0, 1),  # emulator only: 0 stops LOCAL_POSITION_NED
+        ParamSpec("SIM_MAV_NOINT", 0, i8, 0, 1),  # emulator only: 1 ignores stream requests
+        ParamSpec("BATT_LOW_VOLT", 10.5, min_value=0.0, max_value=100.0),
+        ParamSpec("BATT_LOW_TIMER", 10, i8, 0, 120),
+        ParamSpec("BATT_FS_LOW_ACT", 0, i8, 0, 7),  # 0 warn, 1 land, 2 RTL
     ]

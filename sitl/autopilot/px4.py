@@ -113,6 +113,9 @@ PX4_VERSION = (1, 15, 4)
 GCS_HEARTBEAT_TIMEOUT_S = 5.0
 # PX4 SITL battery (SIH: 4 cells; BAT_V_EMPTY / BAT_V_CHARGED defaults).
 BAT_N_CELLS, BAT_V_EMPTY, BAT_V_CHARGED = 4, 3.6, 4.05
+BAT_LOW_THR, BAT_CRIT_THR = 0.15, 0.07
+NO_RC_HOLD_S = 0.5
+FAILSAFE_DESCENT_M_S = 0.65
 
 
 class Px4Autopilot(EmulatedAutopilot):
@@ -156,7 +159,10 @@ class Px4Autopilot(EmulatedAutopilot):
         self._landed_since: float | None = None
         self._rtl_phase = "climb"
         self._battery_pct = 100.0
+        self._battery_warned = False
+        self._battery_hold_s: float | None = None
         self._gps_lost_since: float | None = None
+        self._position_failsafe = False
         self._last_control_s: float | None = None
 
     # ------------------------------------------------------------------ estimator and battery
@@ -170,11 +176,25 @@ class Px4Autopilot(EmulatedAutopilot):
         lost = self._gps_lost_since
         return lost is None or now_s - lost < self.params.get("EKF2_NOAID_TOUT") * 1e-6
 
+    def local_position_streamed(self, now_s: float) -> bool:
+        # Seen on PX4 SIH: LOCAL_POSITION_NED keeps coming at 30 Hz after the GPS is gone,
+        # dead-reckoned and then running away; only ESTIMATOR_STATUS says it is invalid.
+        return self.is_ready(now_s) and self.params.get_int("SIM_MAV_LPOS") != 0
+
+    def published_position_error(self, now_s: float) -> np.ndarray:
+        lost = self._gps_lost_since
+        if lost is None or now_s - lost < 1.0:
+            return np.zeros(3)
+        drift_s = now_s - lost - 1.0  # grows to 2-3 m/s of false motion, as on PX4 SIH
+        return np.array([0.4 * drift_s**2, 0.25 * drift_s**2, 0.0])
+
     def _simulate_sensors(self, now_s: float) -> None:
         dt = 0.0 if self._last_control_s is None else max(0.0, now_s - self._last_control_s)
         self._last_control_s = now_s
         # SIH: armed, the battery drains from 100 % to SIM_BAT_MIN_PCT in SIM_BAT_DRAIN s.
         floor = self.params.get("SIM_BAT_MIN_PCT")
+        if not self.armed and self._battery_pct < 100.0:  # SIH refills after disarming
+            self._battery_pct, self._battery_warned, self._battery_hold_s = 100.0, False, None
         if self.armed and self._battery_pct > floor:
             rate = (100.0 - floor) / self.params.get("SIM_BAT_DRAIN")
             self._battery_pct = max(floor, self._battery_pct - rate * dt)
@@ -184,6 +204,7 @@ class Px4Autopilot(EmulatedAutopilot):
                 self.send_statustext(SEV_WARNING, "GPS fix lost", now_s=now_s)
         elif self._gps_lost_since is not None:
             self._gps_lost_since = None
+            self._position_failsafe = False
             self.send_statustext(SEV_INFO, "GPS fix regained", now_s=now_s)
 
     # ------------------------------------------------------------------ identity
@@ -443,6 +464,9 @@ class Px4Autopilot(EmulatedAutopilot):
             sticks = self.manual_input(now_s)
             if sticks is not None:
                 return self._stick_control(sticks, now_s)
+            if self._position_failsafe:
+                # No position, no RC: PX4 SIH sank at about 0.65 m/s and landed.
+                return np.array([0.0, 0.0, FAILSAFE_DESCENT_M_S]), 0.0
         return (
             self.hold_velocity(self._hold_target, cruise, max_up, max_dn),
             self.yaw_rate_towards(self._hold_yaw),
@@ -487,7 +511,39 @@ class Px4Autopilot(EmulatedAutopilot):
         self._hold_yaw = yaw
         return np.array([north, east, -up]), r * math.radians(150.0)
 
+    def _position_and_battery_failsafes(self, now_s: float) -> None:
+        in_air = self.armed and not self.vehicle.state.on_ground
+        needs_position = self.mode == OFFBOARD or self.mode.main in (MAIN_POSCTL, MAIN_AUTO)
+        if in_air and needs_position and not self.position_valid(now_s):
+            # No local position in a mode that needs it: altitude control (without RC, PX4 SIH
+            # then descends and lands).
+            if not self._position_failsafe:
+                self._position_failsafe = True
+                self.send_statustext(SEV_CRITICAL, "Failsafe activated", now_s=now_s)
+                self._failsafe_since = None
+                self.mode = ALTCTL
+                self._enter_mode(now_s)
+            return
+        pct = self._battery_pct
+        if not self._battery_warned and pct <= 100 * BAT_LOW_THR and self.armed:
+            self._battery_warned = True
+            self.send_statustext(SEV_CRITICAL, "Low battery", now_s=now_s)
+        action = self.params.get_int("COM_LOW_BAT_ACT")
+        if in_air and action >= 2 and pct <= 100 * BAT_CRIT_THR and self._battery_hold_s is None:
+            self._battery_hold_s = now_s
+            self.send_statustext(
+                SEV_CRITICAL, "Failsafe activated: entering Hold for 5 seconds", now_s=now_s
+            )
+            self.mode = LOITER
+            self._enter_mode(now_s)
+        if self._battery_hold_s is not None and self.mode == LOITER and in_air:
+            if now_s - self._battery_hold_s >= self.params.get("COM_FAIL_ACT_T"):
+                self.send_statustext(SEV_CRITICAL, "Failsafe activated", now_s=now_s)
+                self.mode = LAND
+                self._enter_mode(now_s)
+
     def _failsafes(self, now_s: float) -> None:
+        self._position_and_battery_failsafes(now_s)
         if self.mode == OFFBOARD and self.armed and not self.offboard_signal_ok(now_s):
             self._failsafe_since = now_s
             self.mode = LOITER
@@ -501,13 +557,16 @@ class Px4Autopilot(EmulatedAutopilot):
             self.mode = OFFBOARD
             self.send_statustext(SEV_INFO, "Failsafe cleared: offboard signal regained")
             return
-        if now_s - self._failsafe_since >= self.params.get("COM_FAIL_ACT_T"):
+        # With an RC the pilot has COM_FAIL_ACT_T to take over; without one PX4 acts after a
+        # short hold (SIH, offboard loss: Failsafe at 1.0 s, Return at 1.5 s).
+        has_rc = self.manual_input(now_s) is not None
+        hold_s = self.params.get("COM_FAIL_ACT_T") if has_rc else NO_RC_HOLD_S
+        if now_s - self._failsafe_since >= hold_s:
             self._failsafe_since = None
             action = self.params.get_int("COM_OBL_RC_ACT")
             target = _OBL_ACTIONS.get(action)
-            if target is not None and target.main in MANUAL_MODES:
-                if self.manual_input(now_s) is None:
-                    target = LOITER  # PX4 falls back to Hold without manual control
+            if target is not None and target.main in MANUAL_MODES and not has_rc:
+                target = RTL  # a manual mode without RC: PX4 returns (seen on SIH)
             if target is None:  # 6 terminate, 7 disarm
                 self.send_statustext(SEV_CRITICAL, "Failsafe: offboard lost, disarming")
                 self.disarm(now_s, force=True, reason="failsafe")

@@ -218,3 +218,77 @@ class MavPeer:
         self.mav.set_position_target_local_ned_send(
             0, 1, 1, frame, 1479, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, yaw_rate
         )
+
+
+class UdpRelay:
+    """A UDP link in the middle, that a test can cut: autopilot <-> relay <-> companion.
+
+    The autopilot's link sends to `autopilot_side_port`; the relay forwards to the companion's
+    `companion_port` from `companion_side_port`, and what comes back goes to whichever address
+    the autopilot last sent from. `cut()` drops everything both ways (a radio out of range)
+    until `restore()`; works the same in front of an emulator or a real autopilot.
+    """
+
+    def __init__(self, companion_port: int, host: str = "127.0.0.1") -> None:
+        self._to_autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._to_autopilot.bind((host, 0))
+        self._to_companion = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._to_companion.bind((host, 0))
+        self._companion = (host, companion_port)
+        self._autopilot: tuple[str, int] | None = None
+        self.cut_since: float | None = None
+        self.dropped = 0
+        self.forwarded = 0
+        self._stop = False
+        import threading
+
+        self._thread = threading.Thread(target=self._run, name="udp-relay", daemon=True)
+
+    @property
+    def autopilot_side_port(self) -> int:
+        return self._to_autopilot.getsockname()[1]
+
+    def __enter__(self) -> UdpRelay:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop = True
+        self._thread.join(2.0)
+        self._to_autopilot.close()
+        self._to_companion.close()
+
+    def cut(self) -> float:
+        self.cut_since = time.monotonic()
+        return self.cut_since
+
+    def restore(self) -> float:
+        self.cut_since = None
+        return time.monotonic()
+
+    def _run(self) -> None:
+        sel = selectors.DefaultSelector()
+        sel.register(self._to_autopilot, selectors.EVENT_READ)
+        sel.register(self._to_companion, selectors.EVENT_READ)
+        while not self._stop:
+            for key, _ in sel.select(timeout=0.05):
+                sock = key.fileobj
+                try:
+                    data, addr = sock.recvfrom(65535)
+                except OSError:
+                    continue
+                if sock is self._to_autopilot:
+                    self._autopilot = addr
+                    target, out = self._companion, self._to_companion
+                else:
+                    if self._autopilot is None:
+                        continue
+                    target, out = self._autopilot, self._to_autopilot
+                if self.cut_since is not None:
+                    self.dropped += 1
+                    continue
+                try:
+                    out.sendto(data, target)
+                    self.forwarded += 1
+                except OSError:
+                    pass
