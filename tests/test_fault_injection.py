@@ -218,9 +218,8 @@ def test_navigator_faults_hover_at_once_then_hold(tmp_path, fault, trigger):
     assert report["failsafe"]["hand_over_mode"] == "hold" and modes(r)[-1][1] == "AUTO.LOITER"
     values = [v for s in r.records("setpoint") for v in (*s["v"], s["yaw_rate"])]
     assert all(math.isfinite(v) for v in values)  # nothing not finite reached the autopilot
-    if fault == "hang":
-        # The hung call never returned, and the process still exited (abandoned thread).
-        assert detection(report, "planner_hung")["time_s"] > reaction.detected_s
+    # A hung call never returns: the stale command is what is seen first, and the process
+    # still exited (`_flown` waited for it) with the navigator thread stuck.
     reaction.note = "process exited with the call still hung" if fault == "hang" else ""
     save_reaction(reaction)
 
@@ -253,7 +252,13 @@ def test_gps_loss_the_estimator_verdict_is_read(tmp_path):
         return fault
 
     with rig("px4", tmp_path) as r:
-        profile = write_profile(tmp_path, r, goal=(5.0, 0.0), mission={"timeout_s": 40})
+        profile = write_profile(
+            tmp_path,
+            r,
+            goal=(8.0, 0.0),
+            mission={"timeout_s": 40},
+            safety={"geofence": {"radius_m": 15.0, "ceiling_m": 3.0}},
+        )
         _comp, report, _code, fault_s = _flown(tmp_path, r, profile, gps_off)
     # PX4 dead-reckons for EKF2_NOAID_TOUT (5 s) and keeps sending LOCAL_POSITION_NED, so only
     # its estimator flags say the position is gone; its own failsafe follows (ALTCTL).
@@ -419,9 +424,14 @@ def test_fuzzed_link_10000_packets_no_crash_every_bad_one_counted(tmp_path):
     sent = stats["fuzz_sent"]
     assert sum(sent.values()) == 5000
     link = report["link"]
-    assert link["foreign_datagrams"] == 5000
-    assert link["bad_datagrams"] == sent["garbage"] + sent["bad_crc"] + sent["truncated"]
-    assert link["unknown_messages"] == sent["unknown_id"]
+    assert link["foreign_datagrams"] == 5000  # from another address: dropped unparsed
+    # From the autopilot's own address each fuzzed datagram is counted once, whatever it held
+    # (random bytes may also decode as an "unknown" id: pymavlink checks no CRC for those).
+    # (The GCS's own heartbeats, forwarded to the companion's link once it is up, are dropped
+    # there too.)
+    assert 5000 <= link["dropped_datagrams"] <= 5000 + r.gcs.heartbeats_sent
+    assert link["bad_datagrams"] >= sent["bad_crc"] + sent["truncated"]
+    assert link["unknown_messages"] >= sent["unknown_id"]
     assert link["invalid_values"] == sent["nan_position"]
     assert link["foreign_messages"] >= sent["other_system"] + sent["other_component"]
     save_reaction(

@@ -62,6 +62,7 @@ class MonitorInputs:
     telemetry: Telemetry
     home: PositionNed | None
     navigating: bool  # the navigator's commands are being flown (after take-off)
+    in_flight: bool  # armed for the mission: taking off or flying (telemetry streams by now)
     mission_started_s: float | None
     planner: PlannerStatus
     camera: CameraStatus | None
@@ -107,7 +108,7 @@ def evaluate(
     problem = position_problem(t, now, th.position_timeout_s)
     if not t.autopilot_connected or not heartbeat_age <= th.link_timeout_s:
         found[Trigger.LINK] = f"no autopilot heartbeat for {heartbeat_age:.1f} s"
-    elif problem is not None and not silent_s <= th.position_timeout_s:
+    elif inputs.in_flight and problem is not None and not silent_s <= th.position_timeout_s:
         # Nothing at all arrives (the autopilot streams attitude at 20-100 Hz): that is the
         # link, not the position, and it is known long before heartbeats are missed.
         found[Trigger.LINK] = f"no telemetry from the autopilot for {silent_s:.2f} s"

@@ -276,6 +276,7 @@ class SafetySupervisor:
             now_s=now_s,
             telemetry=telemetry,
             home=self.home or telemetry.home_ned,
+            in_flight=self.phase is not Phase.PREFLIGHT,
             navigating=self._navigating
             and not self.failsafe.is_final
             and Trigger.ARRIVED not in self._events,

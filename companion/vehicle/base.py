@@ -73,6 +73,7 @@ class VehicleCounters:
     messages_received: int = 0
     bad_packets: int = 0  # undecodable bytes / bad CRC, dropped
     bad_datagrams: int = 0  # UDP datagrams from the autopilot that held any bad bytes
+    dropped_datagrams: int = 0  # ... that held anything dropped (bad, unknown, foreign, invalid)
     read_errors: int = 0  # socket errors / failed reconnects in the reader
     unknown_messages: int = 0  # valid frame, message id not in our dialect
     foreign_datagrams: int = 0  # UDP datagrams from an address other than the autopilot's

@@ -76,6 +76,8 @@ _HEALTH_STATE = {
     CompanionHealth.CRITICAL: mavlink2.MAV_STATE_CRITICAL,
 }
 _STATUSTEXT_LEN = 50
+TAKEOFF_DONE_MARGIN_M = 0.3  # PX4 ends AUTO.TAKEOFF within this of the altitude
+TAKEOFF_MODE_GRACE_S = 1.2  # PX4 shows AUTO.TAKEOFF in the first heartbeat after the command
 
 
 class MavlinkVehicle(Vehicle):
@@ -145,6 +147,7 @@ class MavlinkVehicle(Vehicle):
         self._has_control = False  # the companion asked for and got OFFBOARD / GUIDED
         self._pending_modes: set[int] = set()  # modes the companion asked for, not yet seen
         self._ground_position: PositionNed | None = None  # where the vehicle was armed
+        self._takeoff_target_down_m: float | None = None  # while taking off
         self._health = CompanionHealth.STANDBY
         self._last_setpoint_s = -math.inf
         self._stream_start_s = math.inf
@@ -280,12 +283,9 @@ class MavlinkVehicle(Vehicle):
                     self._post(loop, self._count, "foreign_datagrams")
                     continue
                 messages, bad = _parse(parser, data, transport.datagrams)
-                now = clock()
-                if bad:
-                    self._post(loop, self._count_bad, bad, transport.datagrams)
-                for msg in messages:
-                    if not self._post(loop, self._on_message, msg, now, address):
-                        return
+                chunk = (messages, bad, clock(), address, transport.datagrams)
+                if not self._post(loop, self._on_chunk, *chunk):
+                    return
 
     @staticmethod
     def _post(loop: asyncio.AbstractEventLoop, fn: Callable[..., None], *args: Any) -> bool:
@@ -298,41 +298,52 @@ class MavlinkVehicle(Vehicle):
     def _count(self, name: str, n: int = 1) -> None:
         self._counts[name] += n
 
-    def _count_bad(self, bad: list[str], datagram: bool) -> None:
+    def _on_chunk(
+        self,
+        messages: list[Any],
+        bad: list[str],
+        now_s: float,
+        address: Address | None,
+        datagram: bool,
+    ) -> None:
+        """One chunk (a UDP datagram) from the peer: its bad bytes and its messages. A datagram
+        with anything dropped in it is counted once in `dropped_datagrams`."""
         for reason in bad:
-            if "signature" in reason:
-                self._counts["signature_rejected"] += 1
-            else:
-                self._counts["bad_packets"] += 1
-        if datagram:
+            key = "signature_rejected" if "signature" in reason else "bad_packets"
+            self._counts[key] += 1
+        if bad and datagram:
             self._counts["bad_datagrams"] += 1
+        used = [self._on_message(msg, now_s, address) for msg in messages]
+        if datagram and (bad or not all(used)):
+            self._counts["dropped_datagrams"] += 1
 
-    def _on_message(self, msg: Any, now_s: float, address: Address | None) -> None:
+    def _on_message(self, msg: Any, now_s: float, address: Address | None) -> bool:
+        """Handle one decoded message; False when it was dropped (and counted)."""
         kind = msg.get_type()
         if kind.startswith("UNKNOWN"):
             self._counts["unknown_messages"] += 1
-            return
+            return False
         peer = None if self._transport is None else self._transport.peer
         if peer is not None and address is not None and address != peer:
             self._counts["foreign_datagrams"] += 1  # arrived before the peer was pinned
-            return
+            return False
         if (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot_id:
             self._counts["foreign_messages"] += 1
             if kind == "HEARTBEAT":
                 self._note_other_heartbeat(msg)
-            return
+            return False
         self._counts["messages_received"] += 1
+        before = self._counts["invalid_values"]
         try:
             if kind == "HEARTBEAT":
                 self._on_heartbeat(msg, now_s, address)
-                return
-            if not self._identified_ok:
-                return  # nothing counts before the autopilot's own heartbeat
-            handler = _HANDLERS.get(kind)
-            if handler is not None:
-                handler(self, msg, now_s)
+            elif self._identified_ok:  # nothing counts before the autopilot's own heartbeat
+                handler = _HANDLERS.get(kind)
+                if handler is not None:
+                    handler(self, msg, now_s)
         except (AttributeError, TypeError, ValueError, OverflowError):
             self._counts["invalid_values"] += 1  # decodable but nonsensical
+        return self._counts["invalid_values"] == before
 
     def _note_other_heartbeat(self, msg: Any) -> None:
         if msg.type not in _NOT_AUTOPILOT_TYPES and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID:
@@ -388,6 +399,13 @@ class MavlinkVehicle(Vehicle):
         by_companion = custom_mode in self._pending_modes
         self._pending_modes.discard(custom_mode)
         automatic = custom_mode in self.flavour.automatic_successors(previous)
+        if automatic and previous == codec.PX4_TAKEOFF.custom_mode:
+            # PX4 leaves AUTO.TAKEOFF for AUTO.LOITER by itself only at the altitude: the
+            # same change half-way up is a pilot's Hold.
+            position, target = self._hub.latest.position_ned, self._takeoff_target_down_m
+            automatic = target is None or (
+                position is not None and position.down_m <= target + TAKEOFF_DONE_MARGIN_M
+            )
         new_name = self.flavour.mode_name(custom_mode)
         if self._commanding and not by_companion and not automatic:
             # Pilot, GCS or an autopilot failsafe moved the vehicle: the companion lets go and
@@ -826,14 +844,35 @@ class MavlinkVehicle(Vehicle):
         else:
             # PX4 goes AUTO.TAKEOFF, then AUTO.LOITER by itself at the altitude.
             self._pending_modes.add(codec.PX4_TAKEOFF.custom_mode)
-        await self.command(cmd)
         home = self.home
         home_down = home.down_m if home is not None else 0.0
         target_down_m = home_down - (altitude_m - self._takeoff_tolerance_m)
-        await self._wait_or_takeover(
-            lambda t: t.position_ned is not None and t.position_ned.down_m <= target_down_m,
-            timeout_s if timeout_s is not None else 30.0 + altitude_m / 0.5,
-        )
+        self._takeoff_target_down_m = home_down - altitude_m
+        started = self._clock()
+
+        def up_there(t: Telemetry) -> bool:
+            if t.position_ned is not None and t.position_ned.down_m <= target_down_m:
+                return True
+            if (
+                self.flavour.name == "px4"
+                and t.custom_mode != codec.PX4_TAKEOFF.custom_mode
+                and t.last_heartbeat_s - started > TAKEOFF_MODE_GRACE_S
+            ):
+                # Not taking off and not up there: a pilot's or GCS's mode change, possibly
+                # back to the mode it had, between two 1 Hz heartbeats (so never seen as one).
+                self._has_control = False
+                self._flag_takeover(t.mode)
+                raise OperatorTookOver(t.mode)
+            return False
+
+        try:
+            await self.command(cmd)
+            await self._wait_or_takeover(
+                up_there, timeout_s if timeout_s is not None else 30.0 + altitude_m / 0.5
+            )
+        finally:
+            self._takeoff_target_down_m = None
+            self._pending_modes.discard(codec.PX4_TAKEOFF.custom_mode)
 
     async def start_velocity_control(self) -> None:
         """Enter OFFBOARD / GUIDED. Never after a takeover: that is the pilot's vehicle now."""

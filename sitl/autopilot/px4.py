@@ -116,6 +116,7 @@ BAT_N_CELLS, BAT_V_EMPTY, BAT_V_CHARGED = 4, 3.6, 4.05
 BAT_LOW_THR, BAT_CRIT_THR = 0.15, 0.07
 NO_RC_HOLD_S = 0.5
 FAILSAFE_DESCENT_M_S = 0.65
+GPS_LOSS_GOOD_DR_S = 3.0  # dead reckoning without GPS holds this long, then runs away
 
 
 class Px4Autopilot(EmulatedAutopilot):
@@ -183,10 +184,10 @@ class Px4Autopilot(EmulatedAutopilot):
 
     def published_position_error(self, now_s: float) -> np.ndarray:
         lost = self._gps_lost_since
-        if lost is None or now_s - lost < 1.0:
+        if lost is None or now_s - lost < GPS_LOSS_GOOD_DR_S:
             return np.zeros(3)
-        drift_s = now_s - lost - 1.0  # grows to 2-3 m/s of false motion, as on PX4 SIH
-        return np.array([0.4 * drift_s**2, 0.25 * drift_s**2, 0.0])
+        drift_s = min(now_s - lost - GPS_LOSS_GOOD_DR_S, 6.0)  # to 2-3 m/s of false motion,
+        return np.array([0.25 * drift_s**2, 0.15 * drift_s**2, 0.0])  # as seen on PX4 SIH
 
     def _simulate_sensors(self, now_s: float) -> None:
         dt = 0.0 if self._last_control_s is None else max(0.0, now_s - self._last_control_s)

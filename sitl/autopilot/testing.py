@@ -117,11 +117,16 @@ class MavPeer:
         # MAV_TYPE to heartbeat as, at 1 Hz while receiving (MAV_TYPE_GCS: PX4 then sends this
         # link STATUSTEXT, as it does only to GCS links); None: no heartbeats.
         self.heartbeat_as = heartbeat_as
+        self.heartbeats_sent = 0
         self._next_heartbeat_s = 0.0
 
     @classmethod
     def udp_listener(cls, **kw) -> MavPeer:
-        return cls("udpin:127.0.0.1:0", **kw)
+        peer = cls("udpin:127.0.0.1:0", **kw)
+        # A test that looks away for seconds must not lose what comes meanwhile (a small UDP
+        # buffer overflows in 2-3 s at 100 datagrams a second).
+        peer.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+        return peer
 
     @property
     def local_port(self) -> int:
@@ -155,13 +160,25 @@ class MavPeer:
         if self.heartbeat_as is not None and time.monotonic() >= self._next_heartbeat_s:
             self._next_heartbeat_s = time.monotonic() + 1.0
             self.mav.heartbeat_send(self.heartbeat_as, MAV_MSG.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            self.heartbeats_sent += 1
         msg = self.conn.recv_match(blocking=timeout_s > 0, timeout=max(timeout_s, 0.0))
+        return self._note(msg)
+
+    def _note(self, msg):
         if msg is None or msg.get_type() == "BAD_DATA":
             return None
         self.latest[msg.get_type()] = msg
         if msg.get_type() == "STATUSTEXT":
             self.statustexts.append((time.monotonic(), msg.severity, msg.text))
         return msg
+
+    def drain(self) -> None:
+        """Read (and record) whatever is already waiting, without blocking."""
+        for _ in range(100_000):
+            msg = self.conn.recv_match(blocking=False)
+            if msg is None:
+                return
+            self._note(msg)
 
     def pump(self, seconds: float) -> None:
         """Receive (and record) everything for `seconds`."""
@@ -209,6 +226,7 @@ class MavPeer:
     ) -> int | None:
         """COMMAND_LONG and wait for its COMMAND_ACK; returns the MAV_RESULT (None on timeout)."""
         p = [*params, *([0.0] * (7 - len(params)))]
+        self.drain()  # an ACK must not land in a socket buffer already full of telemetry
         self.mav.command_long_send(target_system, 1, command, 0, *p)
         ack = self.recv("COMMAND_ACK", timeout_s, cond=lambda m: m.command == command)
         return None if ack is None else ack.result
