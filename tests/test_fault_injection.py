@@ -319,7 +319,9 @@ def test_link_lost_and_restored_resumes_the_mission(tmp_path):
     def blip(rig_, comp):
         time.sleep(1.0)
         fault = rig_.relay.cut()
-        time.sleep(1.2)  # silent after 0.5 s; back before the 1 s hover is over
+        # Silent after 0.5 s (the companion hovers), back after 0.8 s: before PX4's own
+        # offboard-loss failsafe (COM_OF_LOSS_T 1 s; longer cuts end in its Return).
+        time.sleep(0.8)
         rig_.relay.restore()
         return fault
 
@@ -327,7 +329,7 @@ def test_link_lost_and_restored_resumes_the_mission(tmp_path):
         profile = write_profile(tmp_path, r)
         comp, report, _code, fault_s = _flown(tmp_path, r, profile, blip)
     assert report["outcome"] == "reached", comp.output
-    reaction = _react(report, r, "link lost 1.2 s, restored", "link", fault_s)
+    reaction = _react(report, r, "link lost 0.8 s, restored", "link", fault_s)
     assert reaction.detected_s - fault_s < 0.5 + 0.3
     states = [(t["state"], t["trigger"]) for t in timeline(report)]
     assert ("HOLD", "link") in states and ("NOMINAL", None) in states
