@@ -107,17 +107,26 @@ def test_pilot_mode_change_is_never_overridden(tmp_path, flavour, phase_text):
     assert last_setpoint(r) <= operator["time_s"] + HOVER_BOUND_S
     final_mode = modes(r)[-1][1]
     assert final_mode in ("AUTO.LOITER", "BRAKE"), modes(r)
+    phase = {"armed": "take-off", "navigating": "navigation"}.get(phase_text)
+    phase = phase or ("hover at goal" if "arrived" in phase_text else "landing")
     save_reaction(
         Reaction(
-            f"pilot mode change ({phase_text.split(':')[0].split(' ')[-1]})",
+            f"pilot mode change ({phase})",
             flavour,
             "takeover",
             fault_s,
             detected_s=operator["time_s"],
             outcome=report["outcome"],
-            note=f"last setpoint {1000 * (last_setpoint(r) - fault_s):.0f} ms after the change",
+            note=_last_setpoint_note(r, fault_s),
         )
     )
+
+
+def _last_setpoint_note(rig_, fault_s: float) -> str:
+    last = last_setpoint(rig_)
+    if last < fault_s:
+        return "no setpoint after the change"
+    return f"last setpoint {1000 * (last - fault_s):.0f} ms after the change"
 
 
 # --- signals -------------------------------------------------------------------------------

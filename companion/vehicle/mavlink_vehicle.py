@@ -76,6 +76,13 @@ _HEALTH_STATE = {
     CompanionHealth.CRITICAL: mavlink2.MAV_STATE_CRITICAL,
 }
 _STATUSTEXT_LEN = 50
+_MODE_COMMANDS = {
+    mavlink2.MAV_CMD_DO_SET_MODE,
+    mavlink2.MAV_CMD_NAV_LAND,
+    mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    mavlink2.MAV_CMD_NAV_LOITER_UNLIM,
+    mavlink2.MAV_CMD_DO_REPOSITION,
+}
 TAKEOFF_DONE_MARGIN_M = 0.3  # PX4 ends AUTO.TAKEOFF within this of the altitude
 TAKEOFF_MODE_GRACE_S = 1.2  # PX4 shows AUTO.TAKEOFF in the first heartbeat after the command
 
@@ -503,13 +510,17 @@ class MavlinkVehicle(Vehicle):
         self._hub.update(time_s=now_s, status_texts=texts)
 
     def _on_command_ack(self, msg: Any, now_s: float) -> None:
-        pending = self._pending_ack
-        if pending is None or pending[0] != msg.command or pending[1].done():
-            return
         # PX4 sends every ACK on every link: only ours (or an unaddressed one) counts.
         target = (msg.target_system, msg.target_component)
         if target != (0, 0) and target != self.companion_id:
             self._counts["foreign_messages"] += 1
+            if msg.command in _MODE_COMMANDS and msg.result == mavlink2.MAV_RESULT_ACCEPTED:
+                # Someone else's mode change was just accepted: ask for a heartbeat now
+                # rather than learn the new mode up to a second later from the 1 Hz one.
+                self._request_heartbeat()
+            return
+        pending = self._pending_ack
+        if pending is None or pending[0] != msg.command or pending[1].done():
             return
         if msg.result == mavlink2.MAV_RESULT_IN_PROGRESS:
             self._ack_in_progress = True
@@ -530,6 +541,14 @@ class MavlinkVehicle(Vehicle):
             self._send_heartbeat()
             next_s += period
             await asyncio.sleep(max(0.0, next_s - asyncio.get_running_loop().time()))
+
+    def _request_heartbeat(self) -> None:
+        system, component = self.autopilot_id
+        self._send(
+            self._mav.command_long_send, system, component,
+            mavlink2.MAV_CMD_REQUEST_MESSAGE, 0, float(mavlink2.MAVLINK_MSG_ID_HEARTBEAT),
+            0, 0, 0, 0, 0, 0,
+        )  # fmt: skip
 
     def _send_heartbeat(self) -> None:
         self._send(
