@@ -83,8 +83,8 @@ _MODE_COMMANDS = {
     mavlink2.MAV_CMD_NAV_LOITER_UNLIM,
     mavlink2.MAV_CMD_DO_REPOSITION,
 }
-TAKEOFF_DONE_MARGIN_M = 0.3  # PX4 ends AUTO.TAKEOFF within this of the altitude
 TAKEOFF_MODE_GRACE_S = 1.2  # PX4 shows AUTO.TAKEOFF in the first heartbeat after the command
+TAKEOFF_STALL_S = 2.0  # out of AUTO.TAKEOFF and not climbing this long, below the altitude
 
 
 class MavlinkVehicle(Vehicle):
@@ -154,7 +154,6 @@ class MavlinkVehicle(Vehicle):
         self._has_control = False  # the companion asked for and got OFFBOARD / GUIDED
         self._pending_modes: set[int] = set()  # modes the companion asked for, not yet seen
         self._ground_position: PositionNed | None = None  # where the vehicle was armed
-        self._takeoff_target_down_m: float | None = None  # while taking off
         self._health = CompanionHealth.STANDBY
         self._last_setpoint_s = -math.inf
         self._stream_start_s = math.inf
@@ -264,8 +263,10 @@ class MavlinkVehicle(Vehicle):
 
     @property
     def home(self) -> PositionNed | None:
-        """Home in the local frame: the autopilot's own (PX4), else where the vehicle armed."""
-        return self._hub.latest.home_ned or self._ground_position
+        """Home in the local frame: where the vehicle armed (which is where both autopilots set
+        their home), else before arming the autopilot's HOME_POSITION. Not HOME_POSITION in
+        flight: PX4 moves its z then (seen on SIH: it swung by a metre during one take-off)."""
+        return self._ground_position or self._hub.latest.home_ned
 
     # --- reader thread -> loop -------------------------------------------------------------
 
@@ -406,13 +407,6 @@ class MavlinkVehicle(Vehicle):
         by_companion = custom_mode in self._pending_modes
         self._pending_modes.discard(custom_mode)
         automatic = custom_mode in self.flavour.automatic_successors(previous)
-        if automatic and previous == codec.PX4_TAKEOFF.custom_mode:
-            # PX4 leaves AUTO.TAKEOFF for AUTO.LOITER by itself only at the altitude: the
-            # same change half-way up is a pilot's Hold.
-            position, target = self._hub.latest.position_ned, self._takeoff_target_down_m
-            automatic = target is None or (
-                position is not None and position.down_m <= target + TAKEOFF_DONE_MARGIN_M
-            )
         new_name = self.flavour.mode_name(custom_mode)
         if self._commanding and not by_companion and not automatic:
             # Pilot, GCS or an autopilot failsafe moved the vehicle: the companion lets go and
@@ -866,19 +860,23 @@ class MavlinkVehicle(Vehicle):
         home = self.home
         home_down = home.down_m if home is not None else 0.0
         target_down_m = home_down - (altitude_m - self._takeoff_tolerance_m)
-        self._takeoff_target_down_m = home_down - altitude_m
         started = self._clock()
+        since: list[float] = []  # when the heartbeat first showed PX4 not taking off
 
         def up_there(t: Telemetry) -> bool:
             if t.position_ned is not None and t.position_ned.down_m <= target_down_m:
                 return True
-            if (
-                self.flavour.name == "px4"
-                and t.custom_mode != codec.PX4_TAKEOFF.custom_mode
-                and t.last_heartbeat_s - started > TAKEOFF_MODE_GRACE_S
-            ):
-                # Not taking off and not up there: a pilot's or GCS's mode change, possibly
-                # back to the mode it had, between two 1 Hz heartbeats (so never seen as one).
+            if self.flavour.name != "px4" or t.last_heartbeat_s - started < TAKEOFF_MODE_GRACE_S:
+                return False
+            if t.custom_mode == codec.PX4_TAKEOFF.custom_mode:
+                since.clear()
+                return False
+            since[:1] = since[:1] or [t.last_heartbeat_s]
+            climbing = t.velocity_ned is not None and t.velocity_ned.down_m_s < -0.05
+            if t.last_heartbeat_s - since[0] > TAKEOFF_STALL_S and not climbing:
+                # Out of AUTO.TAKEOFF, below the altitude, not climbing: not PX4's own end of
+                # the take-off (AUTO.LOITER then climbs on to it) but a pilot's or GCS's Hold,
+                # possibly set between two 1 Hz heartbeats and so never seen as a change.
                 self._has_control = False
                 self._flag_takeover(t.mode)
                 raise OperatorTookOver(t.mode)
@@ -890,7 +888,6 @@ class MavlinkVehicle(Vehicle):
                 up_there, timeout_s if timeout_s is not None else 30.0 + altitude_m / 0.5
             )
         finally:
-            self._takeoff_target_down_m = None
             self._pending_modes.discard(codec.PX4_TAKEOFF.custom_mode)
 
     async def start_velocity_control(self) -> None:

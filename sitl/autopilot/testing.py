@@ -247,9 +247,11 @@ class UdpRelay:
     until `restore()`; works the same in front of an emulator or a real autopilot.
     """
 
-    def __init__(self, companion_port: int, host: str = "127.0.0.1") -> None:
+    def __init__(
+        self, companion_port: int, host: str = "127.0.0.1", autopilot_side_port: int = 0
+    ) -> None:
         self._to_autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._to_autopilot.bind((host, 0))
+        self._to_autopilot.bind((host, autopilot_side_port))  # PX4 SITL sends to 14540+N
         self._to_companion = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._to_companion.bind((host, 0))
         self._companion = (host, companion_port)

@@ -1,0 +1,198 @@
+"""The companion (`vlfly fly`, its own process) against the real PX4 SIH and ArduCopter SITL.
+
+Judged from observable MAVLink only: the report the companion writes and what a GCS on the
+autopilot's other link sees (heartbeat modes, arming, position). Skips, naming VLFLY_REAL_SITL_DIR,
+where the binaries are absent (see `tests/real_sitl.py`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import pytest
+
+from sitl.autopilot.testing import MAV_MSG as M
+from sitl.autopilot.testing import MavPeer, UdpRelay, free_udp_port
+from tests.fault_harness import companion, timeline, write_profile
+from tests.real_sitl import arducopter, px4_sih
+
+pytestmark = [pytest.mark.sitl, pytest.mark.real_sitl]
+
+PX4_INSTANCE, APM_INSTANCE = 7, 7
+PX4_API_PORT, PX4_GCS_PORT = 14540 + PX4_INSTANCE, 14550
+APM_SERIAL0, APM_SERIAL1 = 5760 + 10 * APM_INSTANCE, 5762 + 10 * APM_INSTANCE
+PX4_OFFBOARD, PX4_LOITER = 393216, 50593792
+APM_BRAKE, APM_LAND = 17, 9
+REAL_SAFETY = {"landing_timeout_s": 40, "geofence": {"radius_m": 10.0, "ceiling_m": 4.0}}
+
+
+@dataclass
+class Target:
+    """What `write_profile` needs: the flavour and the companion's connection URL."""
+
+    flavour: str
+    url: str
+
+
+def profile_for(tmp_path, target: Target, **kw):
+    vehicle = {"ready_timeout_s": 90, "connect_timeout_s": 30, "heartbeat_timeout_s": 3.0}
+    if target.flavour == "px4":
+        vehicle["autopilot_system_id"] = PX4_INSTANCE + 1  # PX4 SITL instance N is system N+1
+    vehicle.update(kw.pop("vehicle", {}))
+    safety = {**REAL_SAFETY, **kw.pop("safety", {})}
+    return write_profile(tmp_path, target, vehicle=vehicle, safety=safety, **kw)
+
+
+@contextlib.contextmanager
+def px4_gcs() -> Iterator[MavPeer]:
+    try:
+        peer = MavPeer("udpin:127.0.0.1:14550", source_system=255, source_component=190,
+                       heartbeat_as=M.MAV_TYPE_GCS)  # fmt: skip
+    except OSError:
+        pytest.skip("UDP 14550 (PX4 SITL's GCS port) is taken on this machine")
+    with peer:
+        yield peer
+
+
+def modes_seen(peer: MavPeer, seconds: float) -> list[int]:
+    seen, end = [], time.monotonic() + seconds
+    while time.monotonic() < end:
+        hb = peer.recv("HEARTBEAT", 0.5, cond=lambda m: m.get_srcComponent() == 1)
+        if hb is not None:
+            seen.append(hb.custom_mode)
+    return seen
+
+
+# --- PX4 SIH ---------------------------------------------------------------------------------
+
+
+def test_px4_flies_to_a_goal_and_lands(tmp_path):
+    with px4_sih(PX4_INSTANCE):
+        target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
+        with companion(tmp_path, profile_for(tmp_path, target, goal=(3.0, 0.0))) as comp:
+            code = comp.wait(120)
+        report = comp.report()
+    assert code == 0 and report["outcome"] == "reached", comp.output
+    assert report["arrival_distance_m"] <= 0.5
+    assert report["failsafe"]["end"] == "landed"
+    assert report["link"]["foreign_datagrams"] == 0 and report["setpoint_rate_hz"] > 18
+
+
+def test_px4_gcs_mode_change_is_never_overridden(tmp_path):
+    with px4_sih(PX4_INSTANCE), px4_gcs() as gcs:
+        assert gcs.wait_heartbeat(10) is not None
+        target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
+        profile = profile_for(tmp_path, target, goal=(6.0, 0.0))
+        with companion(tmp_path, profile) as comp:
+            comp.wait_for("navigating", 60)
+            time.sleep(1.0)
+            hold = gcs.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3, target_system=PX4_INSTANCE + 1)
+            assert hold is not None  # QGC's "Hold"
+            comp.wait(30)
+        after = modes_seen(gcs, 4.0)
+    report = comp.report()
+    assert report["outcome"] == "operator_took_over", comp.output
+    assert after and all(m == PX4_LOITER for m in after), after  # never back to OFFBOARD
+
+
+def test_px4_sigint_hovers_then_lands(tmp_path):
+    with px4_sih(PX4_INSTANCE), px4_gcs() as gcs:
+        target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
+        profile = profile_for(tmp_path, target, goal=(6.0, 0.0))
+        with companion(tmp_path, profile) as comp:
+            comp.wait_for("navigating", 60)
+            time.sleep(1.0)
+            comp.signal(signal.SIGINT)
+            code = comp.wait(60)
+        disarmed = gcs.wait_heartbeat(20, cond=lambda m: not m.base_mode & 128)
+    report = comp.report()
+    assert code == 130 and report["outcome"] == "stopped", comp.output
+    steps = [(t["state"], t["action"]) for t in timeline(report)]
+    assert steps[:2] == [("HOLD", "HOVER"), ("LANDING", "LAND")]
+    assert report["failsafe"]["end"] == "landed" and disarmed is not None
+
+
+def test_px4_link_loss_ends_in_px4s_own_failsafe(tmp_path):
+    companion_port = free_udp_port()
+    with px4_sih(PX4_INSTANCE), px4_gcs() as gcs:
+        with UdpRelay(companion_port, autopilot_side_port=PX4_API_PORT) as relay:
+            target = Target("px4", f"udpin:127.0.0.1:{companion_port}")
+            profile = profile_for(tmp_path, target, goal=(6.0, 0.0))
+            with companion(tmp_path, profile) as comp:
+                comp.wait_for("navigating", 60)
+                time.sleep(1.0)
+                relay.cut()
+                comp.wait(60)
+                after = modes_seen(gcs, 3.0)
+    report = comp.report()
+    assert report["outcome"] == "link_lost", comp.output
+    assert after and PX4_OFFBOARD not in after[-2:], after  # PX4 took it (Return / Hold)
+
+
+def test_px4_navigator_steering_at_the_fence_stays_inside(tmp_path):
+    radius = 4.0
+    planner = {"type": "python", "target": "fault_navigators:fence_pusher",
+               "options": {"seed": 3, "turn_every_s": 3.0}}  # fmt: skip
+    with px4_sih(PX4_INSTANCE):
+        target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
+        profile = profile_for(
+            tmp_path, target, planner=planner, mission={"timeout_s": 20},
+            safety={"geofence": {"radius_m": radius, "ceiling_m": 4.0}},
+        )  # fmt: skip
+        with companion(tmp_path, profile) as comp:
+            comp.wait(90)
+    report = comp.report()
+    assert report["outcome"] == "timeout", comp.output
+    assert report["failsafe"]["closest_fence_margin_m"] > 0.0
+    assert report["failsafe"]["counters"]["fence_cuts"] > 0
+
+
+# --- ArduCopter SITL ---------------------------------------------------------------------------
+
+
+def test_arducopter_with_stream_rates_zero_flies_to_a_goal_and_lands(tmp_path):
+    with arducopter(APM_INSTANCE):
+        target = Target("ardupilot", f"tcp:127.0.0.1:{APM_SERIAL0}")
+        with companion(tmp_path, profile_for(tmp_path, target, goal=(3.0, 0.0))) as comp:
+            code = comp.wait(150)
+        report = comp.report()
+    assert code == 0 and report["outcome"] == "reached", comp.output
+    assert report["failsafe"]["end"] == "landed"
+
+
+def test_arducopter_gcs_mode_change_is_never_overridden(tmp_path):
+    with arducopter(APM_INSTANCE):
+        target = Target("ardupilot", f"tcp:127.0.0.1:{APM_SERIAL0}")
+        profile = profile_for(tmp_path, target, goal=(8.0, 0.0))
+        with companion(tmp_path, profile) as comp, MavPeer(
+            f"tcp:127.0.0.1:{APM_SERIAL1}", source_system=255, source_component=190,
+            heartbeat_as=M.MAV_TYPE_GCS,
+        ) as gcs:  # fmt: skip
+            comp.wait_for("navigating", 120)
+            time.sleep(0.5)
+            assert gcs.command(M.MAV_CMD_DO_SET_MODE, 1, APM_BRAKE) == 0
+            comp.wait(30)
+            after = modes_seen(gcs, 2.0)
+    report = comp.report()
+    assert report["outcome"] == "operator_took_over", comp.output
+    assert after and all(m == APM_BRAKE for m in after), after
+
+
+def test_arducopter_sigint_lands(tmp_path):
+    with arducopter(APM_INSTANCE):
+        target = Target("ardupilot", f"tcp:127.0.0.1:{APM_SERIAL0}")
+        profile = profile_for(tmp_path, target, goal=(8.0, 0.0))
+        with companion(tmp_path, profile) as comp:
+            comp.wait_for("navigating", 120)
+            time.sleep(0.5)
+            comp.signal(signal.SIGINT)
+            code = comp.wait(60)
+    report = comp.report()
+    assert code == 130 and report["outcome"] == "stopped", comp.output
+    assert report["failsafe"]["end"] == "landed"
+    assert math.isnan(report["arrival_distance_m"])
