@@ -100,6 +100,45 @@ class SupervisorReport:
     hand_over_mode: str | None = None
 
 
+@dataclass(frozen=True)
+class Filtered:
+    command: VelocityCommand
+    limited: bool  # clipped by the limits or the altitude band
+    fence_cut: bool  # cut to hover before the fence
+    fence_margin_m: float  # how far inside the fence the vehicle is (inf: no fence, no home)
+
+
+def filter_command(
+    command: VelocityCommand, telemetry: Any, home: PositionNed | None, config: SupervisorConfig
+) -> Filtered:
+    """A finite command (see `command_problem`) through the axis limits, the altitude band and
+    the predictive fence, for a vehicle with a fresh position: pure, so that the lockstep fence
+    trials fly exactly what the supervisor flies."""
+    command, reasons = clamp_to_limits(command, config.limits)
+    position = telemetry.position_ned
+    stopping = config.fence_stopping_time_s
+    altitude = altitude_above_home_m(position, home)
+    command, band = enforce_altitude_band(command, altitude, config.limits, stopping)
+    margin, cut = math.inf, []
+    if config.fence.enabled and home is not None:
+        rel = position_relative_to_home(position, home)
+        margin = config.fence.margin_m(rel.north_m, rel.east_m, -rel.down_m)
+        yaw = telemetry.attitude.yaw_rad if telemetry.attitude is not None else 0.0
+        command, cut = cut_to_fence(
+            command,
+            config.fence,
+            north_m=rel.north_m,
+            east_m=rel.east_m,
+            altitude_m=-rel.down_m,
+            yaw_rad=yaw,
+            stopping_time_s=stopping,
+            buffer_m=config.fence_buffer_m,
+        )
+        if cut:
+            log.debug("fence: %s", "; ".join(cut))
+    return Filtered(command, bool(reasons or band), bool(cut), margin)
+
+
 class SafetySupervisor:
     """Async context manager owning the setpoint stream; see the module docstring."""
 
@@ -312,41 +351,19 @@ class SafetySupervisor:
 
     def _filtered(self, now_s: float, telemetry: Any) -> VelocityCommand:
         """The navigator's latest command through the limits, the band and the fence."""
-        command = self.planner.last_command
-        th = self.config.thresholds
-        if command is None or not now_s - (self.planner.last_command_s or -math.inf) <= (
+        planner, th = self.planner, self.config.thresholds
+        if planner.last_command is None or not now_s - (planner.last_command_s or -math.inf) <= (
             th.planner_stale_s
         ):
             return VelocityCommand.hover(now_s)
         if position_problem(telemetry, now_s, th.position_timeout_s) is not None:
             return VelocityCommand.hover(now_s)
-        command, reasons = clamp_to_limits(command, self.config.limits)
         home = self.home or telemetry.home_ned
-        position = telemetry.position_ned
-        altitude = altitude_above_home_m(position, home)
-        stopping = self.config.fence_stopping_time_s
-        command, band = enforce_altitude_band(command, altitude, self.config.limits, stopping)
-        if band or reasons:
-            self.counters.limited_ticks += 1
-        if self.config.fence.enabled and home is not None:
-            rel = position_relative_to_home(position, home)
-            margin = self.config.fence.margin_m(rel.north_m, rel.east_m, -rel.down_m)
-            self.closest_fence_margin_m = min(self.closest_fence_margin_m, margin)
-            yaw = telemetry.attitude.yaw_rad if telemetry.attitude is not None else 0.0
-            command, cut = cut_to_fence(
-                command,
-                self.config.fence,
-                north_m=rel.north_m,
-                east_m=rel.east_m,
-                altitude_m=-rel.down_m,
-                yaw_rad=yaw,
-                stopping_time_s=stopping,
-                buffer_m=self.config.fence_buffer_m,
-            )
-            if cut:
-                self.counters.fence_cuts += 1
-                log.debug("fence: %s", "; ".join(cut))
-        return command
+        result = filter_command(planner.last_command, telemetry, home, self.config)
+        self.counters.limited_ticks += result.limited
+        self.counters.fence_cuts += result.fence_cut
+        self.closest_fence_margin_m = min(self.closest_fence_margin_m, result.fence_margin_m)
+        return result.command
 
     # --- applying decisions --------------------------------------------------------------------
 
