@@ -10,7 +10,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from companion.errors import ConfigError
 from models.instruction import EmbeddingEncoderConfig, EncoderConfig
@@ -57,15 +65,18 @@ class MavlinkVehicleConfig(_Strict):
     # follows the sticks (with no RC, as in SITL, it descends).
     ardupilot_hold: Literal["LOITER", "BRAKE"] = "BRAKE"
 
-    @model_validator(mode="before")
+    # Renamed: refused with a message that says what to write instead.
+    system_id: None = Field(default=None, exclude=True)
+    component_id: None = Field(default=None, exclude=True)
+
+    @field_validator("system_id", "component_id", mode="before")
     @classmethod
-    def _renamed_fields(cls, data: object) -> object:
-        if isinstance(data, dict) and "system_id" in data:
-            raise ValueError(
-                "'system_id' was split in two: 'autopilot_system_id' is the flight "
-                "controller's id, 'companion_system_id' the companion's own (default: the same)"
-            )
-        return data
+    def _renamed(cls, value: object, info: ValidationInfo) -> None:
+        new = {"system_id": "autopilot_system_id", "component_id": "companion_component_id"}
+        raise ValueError(
+            f"renamed: '{new[info.field_name]}' (the autopilot's id is 'autopilot_system_id', "
+            "the companion's own 'companion_system_id', default the same)"
+        )
 
     @model_validator(mode="after")
     def _check_url(self) -> MavlinkVehicleConfig:

@@ -153,9 +153,9 @@ def test_px4_offboard_loss_then_configured_action(link: UdpLink) -> None:
     assert ap.mode == px4.OFFBOARD  # not yet: COM_OF_LOSS_T is 1 s
     sim.run(0.25, feed)
     assert ap.mode == px4.LOITER and ap.system_status() == M.MAV_STATE_CRITICAL
-    sim.run(2.0, feed)
-    assert sim.speed() < 0.05  # holding during COM_FAIL_ACT_T
-    sim.run(5.0 - (sim.t - last - 1.0) + 0.05, feed)
+    # Without an RC to take over, PX4 holds only briefly before its action (SIH: Failsafe at
+    # 1.0 s, the action at 1.5 s), not the COM_FAIL_ACT_T a pilot would get.
+    sim.run(0.5 - (sim.t - last - 1.0) + 0.05, feed)
     assert ap.mode == px4.LAND
     sim.run(8.0, feed)
     assert not ap.armed and sim.vehicle.state.on_ground
@@ -172,8 +172,8 @@ def test_px4_regained_signal_during_hold_returns_to_offboard(link: UdpLink) -> N
 
     sim.run(1.2, feed)
     assert ap.request_mode(px4.OFFBOARD, sim.t) == M.MAV_RESULT_ACCEPTED
-    gap.update({"from": sim.t, "to": sim.t + 1.5})
-    sim.run(1.4, feed)
+    gap.update({"from": sim.t, "to": sim.t + 1.1})  # back within the half-second hold
+    sim.run(1.2, feed)
     assert ap.mode == px4.LOITER
     sim.run(2.0, feed)
     assert ap.mode == px4.OFFBOARD

@@ -142,7 +142,8 @@ def test_px4_setpoint_loss_triggers_px4_failsafe_after_about_one_second():
     with sitl("px4") as env:
         failsafe_after, mode = run(mission(env))
     assert 0.8 <= failsafe_after <= 2.5  # COM_OF_LOSS_T = 1 s, plus heartbeat/telemetry latency
-    assert mode == "AUTO.LOITER"  # hold first (COM_FAIL_ACT_T), then COM_OBL_RC_ACT
+    # Hold first, then (no RC) COM_OBL_RC_ACT's Return half a second later, as PX4 SIH does.
+    assert mode in ("AUTO.LOITER", "AUTO.RTL")
 
 
 def test_ardupilot_setpoint_loss_holds_velocity_for_guid_timeout_then_stops():

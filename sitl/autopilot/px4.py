@@ -51,6 +51,8 @@ FRAMES = {M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED}
 STREAM_MAX_GAP_S = 0.5
 # How long the stream must have run before OFFBOARD is accepted ("about 1 s").
 OFFBOARD_PRESTREAM_S = 0.9
+# A stream back for this long during the failsafe hold restores OFFBOARD.
+OFFBOARD_REGAIN_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -553,7 +555,12 @@ class Px4Autopilot(EmulatedAutopilot):
             return
         if self._failsafe_since is None:
             return
-        if self.offboard_signal_ok(now_s) and self.offboard_available(now_s):
+        regained = (
+            self.offboard_signal_ok(now_s)
+            and self._sp_stream_start is not None
+            and now_s - self._sp_stream_start >= OFFBOARD_REGAIN_S
+        )
+        if regained:  # the failsafe clears with its condition: back to the user's OFFBOARD
             self._failsafe_since = None
             self.mode = OFFBOARD
             self.send_statustext(SEV_INFO, "Failsafe cleared: offboard signal regained")
