@@ -13,12 +13,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")  # headless: the companion computer has no display
-import matplotlib.pyplot as plt
-from matplotlib.patches import Polygon, Rectangle
-
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -53,6 +47,13 @@ def plot_trajectory(
     success_radius_m: float = 0.5,
 ) -> None:
     """Top-down plot in world north/east metres (east right, north up)."""
+    # Imported here: matplotlib costs about a second, and `vlfly fly` writes only JSON.
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless: the companion computer has no display
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon, Rectangle
+
     fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
     if scene is not None:
         hn, he = scene["room_half_north_m"], scene["room_half_east_m"]

@@ -107,6 +107,8 @@ def rig(
             ]
             url = f"udpin:127.0.0.1:{companion_port}"
         args = ["--vehicle", flavour, "--ready-delay", "0.3", "--record", str(record)]
+        if flavour == "px4":
+            args += ["--param", "COM_DISARM_LAND=0.5"]  # disarm sooner after touchdown (2 s)
         for link in links:
             args += ["--link", link]
         emulator = stack.enter_context(EmulatorProcess([*args, *extra_args]))

@@ -620,7 +620,7 @@ def test_navigator_steering_at_the_fence_never_leaves_it(tmp_path, seed):
             tmp_path,
             r,
             planner=planner,
-            mission={"timeout_s": 14},
+            mission={"timeout_s": 10},
             safety={
                 "geofence": {
                     "radius_m": radius,

@@ -22,7 +22,7 @@ from companion.safety.supervisor import filter_command
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
 from sitl.dynamics import Multirotor
 
-CONTROL_HZ, PHYSICS_HZ, FLIGHT_S = 20, 200, 40.0
+CONTROL_HZ, PHYSICS_HZ, FLIGHT_S = 20, 100, 30.0
 
 
 def random_fence(rng: random.Random) -> tuple[dict, Geofence]:

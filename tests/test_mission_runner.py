@@ -310,7 +310,7 @@ def test_vehicle_that_does_not_follow_the_command_trips_tracking():
 
 
 def test_a_navigator_steering_at_the_fence_is_held_inside_it():
-    result, vehicle = fly(profile(mission={"timeout_s": 8.0}), ScriptedNavigator(speed=1.0))
+    result, vehicle = fly(profile(mission={"timeout_s": 6.0}), ScriptedNavigator(speed=1.0))
     assert result.failsafe["closest_fence_margin_m"] > 0.0
     assert result.failsafe["counters"]["fence_cuts"] > 10
     assert math.hypot(vehicle.north, vehicle.east) < 4.0

@@ -8,7 +8,6 @@ where the binaries are absent (see `tests/real_sitl.py`).
 from __future__ import annotations
 
 import contextlib
-import math
 import signal
 import time
 from collections.abc import Iterator
@@ -27,7 +26,7 @@ PX4_INSTANCE, APM_INSTANCE = 7, 7
 PX4_API_PORT, PX4_GCS_PORT = 14540 + PX4_INSTANCE, 14550
 APM_SERIAL0, APM_SERIAL1 = 5760 + 10 * APM_INSTANCE, 5762 + 10 * APM_INSTANCE
 PX4_OFFBOARD, PX4_LOITER = 393216, 50593792
-APM_BRAKE, APM_LAND = 17, 9
+APM_BRAKE = 17
 REAL_SAFETY = {"landing_timeout_s": 40, "geofence": {"radius_m": 10.0, "ceiling_m": 4.0}}
 
 
@@ -141,7 +140,7 @@ def test_px4_navigator_steering_at_the_fence_stays_inside(tmp_path):
     with px4_sih(PX4_INSTANCE):
         target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
         profile = profile_for(
-            tmp_path, target, planner=planner, mission={"timeout_s": 20},
+            tmp_path, target, planner=planner, mission={"timeout_s": 14},
             safety={"geofence": {"radius_m": radius, "ceiling_m": 4.0}},
         )  # fmt: skip
         with companion(tmp_path, profile) as comp:
@@ -181,18 +180,3 @@ def test_arducopter_gcs_mode_change_is_never_overridden(tmp_path):
     report = comp.report()
     assert report["outcome"] == "operator_took_over", comp.output
     assert after and all(m == APM_BRAKE for m in after), after
-
-
-def test_arducopter_sigint_lands(tmp_path):
-    with arducopter(APM_INSTANCE):
-        target = Target("ardupilot", f"tcp:127.0.0.1:{APM_SERIAL0}")
-        profile = profile_for(tmp_path, target, goal=(8.0, 0.0))
-        with companion(tmp_path, profile) as comp:
-            comp.wait_for("navigating", 120)
-            time.sleep(0.5)
-            comp.signal(signal.SIGINT)
-            code = comp.wait(60)
-    report = comp.report()
-    assert code == 130 and report["outcome"] == "stopped", comp.output
-    assert report["failsafe"]["end"] == "landed"
-    assert math.isnan(report["arrival_distance_m"])

@@ -193,7 +193,7 @@ class VehicleDouble(Vehicle):
     async def takeoff(self, altitude_m: float) -> None:
         self.takeoff_alt = altitude_m
         await self._set_mode("TAKEOFF")
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 3.0
         while self.mode == "TAKEOFF" or -self.down < altitude_m - 0.1:
             self._check_takeover()
             if time.monotonic() > deadline:
