@@ -276,6 +276,7 @@ def test_gps_loss_the_estimator_verdict_is_read(tmp_path):
     first = found[0]
     assert 4.5 < first["time_s"] - fault_s < 6.5
     assert last_setpoint(r) <= first["time_s"] + 1.0 + HOVER_BOUND_S
+    hover_s = first_hover(r, first["time_s"]) if first["action"] == "HOVER" else None
     save_reaction(
         Reaction(
             "GPS lost (SIM_GPS_USED 0)",
@@ -283,6 +284,7 @@ def test_gps_loss_the_estimator_verdict_is_read(tmp_path):
             first["trigger"] or "takeover",
             fault_s,
             detected_s=first["time_s"],
+            hover_s=hover_s,
             outcome=report["outcome"],
             note="PX4 keeps streaming a dead-reckoned position; flags are the signal",
         )

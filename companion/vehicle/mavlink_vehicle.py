@@ -509,8 +509,13 @@ class MavlinkVehicle(Vehicle):
         if target != (0, 0) and target != self.companion_id:
             self._counts["foreign_messages"] += 1
             if msg.command in _MODE_COMMANDS and msg.result == mavlink2.MAV_RESULT_ACCEPTED:
-                # Someone else's mode change was just accepted: ask for a heartbeat now
-                # rather than learn the new mode up to a second later from the 1 Hz one.
+                # Someone else's mode change was just accepted (PX4 tells every link). While
+                # the companion flies that is a take-over, even if the next 1 Hz heartbeat
+                # shows the mode it had (a Hold during AUTO.TAKEOFF); ask for that heartbeat
+                # now to name the mode.
+                if self._commanding and not self._operator_took_over.is_set():
+                    self._has_control = False
+                    self._flag_takeover(f"{self._hub.latest.mode} (a mode command by {target})")
                 self._request_heartbeat()
             return
         pending = self._pending_ack
