@@ -228,7 +228,7 @@ class SafetySupervisor:
             self.counters.refused_commands += 1
             self.planner = replace(self.planner, call_started_s=None, error=None, invalid=problem)
             return
-        self.planner = PlannerStatus(command, now, None, None, None)
+        self.planner = PlannerStatus(last_command=command, last_command_s=now)
 
     def planner_failed(self, error: BaseException) -> None:
         self.planner = replace(self.planner, call_started_s=None, error=repr(error))
@@ -239,7 +239,8 @@ class SafetySupervisor:
     def report_error(self, error: BaseException) -> None:
         """An exception anywhere in the mission: the failsafe decides what follows."""
         log.error("mission error: %r", error)
-        self._events.setdefault(Trigger.MISSION_ERROR, f"{type(error).__name__}: {error}")
+        text = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
+        self._events.setdefault(Trigger.MISSION_ERROR, text)
 
     def request_stop(self) -> int:
         """SIGINT / SIGTERM: the first asks for a controlled stop, a second (within the stop's
@@ -250,18 +251,6 @@ class SafetySupervisor:
         else:
             self._events[Trigger.STOP_NOW] = "second stop request: hold now"
         return self._stop_requests
-
-    async def wait_final(self, timeout_s: float) -> bool:
-        """Wait until the mission is in a final state; False on timeout."""
-        try:
-            await asyncio.wait_for(self.final.wait(), timeout_s)
-        except TimeoutError:
-            return False
-        return True
-
-    @property
-    def hovering_possible(self) -> bool:
-        return self.phase is Phase.MISSION
 
     # --- the tick ------------------------------------------------------------------------------
 
@@ -337,7 +326,7 @@ class SafetySupervisor:
         self._conditions = conditions
         takeover = self.vehicle.takeover_mode if self.vehicle.operator_took_over.is_set() else None
         return self.failsafe.update(
-            now_s, conditions, takeover=takeover, can_hover=self.hovering_possible
+            now_s, conditions, takeover=takeover, can_hover=self.phase is Phase.MISSION
         )
 
     def _camera_status(self, now_s: float, telemetry: Any) -> CameraStatus | None:

@@ -887,11 +887,16 @@ class MavlinkVehicle(Vehicle):
                 raise OperatorTookOver(t.mode)
             return False
 
+        limit_s = timeout_s if timeout_s is not None else 30.0 + altitude_m / 0.5
         try:
             await self.command(cmd)
-            await self._wait_or_takeover(
-                up_there, timeout_s if timeout_s is not None else 30.0 + altitude_m / 0.5
-            )
+            await self._wait_or_takeover(up_there, limit_s)
+        except TimeoutError:
+            t = self._hub.latest
+            up = "?" if t.position_ned is None else f"{home_down - t.position_ned.down_m:.2f}"
+            raise TimeoutError(
+                f"take-off to {altitude_m} m not done in {limit_s:.0f} s (at {up} m, {t.mode})"
+            ) from None
         finally:
             self._pending_modes.discard(codec.PX4_TAKEOFF.custom_mode)
 
@@ -980,7 +985,10 @@ class MavlinkVehicle(Vehicle):
         self._counts["commands_sent"] += 1
 
     async def wait_landed(self, timeout_s: float) -> None:
-        await self._wait_or_takeover(lambda t: not t.in_air, timeout_s)
+        try:
+            await self._wait_or_takeover(lambda t: not t.in_air, timeout_s)
+        except TimeoutError:
+            raise TimeoutError(f"still in the air after {timeout_s:.0f} s") from None
         with contextlib.suppress(TimeoutError):
             await self._wait_or_takeover(lambda t: not t.armed, 10.0)  # if it disarms itself
 
