@@ -236,10 +236,11 @@ def test_link_lost_and_restored_within_the_delay_resumes():
         await when(lambda: vehicle.mode == "OFFBOARD")
         await asyncio.sleep(0.3)
         vehicle.knobs.link_up = False
-        await asyncio.sleep(0.7)  # lost after 0.5 s, back before the 0.5 s hover is over
+        await asyncio.sleep(0.7)  # silent after 0.3 s, back well before the 1.5 s hover ends
         vehicle.knobs.link_up = True
 
-    result, _vehicle = fly(profile(), seeker(), during=blip)
+    slow_hold = profile(safety={"link": {"action": "hold", "delay_s": 1.5}})
+    result, _vehicle = fly(slow_hold, seeker(), during=blip)
     assert result.outcome == "reached"
     assert ("HOLD", "HOVER", "link") in timeline(result)
     assert ("NOMINAL", "NONE", None) in timeline(result)
