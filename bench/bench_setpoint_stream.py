@@ -148,7 +148,11 @@ async def run_case(rate_hz: float, planner: str, seconds: float) -> dict[str, An
             "none": (None, 0),
         }[planner]
         calls = 0
-        async with MavlinkVehicle(f"udpout:127.0.0.1:{port}", "px4") as vehicle:
+        async with MavlinkVehicle(
+            f"udpout:127.0.0.1:{port}",
+            "px4",
+            request_telemetry=False,  # it streams anyway
+        ) as vehicle:
             history = int(rate_hz * seconds) + 100
             streamer = SetpointStreamer(
                 vehicle, rate_hz=rate_hz, stale_after_s=1.0, history=history

@@ -15,6 +15,7 @@ BENCHES = (
     "bench_retrieval.py",
     "bench_planner.py",
     "bench_closed_loop.py",
+    "bench_supervisor.py",
     "bench_geofence.py",
 )
 

@@ -309,6 +309,36 @@ def test_low_battery_lands(tmp_path):
     save_reaction(reaction)
 
 
+def test_vehicle_not_following_its_commands_trips_tracking(tmp_path):
+    def gust(rig_, comp):
+        time.sleep(1.0)
+        fault = time.monotonic()
+        rig_.gcs_set_param("SIM_MAV_GUST", 1.5, int_param=False)  # drifts east at 1.5 m/s
+        return fault
+
+    with rig("px4", tmp_path) as r:
+        profile = write_profile(
+            tmp_path,
+            r,
+            goal=(6.0, 0.0),
+            safety={
+                "tracking": {
+                    "max_error_m_s": 0.7,
+                    "after_s": 1.0,
+                    "action": "land",
+                    "delay_s": 0.5,
+                },
+                "geofence": {"radius_m": 15.0, "ceiling_m": 3.0},
+            },
+        )
+        comp, report, _code, fault_s = _flown(tmp_path, r, profile, gust)
+    reaction = _react(report, r, "velocity not tracked (gust)", "tracking", fault_s)
+    _assert_hover_in_time(reaction)
+    assert 1.0 <= reaction.detected_s - fault_s < 1.0 + 0.6  # its 1 s, plus the lag to 0.7 m/s
+    assert report["failsafe"]["hand_over_mode"] == "land", comp.output
+    save_reaction(reaction)
+
+
 def test_mission_timeout_lands(tmp_path):
     def nothing(rig_, comp):
         return comp.lines[0][0]
@@ -393,6 +423,11 @@ def test_spoofed_heartbeats_and_data_are_dropped_and_counted(tmp_path):
                 attacker.sendto(posctl, ("127.0.0.1", port))
                 attacker.sendto(lie, ("127.0.0.1", port))
                 time.sleep(0.01)
+            # pymavlink's udpin made every sender a destination (126 datagrams in 6 s measured
+            # on PX4 SIH); the companion sends only to its autopilot.
+            attacker.settimeout(2.0)
+            with pytest.raises(TimeoutError):
+                attacker.recvfrom(65535)
         return fault
 
     with rig("px4", tmp_path) as r:

@@ -502,6 +502,11 @@ class EmulatedAutopilot:
         if not all(math.isfinite(v) for v in (*vel, yaw_rate)):  # never feed NaN downstream
             log.error("non-finite control output %s %s; holding", vel, yaw_rate)
             vel, yaw_rate = np.zeros(3), 0.0
+        gust = self.params.get("SIM_MAV_GUST") if "SIM_MAV_GUST" in self.params else 0.0
+        if gust and not self.vehicle.state.on_ground:
+            # Emulator-only: an eastward drift the velocity loop does not fight (a gust past
+            # its authority, a weak motor), so the vehicle no longer follows its setpoints.
+            vel = np.array([vel[0], vel[1] + gust, vel[2]])
         self.vehicle.set_velocity_target_ned(
             float(vel[0]), float(vel[1]), float(vel[2]), float(yaw_rate)
         )

@@ -149,6 +149,7 @@ def px4_params() -> list[ParamSpec]:
         ParamSpec("SIM_MAV_FUZZ", 0, i32, 0, 1_000_000),  # emulator only: see sitl.autopilot.fuzz
         ParamSpec("SIM_MAV_LPOS", 1, i32, 0, 1),  # emulator only: 0 stops LOCAL_POSITION_NED
         ParamSpec("SIM_MAV_NOINT", 0, i32, 0, 1),  # emulator only: 1 ignores stream requests
+        ParamSpec("SIM_MAV_GUST", 0.0, min_value=-10.0, max_value=10.0),  # emulator: m/s east
     ]
 
 
@@ -185,6 +186,7 @@ def ardupilot_params() -> list[ParamSpec]:
         ParamSpec("SIM_MAV_FUZZ", 0, PARAM_TYPE_INT32, 0, 1_000_000),  # emulator only
         ParamSpec("SIM_MAV_LPOS", 1, i8, 0, 1),  # emulator only: 0 stops LOCAL_POSITION_NED
         ParamSpec("SIM_MAV_NOINT", 0, i8, 0, 1),  # emulator only: 1 ignores stream requests
+        ParamSpec("SIM_MAV_GUST", 0.0, min_value=-10.0, max_value=10.0),  # emulator: m/s east
         ParamSpec("BATT_LOW_VOLT", 10.5, min_value=0.0, max_value=100.0),
         ParamSpec("BATT_LOW_TIMER", 10, i8, 0, 120),
         ParamSpec("BATT_FS_LOW_ACT", 0, i8, 0, 7),  # 0 warn, 1 land, 2 RTL
