@@ -62,6 +62,7 @@ class MissionResult:
     final_distance_m: float  # at the end (after landing)
     path_length_m: float
     setpoint_rate_hz: float
+    setpoint_max_gap_s: float  # longest time between two setpoints (PX4 fails safe past 1 s)
     duration_s: float
     safety_interventions: int  # ticks the supervisor changed the navigator's command
     hover_ticks: int
@@ -317,6 +318,7 @@ class MissionRunner:
             final_distance_m=distance,
             path_length_m=path_length_m(self.track),
             setpoint_rate_hz=stats.achieved_rate_hz,
+            setpoint_max_gap_s=stats.interval_max_s,
             duration_s=self.clock() - started,
             safety_interventions=counters.limited_ticks + counters.fence_cuts,
             hover_ticks=counters.hover_ticks,

@@ -49,6 +49,7 @@ class StreamerStats:
     interval_error_p50_s: float
     interval_error_p99_s: float
     interval_error_max_s: float
+    interval_max_s: float  # the longest time between two sends
     lateness_p99_s: float  # how far after its deadline a send happened
 
 
@@ -223,5 +224,6 @@ class SetpointStreamer:
             interval_error_p50_s=_percentile(errors, 50),
             interval_error_p99_s=_percentile(errors, 99),
             interval_error_max_s=errors[-1] if errors else math.nan,
+            interval_max_s=max(intervals, default=math.nan),
             lateness_p99_s=_percentile(sorted(self.lateness_s), 99),
         )

@@ -65,19 +65,23 @@ class FaultyNavigator:
 
 class FencePusher:
     """Flies at full speed on a random heading and turns towards a new random heading every
-    `turn_every_s`: a navigator that keeps steering out of the fence, never arriving."""
+    `turn_every_s`: a navigator that keeps steering out of the fence, never arriving. The first
+    leg lasts `first_leg_s` (default `turn_every_s`): long enough, and the fence is reached
+    whatever the timing of the turns."""
 
     def __init__(self, profile: Any, options: dict[str, Any]) -> None:
         self.rng = random.Random(int(options.get("seed", 0)))
         self.speed = float(profile.limits.max_forward_m_s)
         self.turn_every_s = float(options.get("turn_every_s", 3.0))
+        self.first_leg_s = float(options.get("first_leg_s", self.turn_every_s))
         self.heading = self.rng.uniform(-math.pi, math.pi)
         self.next_turn_s: float | None = None
         self.goal = (math.nan, math.nan)
 
     def command(self, telemetry: Telemetry, now_s: float, frame: Any = None) -> VelocityCommand:
         if self.next_turn_s is None or now_s >= self.next_turn_s:
-            self.next_turn_s = now_s + self.turn_every_s
+            first = self.next_turn_s is None
+            self.next_turn_s = now_s + (self.first_leg_s if first else self.turn_every_s)
             self.heading = self.rng.uniform(-math.pi, math.pi)
         yaw = telemetry.attitude.yaw_rad if telemetry.attitude else 0.0
         error = math.remainder(self.heading - yaw, 2 * math.pi)

@@ -89,7 +89,7 @@ def _px4_runtime(shared: Path, into: Path) -> Path:
 
 
 @contextlib.contextmanager
-def px4_sih(instance: int = 7, settle_s: float = 5.0, **params: float) -> Iterator[RealAutopilot]:
+def px4_sih(instance: int = 7, settle_s: float = 1.0, **params: float) -> Iterator[RealAutopilot]:
     """Real PX4 SIH, instance `instance`: API link to UDP 14540+N, GCS link to UDP 14550."""
     shared = require("px4")
     with tempfile.TemporaryDirectory(prefix="vlfly-px4-") as tmp:

@@ -92,7 +92,7 @@ def test_pilot_mode_change_is_never_overridden(tmp_path, flavour, phase_text):
                 time.sleep(0.02)
             time.sleep(0.3)
         elif phase_text == "navigating":
-            time.sleep(1.0)
+            time.sleep(0.5)
         fault = time.monotonic()
         assert rig_.gcs_set_mode(*HOLD_MODE_PARAMS[flavour]) == 0
         return fault
@@ -143,7 +143,7 @@ def _last_setpoint_note(rig_, fault_s: float) -> str:
 )
 def test_signals_stop_the_mission_in_a_known_state(tmp_path, flavour, signals, expect_mode):
     def interrupt(rig_, comp):
-        time.sleep(1.0)
+        time.sleep(0.5)
         fault = comp.signal(signals[0])
         for sig in signals[1:]:
             time.sleep(0.3)
@@ -170,7 +170,7 @@ def test_signals_stop_the_mission_in_a_known_state(tmp_path, flavour, signals, e
 
 def test_sigkill_leaves_it_to_the_autopilots_own_failsafe(tmp_path):
     def kill(rig_, comp):
-        time.sleep(1.0)
+        time.sleep(0.5)
         return comp.signal(signal.SIGKILL)
 
     with rig("px4", tmp_path) as r:
@@ -238,7 +238,7 @@ def test_navigator_faults_hover_at_once_then_hold(tmp_path, fault, trigger):
 
 def test_position_stopped_with_heartbeats_alive_lands(tmp_path):
     def stop_position(rig_, comp):
-        time.sleep(1.0)
+        time.sleep(0.5)
         fault = time.monotonic()
         rig_.gcs_set_param("SIM_MAV_LPOS", 0)
         return fault
@@ -311,7 +311,7 @@ def test_low_battery_lands(tmp_path):
 
 def test_vehicle_not_following_its_commands_trips_tracking(tmp_path):
     def gust(rig_, comp):
-        time.sleep(1.0)
+        time.sleep(0.5)
         fault = time.monotonic()
         rig_.gcs_set_param("SIM_MAV_GUST", 1.5, int_param=False)  # drifts east at 1.5 m/s
         return fault
@@ -358,7 +358,7 @@ def test_mission_timeout_lands(tmp_path):
 
 def test_link_lost_and_restored_resumes_the_mission(tmp_path):
     def blip(rig_, comp):
-        time.sleep(1.0)
+        time.sleep(0.5)
         fault = rig_.relay.cut()
         # Silent after 0.5 s (the companion hovers), back after 0.8 s: before PX4's own
         # offboard-loss failsafe (COM_OF_LOSS_T 1 s; longer cuts end in its Return).
@@ -380,7 +380,7 @@ def test_link_lost_and_restored_resumes_the_mission(tmp_path):
 
 def test_link_lost_for_good_sends_hold_blind_then_stops_streaming(tmp_path):
     def cut(rig_, comp):
-        time.sleep(1.0)
+        time.sleep(0.5)
         return rig_.relay.cut()
 
     with rig("px4", tmp_path, relay=True) as r:
@@ -644,13 +644,13 @@ def test_camera_faults_hover_then_hold(tmp_path, fault, trigger):
 # --- the fence ----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("seed", [1])  # 50 more in bench/bench_geofence.py
 def test_navigator_steering_at_the_fence_never_leaves_it(tmp_path, seed):
     radius = 3.0
     planner = {
         "type": "python",
         "target": "fault_navigators:fence_pusher",
-        "options": {"seed": seed, "turn_every_s": 2.5},
+        "options": {"seed": seed, "turn_every_s": 2.5, "first_leg_s": 5.0},
     }
     with rig("px4", tmp_path) as r:
         profile = write_profile(

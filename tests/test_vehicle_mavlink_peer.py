@@ -72,6 +72,11 @@ class ScriptedAutopilot:
         self.companion_heartbeats: list[Any] = []
         self.intervals: dict[int, float] = {}  # SET_MESSAGE_INTERVAL requests: id -> us
         self.double_mode_acks = False
+        self.climb_m_s = 2.0
+        # PX4 ends AUTO.TAKEOFF within NAV_MC_ALT_RAD of the target, then AUTO.LOITER climbs on
+        # at `loiter_climb_m_s` (0: stays where it is, its own idea of the altitude reached).
+        self.takeoff_acceptance_m = 0.01
+        self.loiter_climb_m_s: float | None = None
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -112,7 +117,7 @@ class ScriptedAutopilot:
             if msg is not None:
                 self._handle(msg, now)
             dt, last = now - last, now
-            step = 2.0 * dt  # climb / descend at 2 m/s
+            step = self.climb_m_s * dt
             self.down_m += max(-step, min(step, self.target_down_m - self.down_m))
             self._auto_transitions()
             if now >= next_hb and self.send_heartbeats:
@@ -137,8 +142,12 @@ class ScriptedAutopilot:
             if self.down_m > -0.01 and self.armed:
                 self.armed = False  # both autopilots disarm after landing
         if px4 and self.custom_mode == codec.PX4_TAKEOFF.custom_mode:
-            if abs(self.down_m - self.target_down_m) < 0.01:
+            if abs(self.down_m - self.target_down_m) < self.takeoff_acceptance_m:
                 self.custom_mode = codec.PX4_LOITER.custom_mode
+                if self.loiter_climb_m_s == 0.0:
+                    self.target_down_m = self.down_m
+                elif self.loiter_climb_m_s is not None:
+                    self.climb_m_s = self.loiter_climb_m_s
 
     def _handle(self, msg: Any, now: float) -> None:
         kind = msg.get_type()
@@ -413,6 +422,50 @@ async def test_px4_flight_and_gcs_takeover(px4_peer: ScriptedAutopilot) -> None:
             assert len(px4_peer.commands_of(176)) == mode_commands  # never took control back
             assert px4_peer.custom_mode == codec.PX4_POSCTL.custom_mode
         assert [c.new_mode for c in changes if not c.by_companion] == ["POSCTL"]
+
+
+@run_async
+async def test_px4_takeoff_ended_short_by_px4_is_not_a_takeover(
+    px4_peer: ScriptedAutopilot,
+) -> None:
+    # Seen on PX4 SIH: AUTO.TAKEOFF ends 0.8 m short (NAV_MC_ALT_RAD), AUTO.LOITER climbs on.
+    px4_peer.takeoff_acceptance_m, px4_peer.loiter_climb_m_s = 0.8, 0.3
+    async with make_vehicle(px4_peer, "px4") as vehicle:
+        await vehicle.arm()
+        await vehicle.takeoff(1.5)
+        assert vehicle.telemetry.position_ned.down_m <= -1.2
+        assert not vehicle.operator_took_over.is_set()
+
+
+@run_async
+async def test_px4_takeoff_settling_above_half_the_altitude_is_done(
+    px4_peer: ScriptedAutopilot,
+) -> None:
+    # PX4's home and the arm point can disagree by tenths of a metre: its own "there" is lower.
+    px4_peer.takeoff_acceptance_m, px4_peer.loiter_climb_m_s = 0.4, 0.0
+    async with make_vehicle(px4_peer, "px4") as vehicle:
+        await vehicle.arm()
+        await vehicle.takeoff(1.0)
+        assert -0.7 < vehicle.telemetry.position_ned.down_m <= -0.5
+        assert not vehicle.operator_took_over.is_set()
+
+
+@run_async
+async def test_px4_hold_low_in_the_takeoff_unseen_as_a_mode_change_is_a_takeover(
+    px4_peer: ScriptedAutopilot,
+) -> None:
+    # A pilot's Hold between two heartbeats, low in the climb: AUTO.LOITER, no height gained.
+    px4_peer.climb_m_s = 0.5
+    async with make_vehicle(px4_peer, "px4") as vehicle:
+        await vehicle.arm()
+        takeoff = asyncio.create_task(vehicle.takeoff(1.5))
+        await eventually(lambda: vehicle.telemetry.position_ned.down_m <= -0.3)
+        px4_peer.target_down_m = px4_peer.down_m
+        px4_peer.set_mode_as_gcs(codec.PX4_LOITER.custom_mode)
+        with pytest.raises(OperatorTookOver):
+            await asyncio.wait_for(takeoff, 10.0)
+        assert vehicle.operator_took_over.is_set() and vehicle.takeover_mode == "AUTO.LOITER"
+        assert not px4_peer.commands_of(176)  # never asked for OFFBOARD over the pilot's Hold
 
 
 @run_async

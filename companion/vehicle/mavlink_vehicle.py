@@ -23,6 +23,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import asdict, replace
 from typing import Any
@@ -84,7 +85,14 @@ _MODE_COMMANDS = {
     mavlink2.MAV_CMD_DO_REPOSITION,
 }
 TAKEOFF_MODE_GRACE_S = 1.2  # PX4 shows AUTO.TAKEOFF in the first heartbeat after the command
-TAKEOFF_STALL_S = 2.0  # out of AUTO.TAKEOFF and not climbing this long, below the altitude
+TAKEOFF_STALL_S = 3.0  # out of AUTO.TAKEOFF and no height gained this long, below the altitude
+TAKEOFF_STALL_GAIN_M = 0.05  # "no height gained": less than this over TAKEOFF_STALL_S
+# PX4 ends AUTO.TAKEOFF once within NAV_MC_ALT_RAD (0.8 m by default) of its target, measured
+# from its own home, and AUTO.LOITER then climbs on slowly; seen on PX4 SIH armed soon after
+# boot, it switched 0.2 m above the arm point for a 1 m take-off and settled 1.0 m up 4 s
+# later. A stop at or above this fraction of the altitude is PX4's own end of the take-off;
+# lower, it is a pilot's Hold.
+TAKEOFF_DONE_FRACTION = 0.5
 
 
 class MavlinkVehicle(Vehicle):
@@ -747,9 +755,11 @@ class MavlinkVehicle(Vehicle):
             except VehicleRejected as error:
                 # PX4 answers DO_SET_MODE twice (a rejection and an acceptance, in either
                 # order, seen on PX4 SIH): the heartbeat is the truth.
+                self._request_heartbeat()
                 if error.result == -1 or not await self._shows_mode(custom_mode, 1.0):
                     raise
                 return
+            self._request_heartbeat()  # the mode shows now, not at the next 1 Hz heartbeat
             try:
                 await self._wait_or_takeover(
                     lambda t: t.custom_mode == custom_mode, confirm_timeout_s
@@ -842,6 +852,7 @@ class MavlinkVehicle(Vehicle):
             self._has_control = True
         cmd = self.flavour.arm_command(True)
         await self._retry_while_not_ready(lambda: self.command(cmd), deadline)
+        self._request_heartbeat()  # armed shows now, not at the next 1 Hz heartbeat
         try:
             await self._wait_or_takeover(lambda t: t.armed, 5.0)
         except TimeoutError:
@@ -866,26 +877,34 @@ class MavlinkVehicle(Vehicle):
         home_down = home.down_m if home is not None else 0.0
         target_down_m = home_down - (altitude_m - self._takeoff_tolerance_m)
         started = self._clock()
-        since: list[float] = []  # when the heartbeat first showed PX4 not taking off
+        heights: deque[tuple[float, float]] = deque()  # (time, height) since out of TAKEOFF
 
         def up_there(t: Telemetry) -> bool:
             if t.position_ned is not None and t.position_ned.down_m <= target_down_m:
                 return True
             if self.flavour.name != "px4" or t.last_heartbeat_s - started < TAKEOFF_MODE_GRACE_S:
                 return False
-            if t.custom_mode == codec.PX4_TAKEOFF.custom_mode:
-                since.clear()
+            if t.custom_mode == codec.PX4_TAKEOFF.custom_mode or t.position_ned is None:
+                heights.clear()
                 return False
-            since[:1] = since[:1] or [t.last_heartbeat_s]
-            climbing = t.velocity_ned is not None and t.velocity_ned.down_m_s < -0.05
-            if t.last_heartbeat_s - since[0] > TAKEOFF_STALL_S and not climbing:
-                # Out of AUTO.TAKEOFF, below the altitude, not climbing: not PX4's own end of
-                # the take-off (AUTO.LOITER then climbs on to it) but a pilot's or GCS's Hold,
-                # possibly set between two 1 Hz heartbeats and so never seen as a change.
-                self._has_control = False
-                self._flag_takeover(t.mode)
-                raise OperatorTookOver(t.mode)
-            return False
+            now, height = self._clock(), home_down - t.position_ned.down_m
+            heights.append((now, height))
+            while len(heights) > 1 and now - heights[1][0] >= TAKEOFF_STALL_S:
+                heights.popleft()  # keep one sample at least TAKEOFF_STALL_S old
+            span_s = now - heights[0][0]
+            if span_s < TAKEOFF_STALL_S or height - heights[0][1] >= TAKEOFF_STALL_GAIN_M:
+                return False  # AUTO.LOITER still climbing on to the altitude
+            if height >= TAKEOFF_DONE_FRACTION * altitude_m:
+                log.info(
+                    "PX4 ended its take-off %.2f m above home (asked %.1f m)", height, altitude_m
+                )
+                return True
+            # Out of AUTO.TAKEOFF, low, no height gained: not PX4's own end of the take-off
+            # but a pilot's or GCS's Hold, possibly set between two 1 Hz heartbeats and so
+            # never seen as a mode change.
+            self._has_control = False
+            self._flag_takeover(t.mode)
+            raise OperatorTookOver(t.mode)
 
         limit_s = timeout_s if timeout_s is not None else 30.0 + altitude_m / 0.5
         try:
@@ -989,6 +1008,7 @@ class MavlinkVehicle(Vehicle):
             await self._wait_or_takeover(lambda t: not t.in_air, timeout_s)
         except TimeoutError:
             raise TimeoutError(f"still in the air after {timeout_s:.0f} s") from None
+        self._request_heartbeat()
         with contextlib.suppress(TimeoutError):
             await self._wait_or_takeover(lambda t: not t.armed, 10.0)  # if it disarms itself
 
