@@ -449,6 +449,22 @@ def parse_profile(data: object, source: Path) -> MissionProfile:
         raise ConfigError(_format_error(source, error)) from None
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML keeps the last of two equal keys without a word: a second `safety:` section
+    would silently replace the first. Here it is an error naming the key and its line."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r}", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_profile(path: str | Path) -> MissionProfile:
     """Read and validate a mission profile file."""
     path = Path(path)
@@ -457,7 +473,7 @@ def load_profile(path: str | Path) -> MissionProfile:
     except OSError as error:
         raise ConfigError(f"{path}: cannot read mission profile: {error.strerror}") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader: plain data only
     except yaml.YAMLError as error:
         raise ConfigError(f"{path}: not valid YAML: {error}") from None
     return parse_profile(data, path)

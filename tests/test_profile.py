@@ -87,6 +87,17 @@ def test_not_a_mapping_and_bad_yaml_and_missing_file(tmp_path):
         load_profile(tmp_path / "missing.yaml")
 
 
+def test_a_key_given_twice_is_refused_naming_it_and_its_line(tmp_path):
+    # PyYAML alone keeps the second: a repeated `battery:` would silently drop the first.
+    path = tmp_path / "twice.yaml"
+    path.write_text(
+        "name: twice\nsafety:\n  battery: {min_remaining_pct: 30}\n  battery: {action: warn}\n"
+    )
+    with pytest.raises(ConfigError, match="duplicate key 'battery'") as caught:
+        load_profile(path)
+    assert str(path) in str(caught.value) and "line 4" in str(caught.value)
+
+
 def test_planner_section_defaults_and_errors(tmp_path):
     assert load_profile(write(tmp_path, base())).planner.type == "goal_seeker"
     data = base()
