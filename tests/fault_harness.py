@@ -238,7 +238,11 @@ class CompanionProcess:
             ) from None
 
     def report(self) -> dict[str, Any]:
-        return json.loads(self.report_path.read_text())
+        report = json.loads(self.report_path.read_text())
+        # Captured by pytest, shown when the test fails: the figures behind an outcome.
+        keys = ("outcome", "error", "setpoint_rate_hz", "setpoint_max_gap_s", "link")
+        print("companion report:", json.dumps({k: report.get(k) for k in keys}))
+        return report
 
     def __exit__(self, *exc: object) -> None:
         if self.proc is not None and self.proc.poll() is None:

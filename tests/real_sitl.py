@@ -61,6 +61,8 @@ class RealAutopilot:
         raise AssertionError(f"{text!r} never appeared:\n{self.log()[-3000:]}")
 
     def stop(self) -> None:
+        # Captured by pytest and shown only when the test fails: the autopilot's side of it.
+        print(f"--- {self.log_path.name}, last lines:\n{self.log()[-3000:]}")
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
             try:

@@ -137,7 +137,7 @@ def test_px4_navigator_steering_at_the_fence_stays_inside(tmp_path):
     radius = 3.0
     planner = {"type": "python", "target": "fault_navigators:fence_pusher",
                "options": {"seed": 3, "turn_every_s": 3.0, "first_leg_s": 6.0}}  # fmt: skip
-    with px4_sih(PX4_INSTANCE) as px4:
+    with px4_sih(PX4_INSTANCE):
         target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
         profile = profile_for(
             tmp_path, target, planner=planner, mission={"timeout_s": 14},
@@ -145,9 +145,8 @@ def test_px4_navigator_steering_at_the_fence_stays_inside(tmp_path):
         )  # fmt: skip
         with companion(tmp_path, profile) as comp:
             comp.wait(90)
-        px4_log = px4.log()
     report = comp.report()
-    assert report["outcome"] == "timeout", f"{comp.output}\n--- PX4:\n{px4_log[-3000:]}"
+    assert report["outcome"] == "timeout", comp.output
     assert report["failsafe"]["closest_fence_margin_m"] > 0.0
     assert report["failsafe"]["counters"]["fence_cuts"] > 0
 
