@@ -70,6 +70,10 @@ class RealAutopilot:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        # Then everything it started (its own session): a child still holding PX4's instance
+        # lock made the next boot exit with "PX4 server already running for instance 7".
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.proc.pid, signal.SIGKILL)
 
 
 def _px4_runtime(shared: Path, into: Path) -> Path:
@@ -91,7 +95,7 @@ def _px4_runtime(shared: Path, into: Path) -> Path:
 
 
 @contextlib.contextmanager
-def px4_sih(instance: int = 7, settle_s: float = 1.0, **params: float) -> Iterator[RealAutopilot]:
+def px4_sih(instance: int = 7, settle_s: float = 5.0, **params: float) -> Iterator[RealAutopilot]:
     """Real PX4 SIH, instance `instance`: API link to UDP 14540+N, GCS link to UDP 14550."""
     shared = require("px4")
     with tempfile.TemporaryDirectory(prefix="vlfly-px4-") as tmp:
