@@ -140,7 +140,7 @@ def test_px4_navigator_steering_at_the_fence_stays_inside(tmp_path):
     with px4_sih(PX4_INSTANCE):
         target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
         profile = profile_for(
-            tmp_path, target, planner=planner, mission={"timeout_s": 14},
+            tmp_path, target, planner=planner, mission={"timeout_s": 20},
             safety={"geofence": {"radius_m": radius, "ceiling_m": 4.0}},
         )  # fmt: skip
         with companion(tmp_path, profile) as comp:
