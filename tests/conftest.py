@@ -14,3 +14,15 @@ sys.modules.setdefault("triton", None)  # type: ignore[assignment]
 from sitl.world import configure_offscreen_gl  # noqa: E402
 
 configure_offscreen_gl()
+
+import pytest  # noqa: E402
+
+# Tests that fly in real time (separate processes, wall-clock deadlines) run one after another
+# on one xdist worker, so two of them never compete for the 2 cores; the others spread freely.
+_REALTIME_MARKS = ("sitl", "real_sitl", "network")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if any(item.get_closest_marker(mark) for mark in _REALTIME_MARKS):
+            item.add_marker(pytest.mark.xdist_group("realtime"))
