@@ -315,6 +315,20 @@ class StopSignals:
             self.runner.abandon()
 
 
+def _attach_mavlink_desk(profile: MissionProfile, vehicle: Vehicle, runner: MissionRunner):
+    """GCS commands addressed to the companion (operator.mavlink) go to the runner's desk."""
+    if not profile.operator.mavlink.enabled or not hasattr(vehicle, "on_command"):
+        return None
+    from companion.operator.mavlink_desk import MavlinkCommandDesk
+
+    sup = runner.supervisor
+    desk = MavlinkCommandDesk(
+        runner.operator, sup.final, lambda: sup.ended_in_known_state, vehicle.send_heartbeat
+    )
+    vehicle.on_command(desk, frozenset(profile.operator.mavlink.allowed_systems))
+    return desk
+
+
 async def fly_mission(
     profile: MissionProfile,
     navigator: Navigator,
@@ -364,12 +378,19 @@ async def _fly_mission(
             progress=say,
         )
         signals.runner = runner
+        desk = _attach_mavlink_desk(profile, vehicle, runner)
         try:
             result = await runner.run()
         finally:
             signals.runner = None
+            if desk is not None:
+                vehicle.on_command(None, frozenset())
             if watcher is not None:
                 watcher.cancel()
+        if desk is not None:
+            result.operator.update(
+                mavlink_unsupported=desk.unsupported, mavlink_malformed=desk.malformed
+            )
         if camera is not None:
             stats = camera.stats
             camera_log.decode_errors = stats.decode_errors

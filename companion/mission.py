@@ -25,6 +25,8 @@ from typing import Any
 from companion.control import Navigator
 from companion.control.worker import NavigatorWorker
 from companion.errors import OperatorTookOver
+from companion.operator.control import OperatorCommand, OperatorControl
+from companion.operator.rc import StickWatcher
 from companion.profile import FailsafeAction, MissionProfile
 from companion.safety.failsafe import Action, Clears, State, Trigger, TriggerPolicy
 from companion.safety.geofence import Geofence
@@ -43,6 +45,10 @@ _OUTCOME = {
     Trigger.STOP_NOW: "stopped",
     Trigger.LINK: "link_lost",
     Trigger.MISSION_ERROR: "error",
+    Trigger.ABORT: "aborted",
+    Trigger.OPERATOR_LAND: "landed_on_command",
+    Trigger.RC_TAKEOVER: "operator_took_over",
+    Trigger.PAUSE: "paused_too_long",
 }
 
 
@@ -69,6 +75,7 @@ class MissionResult:
     goal_ned: tuple[float, float]
     failsafe: dict[str, Any] = field(default_factory=dict)
     link: dict[str, int] = field(default_factory=dict)
+    operator: dict[str, Any] = field(default_factory=dict)  # commands asked and answered
     error: str | None = None
     track: list[TrackPoint] = field(default_factory=list)
 
@@ -124,6 +131,10 @@ def supervisor_config(profile: MissionProfile, *, uses_camera: bool) -> Supervis
         Trigger.PLANNER_INVALID: _policy(s.planner.action, s.planner.delay_s),
         Trigger.TRACKING: _policy(s.tracking.action, s.tracking.delay_s),
         Trigger.BATTERY: _policy(s.battery.action, s.battery.delay_s, never),
+        Trigger.PAUSE: _policy("hold", profile.operator.pause_timeout_s),
+        Trigger.ABORT: _policy(s.stop.action, s.stop.delay_s, never),
+        Trigger.OPERATOR_LAND: _policy("land", 0.0, never),
+        Trigger.RC_TAKEOVER: _policy("hold", 0.0, never),
     }
     if s.estimator.enabled:
         policies[Trigger.ESTIMATOR] = _policy(s.estimator.action, s.estimator.delay_s)
@@ -189,6 +200,7 @@ class MissionRunner:
         self.supervisor = SafetySupervisor(
             vehicle, config, camera=camera, clock=clock, announce=self.progress
         )
+        self.operator = OperatorControl(self.supervisor)
         self.track: list[TrackPoint] = []
         self.arrival_distance_m = math.nan
         self._worker = NavigatorWorker()
@@ -216,6 +228,9 @@ class MissionRunner:
     async def run(self) -> MissionResult:
         started = self.clock()
         recorder = asyncio.create_task(self._record_track(), name="track-recorder")
+        background = [recorder]
+        if self.profile.operator.rc.enabled:
+            background.append(asyncio.create_task(self._watch_sticks(), name="rc-sticks"))
         sup = self.supervisor
         try:
             async with sup:
@@ -242,11 +257,36 @@ class MissionRunner:
                 final.cancel()
                 abandon.cancel()
         finally:
-            recorder.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await recorder
+            for task in background:
+                task.cancel()
+            for task in background:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
             self._worker.shutdown()
         return self._result(started)
+
+    async def _watch_sticks(self) -> None:
+        """operator.rc: the pilot's sticks pause the mission, or hand it to the pilot."""
+        config = self.profile.operator.rc
+        watcher = StickWatcher(config.channels, config.threshold_us)
+        last, warned, since = -math.inf, False, None
+        async for tel in self.vehicle.subscribe(maxsize=64):
+            if not self.supervisor.navigating:
+                continue
+            if tel.rc_time_s == last:
+                since = self.clock() if since is None else since
+                if not warned and not math.isfinite(last) and self.clock() - since > 3.0:
+                    warned = True
+                    log.warning("operator.rc is on but the autopilot sends no RC_CHANNELS")
+                continue
+            last = tel.rc_time_s
+            moved = watcher.update(tel.rc_channels_us)
+            if moved is None:
+                continue
+            if config.action == "pause":
+                self.operator.handle(OperatorCommand.PAUSE, f"RC sticks ({moved})")
+            elif self.supervisor.post_event(Trigger.RC_TAKEOVER, f"pilot's sticks: {moved}"):
+                self.progress(f"pilot's sticks moved ({moved}): handing over")
 
     def abandon(self) -> None:
         """Stop waiting for the supervisor (a third interrupt): the vehicle keeps the mode it
@@ -325,6 +365,7 @@ class MissionRunner:
             goal_ned=(float(goal[0]), float(goal[1])),
             failsafe=asdict(report),
             link=asdict(self.vehicle.counters),
+            operator=dict(self.operator.counts),
             error=None if self._error is None else repr(self._error),
             track=list(self.track),
         )

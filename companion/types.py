@@ -104,3 +104,5 @@ class Telemetry:
     battery_voltage_v: float | None = None
     battery_time_s: float = -math.inf
     status_texts: tuple[str, ...] = field(default_factory=tuple)
+    rc_channels_us: tuple[int, ...] = ()  # RC_CHANNELS (0: channel unused); () until received
+    rc_time_s: float = -math.inf

@@ -262,3 +262,61 @@ def test_exhaustive_single_trigger_rows():
                 assert first.action is policy.action, trigger
             assert later.action is policy.action, trigger
             assert later.trigger is trigger
+
+
+PAUSE_POLICIES = {**POLICIES, T.PAUSE: TriggerPolicy(A.HOLD, 10.0)}
+
+
+def test_a_pause_hovers_while_held_and_resumes_without_a_trace():
+    fs = run_table(
+        [
+            (0.0, {}, None, True, NOMINAL),
+            (1.0, c(T.PAUSE), None, True, (S.PAUSED, A.HOVER, T.PAUSE)),
+            (5.0, c(T.PAUSE), None, True, (S.PAUSED, A.HOVER, T.PAUSE)),
+            (6.0, {}, None, True, NOMINAL),
+        ],
+        policies=PAUSE_POLICIES,
+    )
+    assert [t.state for t in fs.transitions] == [S.PAUSED, S.NOMINAL]
+    assert not fs.is_final
+
+
+def test_a_pause_waits_out_the_take_off_then_hovers():
+    run_table(
+        [
+            (0.0, c(T.PAUSE), None, False, NOMINAL),  # taking off: the autopilot flies
+            (3.0, c(T.PAUSE), None, False, NOMINAL),
+            (3.1, c(T.PAUSE), None, True, (S.PAUSED, A.HOVER, T.PAUSE)),
+        ],
+        policies=PAUSE_POLICIES,
+    )
+
+
+def test_a_pause_nobody_ends_hands_over_after_its_delay():
+    run_table(
+        [
+            (0.0, c(T.PAUSE), None, True, (S.PAUSED, A.HOVER, T.PAUSE)),
+            (9.9, c(T.PAUSE), None, True, (S.PAUSED, A.HOVER, T.PAUSE)),
+            (10.0, c(T.PAUSE), None, True, (S.HOLD, A.HOLD, T.PAUSE)),
+            (11.0, {}, None, True, (S.HOLD, A.HOLD, T.PAUSE)),  # handed over: final
+        ],
+        policies=PAUSE_POLICIES,
+    )
+
+
+def test_a_fault_while_paused_still_escalates_and_a_stop_wins():
+    run_table(
+        [
+            (0.0, c(T.PAUSE), None, True, (S.PAUSED, A.HOVER, T.PAUSE)),
+            (1.0, c(T.PAUSE, T.POSITION), None, True, (S.HOLD, A.HOVER, T.POSITION)),
+            (2.0, c(T.PAUSE, T.POSITION), None, True, (S.LANDING, A.LAND, T.POSITION)),
+        ],
+        policies=PAUSE_POLICIES,
+    )
+    run_table(
+        [
+            (0.0, c(T.PAUSE), None, True, (S.PAUSED, A.HOVER, T.PAUSE)),
+            (1.0, c(T.PAUSE), "POSCTL", True, (S.OPERATOR, A.NONE, None)),
+        ],
+        policies=PAUSE_POLICIES,
+    )

@@ -15,6 +15,9 @@ action, as PX4's failsafe tests do (PX4-Autopilot `commander/failsafe/framework.
   never goes back to NOMINAL by itself; only a more severe action may follow it.
 - A flight mode nobody in the companion asked for (pilot, GCS, an autopilot failsafe) wins
   over everything: OPERATOR, in which the companion sends nothing, until `resume`.
+- An operator's pause (`Trigger.PAUSE`) hovers in the companion's mode, keeping control, for as
+  long as it is held: PAUSED. It waits where hovering is impossible (take-off) and, like any
+  trigger, ends in its policy's hand-over after its delay (a pause nobody ends).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ class State(enum.StrEnum):
     HOLD = "HOLD"  # hovering on a trigger, or handed to the autopilot's hold
     RETURN = "RETURN"
     LANDING = "LANDING"
+    PAUSED = "PAUSED"  # an operator's pause: hovering in the companion's mode, until resumed
     OPERATOR = "OPERATOR"  # a pilot or GCS has the vehicle; the companion sends nothing
     DONE = "DONE"  # the mission ended in a known state
 
@@ -79,6 +83,10 @@ class Trigger(enum.StrEnum):
     PLANNER_INVALID = "planner_invalid"  # NaN / inf / a time stamp from the future
     TRACKING = "tracking"  # the vehicle does not follow the commanded velocity
     BATTERY = "battery"
+    PAUSE = "pause"  # an operator's pause (GCS, MQTT, RC sticks): hover until resumed
+    ABORT = "abort"  # an operator's abort: ends the mission as a first SIGINT does
+    OPERATOR_LAND = "operator_land"  # an operator's "land now"
+    RC_TAKEOVER = "rc_takeover"  # the pilot moved the sticks (profile: take-over): hold at once
 
 
 class Clears(enum.StrEnum):
@@ -190,16 +198,20 @@ class Failsafe:
             return self._decide(now_s, State.OPERATOR, Action.NONE, None, reason)
         self._charge(dt, conditions)
         action, trigger, reason = self._most_severe(can_hover)
+        state = _STATE_OF_ACTION[action]
+        if trigger is Trigger.PAUSE and action is Action.HOVER:
+            state = State.PAUSED
         if self._handed_over is not Action.NONE and action < self._handed_over:
             # Handed to the autopilot: final; keep what was chosen and why.
             action, trigger, reason = self._handed_over, self.trigger, self.reason
+            state = _STATE_OF_ACTION[action]
         if action.hands_over:
             self._handed_over = action
         transition_reason = reason
         warn = self._new_warnings(conditions)
         if warn is not None and action <= Action.WARN:
             action, trigger, transition_reason = Action.WARN, warn, conditions[warn]
-        return self._decide(now_s, _STATE_OF_ACTION[action], action, trigger, transition_reason)
+        return self._decide(now_s, state, action, trigger, transition_reason)
 
     def finish(self, now_s: float, reason: str) -> Decision:
         """The mission ended in a known state (landed, in hold, handed back): DONE."""
@@ -257,6 +269,8 @@ class Failsafe:
             if not charge.active:
                 continue
             policy = self.policies[trigger]
+            if trigger is Trigger.PAUSE and not can_hover:
+                continue  # a pause waits for the companion to be able to hover (take-off)
             action = policy.action
             if action.hands_over and can_hover and charge.seconds < policy.delay_s:
                 action = Action.HOVER

@@ -172,6 +172,7 @@ class SafetySupervisor:
         self._tracking = TrackingMonitor(config.thresholds.tracking_error_m_s)
         self._conditions: dict[Trigger, str] = {}
         self._events: dict[Trigger, str] = {}  # latched by the runner: arrival, stop, error
+        self._held: dict[Trigger, str] = {}  # held by an operator until released (a pause)
         self._hand_over: asyncio.Task[None] | None = None
         self._hand_over_action = Action.NONE
         self._hand_over_trigger: Trigger | None = None
@@ -215,6 +216,10 @@ class SafetySupervisor:
         self._navigating = True
         self.planner = PlannerStatus(last_command_s=self.clock())
 
+    @property
+    def navigating(self) -> bool:
+        return self._navigating
+
     def set_home(self, home: PositionNed) -> None:
         self.home = home
 
@@ -251,6 +256,41 @@ class SafetySupervisor:
         else:
             self._events[Trigger.STOP_NOW] = "second stop request: hold now"
         return self._stop_requests
+
+    def post_event(self, trigger: Trigger, reason: str) -> bool:
+        """An operator's command (abort, land): latched like a stop; False if already posted."""
+        if trigger in self._events:
+            return False
+        self._events[trigger] = reason
+        return True
+
+    def hold_condition(self, trigger: Trigger, reason: str) -> None:
+        """A condition an operator holds (a pause) until `release_condition`."""
+        self._held[trigger] = reason
+
+    def release_condition(self, trigger: Trigger) -> bool:
+        return self._held.pop(trigger, None) is not None
+
+    def is_held(self, trigger: Trigger) -> bool:
+        return trigger in self._held
+
+    def is_posted(self, trigger: Trigger) -> bool:
+        return trigger in self._events
+
+    @property
+    def end(self) -> str:
+        """How the mission ended, in words ("" until it has)."""
+        return self._end
+
+    @property
+    def ended_in_known_state(self) -> bool:
+        """Over, and landed or in the autopilot's hold (what an operator's abort asks for)."""
+        return self.final.is_set() and (self._end == "landed" or self._end.startswith("in "))
+
+    @property
+    def is_over(self) -> bool:
+        """Nothing an operator sends can change the mission any more (or it is being ended)."""
+        return self.final.is_set() or self.failsafe.is_final
 
     # --- the tick ------------------------------------------------------------------------------
 
@@ -322,6 +362,7 @@ class SafetySupervisor:
                 if k in (Trigger.LINK, Trigger.BATTERY, Trigger.GEOFENCE)
             }
         conditions.update(self._events)
+        conditions.update(self._held)
         conditions = {k: v for k, v in conditions.items() if k in self.config.policies}
         self._conditions = conditions
         takeover = self.vehicle.takeover_mode if self.vehicle.operator_took_over.is_set() else None
@@ -366,6 +407,8 @@ class SafetySupervisor:
         health = CompanionHealth.ACTIVE
         if transition.action >= Action.HOVER:
             health = CompanionHealth.CRITICAL
+        if transition.state is State.PAUSED:
+            health = CompanionHealth.ACTIVE  # an operator's choice, under control: not a fault
         if transition.state in (State.OPERATOR, State.DONE):
             health = CompanionHealth.STANDBY
         self.vehicle.set_health(health)

@@ -87,6 +87,8 @@ class VehicleCounters:
     commands_rejected: int = 0
     command_timeouts: int = 0
     link_losses: int = 0
+    inbound_commands: int = 0  # COMMAND_LONG / COMMAND_INT addressed to the companion, answered
+    inbound_commands_refused: int = 0  # ... from a system not allowed to command it (dropped)
 
 
 class TelemetryHub:

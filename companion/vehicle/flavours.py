@@ -116,6 +116,7 @@ class Px4Flavour(Flavour):
             mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
             mavlink.MAVLINK_MSG_ID_HOME_POSITION: 1.0,
             mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 2.0,
+            mavlink.MAVLINK_MSG_ID_RC_CHANNELS: 5.0,  # the pilot's sticks (operator.rc)
         }
 
     def automatic_successors(self, custom_mode: int) -> frozenset[int]:
@@ -186,6 +187,7 @@ class ArduCopterFlavour(Flavour):
             mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
             mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
             mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2.0,
+            mavlink.MAVLINK_MSG_ID_RC_CHANNELS: 5.0,  # the pilot's sticks (operator.rc)
         }
 
     def estimator_verdict(self, flags: int) -> tuple[bool, str]:

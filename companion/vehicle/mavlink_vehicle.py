@@ -48,6 +48,7 @@ from companion.vehicle.base import (
     VehicleCounters,
 )
 from companion.vehicle.flavours import AUTOPILOT_NAMES, CommandLong, Flavour, flavour_for
+from companion.vehicle.mavlink_inbound import CommandHandler, InboundCommand, InboundReply
 from companion.vehicle.mavlink_link import Address, Transport, open_transport
 from companion.vehicle.signing import setup_signing
 
@@ -173,6 +174,9 @@ class MavlinkVehicle(Vehicle):
         self._statustext_id = 0
         self._counts: dict[str, int] = asdict(VehicleCounters())
         self.telemetry_requests: dict[str, str] = {}  # message -> what the autopilot answered
+        self._command_handler: CommandHandler | None = None
+        self._command_senders: frozenset[int] = frozenset()
+        self._follow_ups: set[asyncio.Task[None]] = set()
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -227,7 +231,7 @@ class MavlinkVehicle(Vehicle):
         return text
 
     async def close(self) -> None:
-        for task in self._tasks:
+        for task in (*self._tasks, *self._follow_ups):
             task.cancel()
         for task in self._tasks:
             with contextlib.suppress(asyncio.CancelledError):
@@ -343,6 +347,15 @@ class MavlinkVehicle(Vehicle):
         if peer is not None and address is not None and address != peer:
             self._counts["foreign_datagrams"] += 1  # arrived before the peer was pinned
             return False
+        if (
+            kind in ("COMMAND_LONG", "COMMAND_INT")
+            and (
+                msg.target_system,
+                msg.target_component,
+            )
+            == self.companion_id
+        ):
+            return self._on_inbound_command(msg, kind == "COMMAND_INT", now_s)
         if (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot_id:
             self._counts["foreign_messages"] += 1
             if kind == "HEARTBEAT":
@@ -360,6 +373,63 @@ class MavlinkVehicle(Vehicle):
         except (AttributeError, TypeError, ValueError, OverflowError):
             self._counts["invalid_values"] += 1  # decodable but nonsensical
         return self._counts["invalid_values"] == before
+
+    # --- commands addressed to the companion ------------------------------------------------
+
+    def on_command(self, handler: CommandHandler | None, allowed_systems: frozenset[int]) -> None:
+        """Answer COMMAND_LONG / COMMAND_INT addressed to the companion's component from
+        `allowed_systems` with `handler` (None: TEMPORARILY_REJECTED, no mission running)."""
+        self._command_handler = handler
+        self._command_senders = allowed_systems
+
+    def _on_inbound_command(self, msg: Any, as_int: bool, now_s: float) -> bool:
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        if source[0] not in self._command_senders:
+            self._counts["inbound_commands_refused"] += 1
+            return False  # not answered: an unknown system learns nothing
+        if as_int:
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y),
+                      msg.z)  # fmt: skip
+        else:
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
+                      msg.param7)  # fmt: skip
+        inbound = InboundCommand(int(msg.command), tuple(map(float, params)), source, now_s, as_int)
+        self._counts["inbound_commands"] += 1
+        handler = self._command_handler
+        if handler is None:
+            reply = InboundReply(mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, "no mission running")
+        else:
+            try:
+                reply = handler(inbound)
+            except Exception:  # a bug in the desk must not take the reader down
+                log.exception("command handler failed on %s", inbound)
+                reply = InboundReply(mavlink2.MAV_RESULT_FAILED, "internal error")
+        self._answer(inbound, reply.result)
+        if reply.text:
+            self.send_statustext(reply.severity, reply.text)
+        if reply.final_result is not None:
+            task = asyncio.get_running_loop().create_task(self._follow_up(inbound, reply))
+            self._follow_ups.add(task)
+            task.add_done_callback(self._follow_ups.discard)
+        return True
+
+    def send_heartbeat(self) -> None:
+        """One HEARTBEAT now (a GCS asked for it), besides the 1 Hz ones."""
+        self._send_heartbeat()
+
+    def _answer(self, inbound: InboundCommand, result: int, progress: int = 0) -> None:
+        system, component = inbound.source
+        self._send(
+            self._mav.command_ack_send, inbound.command, result, progress, 0, system, component
+        )
+
+    async def _follow_up(self, inbound: InboundCommand, reply: InboundReply) -> None:
+        assert reply.final_result is not None
+        try:
+            result = await reply.final_result
+        except Exception:
+            result = mavlink2.MAV_RESULT_FAILED
+        self._answer(inbound, result, 100)
 
     def _note_other_heartbeat(self, msg: Any) -> None:
         if msg.type not in _NOT_AUTOPILOT_TYPES and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID:
@@ -533,6 +603,12 @@ class MavlinkVehicle(Vehicle):
             self._ack_in_progress = True
             return
         pending[1].set_result(int(msg.result))
+
+    def _on_rc_channels(self, msg: Any, now_s: float) -> None:
+        count = max(0, min(18, int(msg.chancount)))
+        raw = [int(getattr(msg, f"chan{i}_raw")) for i in range(1, count + 1)]
+        channels = tuple(0 if v == 0xFFFF else v for v in raw)
+        self._hub.update(time_s=now_s, rc_channels_us=channels, rc_time_s=now_s)
 
     def _on_param_value(self, msg: Any, now_s: float) -> None:
         pending = self._pending_param
@@ -1097,4 +1173,5 @@ _HANDLERS: dict[str, Callable[[MavlinkVehicle, Any, float], None]] = {
     "STATUSTEXT": MavlinkVehicle._on_statustext,
     "COMMAND_ACK": MavlinkVehicle._on_command_ack,
     "PARAM_VALUE": MavlinkVehicle._on_param_value,
+    "RC_CHANNELS": MavlinkVehicle._on_rc_channels,
 }

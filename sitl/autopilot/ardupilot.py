@@ -88,6 +88,8 @@ class _Guided:
 class ArduCopterAutopilot(EmulatedAutopilot):
     autopilot_type = M.MAV_AUTOPILOT_ARDUPILOTMEGA
     default_profile = "ardupilot"
+    # ArduPilot's SITL radio: sticks centred, throttle low, 16 channels (RC_OVERRIDE_TIME 3 s).
+    rc_idle_us = (1500, 1500, 1000, 1500, *(1500,) * 12)
 
     def __init__(
         self,

@@ -247,6 +247,7 @@ DATA_STREAM_GROUPS: dict[int, tuple[str, ...]] = {
     M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
     M.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
     M.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS",),
+    M.MAV_DATA_STREAM_RC_CHANNELS: ("RC_CHANNELS",),
 }
 
 MSG_IDS = {
@@ -267,6 +268,7 @@ MSG_IDS = {
         "AUTOPILOT_VERSION",
         "ESTIMATOR_STATUS",
         "EKF_STATUS_REPORT",
+        "RC_CHANNELS",
     )
 }
 MSG_NAMES = {v: k for k, v in MSG_IDS.items()}
@@ -362,6 +364,7 @@ class EmulatedAutopilot:
         self._text_last: dict[str, float] = {}
         self.peer_heartbeats: dict[tuple[int, int], float] = {}
         self.manual_control: tuple[float, float, float, float, float] | None = None
+        self.rc_override: tuple[float, list[int]] | None = None  # (time, 18 channels; 0: none)
         self._generators: dict[str, Callable[[float], list[Msg]]] = {
             "HEARTBEAT": lambda t: [self._heartbeat()],
             "ATTITUDE": lambda t: [self._attitude(t)],
@@ -378,6 +381,7 @@ class EmulatedAutopilot:
             "EKF_STATUS_REPORT": self._ekf_status_report,
             "NAMED_VALUE_INT": self._debug_counters,
             "AUTOPILOT_VERSION": lambda t: [self.autopilot_version()],
+            "RC_CHANNELS": self._rc_channels,
         }
 
     # ------------------------------------------------------------------ subclass hooks
@@ -490,6 +494,17 @@ class EmulatedAutopilot:
         target_component = getattr(msg, "target_component", 0)
         if target_system == self.system_id and target_component == self.component_id:
             return
+        if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK"):
+            # For the fault and operator tests: when a command for someone else passed here.
+            self.record(
+                "forwarded",
+                self._last_now_s,
+                type=msg.get_type(),
+                src=[msg.get_srcSystem(), msg.get_srcComponent()],
+                target=[target_system, target_component],
+                command=int(msg.command),
+                **({"result": int(msg.result)} if msg.get_type() == "COMMAND_ACK" else {}),
+            )
         raw = msg.get_msgbuf()
         for link in self.links:
             if link is not origin and link.has_peer:
@@ -636,6 +651,7 @@ class EmulatedAutopilot:
             if self._for_me(msg.target_system, msg.target_component):
                 # Sticks as a GCS overrides them (MAVProxy's rc, a joystick in QGC): channels
                 # 1-4 as roll, pitch, throttle, yaw, 1000-2000 us, kept as MANUAL_CONTROL.
+                self._note_rc_override(msg, now_s)
                 raw = (msg.chan2_raw, msg.chan1_raw, msg.chan3_raw, msg.chan4_raw)
                 if all(900 <= v <= 2100 for v in raw):
                     pitch, roll, throttle, yaw = ((v - 1500) * 2 for v in raw)
@@ -654,6 +670,48 @@ class EmulatedAutopilot:
                         msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
                     )
                 )
+
+    # RC: what the sticks read with no pilot (None: no receiver, so no RC_CHANNELS at all),
+    # and how long an RC_CHANNELS_OVERRIDE channel holds without being resent.
+    rc_idle_us: tuple[int, ...] | None = None
+    rc_override_timeout_s = 3.0
+
+    def _note_rc_override(self, msg: Msg, now_s: float) -> None:
+        """RC_CHANNELS_OVERRIDE: per MAVLink, 0 and UINT16_MAX leave a channel as it was
+        (0 releases it to the radio); channels 9-18 use 0 / UINT16_MAX-1 the other way round."""
+        old = self.rc_override[1] if self.rc_override is not None else [0] * 18
+        new = list(old)
+        for i in range(18):
+            v = int(getattr(msg, f"chan{i + 1}_raw", 0))
+            if i < 8:
+                if v == 0:
+                    new[i] = 0
+                elif v != 0xFFFF:
+                    new[i] = v
+            elif v not in (0, 0xFFFE):
+                new[i] = v if v != 0xFFFF else 0
+        self.rc_override = (now_s, new)
+
+    def rc_channels_us(self, now_s: float) -> list[int] | None:
+        """The 18 channel values the receiver reads now (0: not present), None: no RC."""
+        idle = self.rc_idle_us
+        override = self.rc_override
+        if override is not None and now_s - override[0] > self.rc_override_timeout_s:
+            override = self.rc_override = None
+        if idle is None and override is None:
+            return None
+        base = list(idle or (1500,) * 8) + [0] * (18 - len(idle or (1500,) * 8))
+        if override is not None:
+            base = [o if 900 <= o <= 2100 else b for o, b in zip(override[1], base, strict=True)]
+        return base
+
+    def _rc_channels(self, now_s: float) -> list[Msg]:
+        channels = self.rc_channels_us(now_s)
+        if channels is None:
+            return []
+        count = max((i + 1 for i, v in enumerate(channels) if v), default=0)
+        raw = [v if v else 0xFFFF for v in channels]
+        return [M.MAVLink_rc_channels_message(self.time_boot_ms(now_s), count, *raw, 255)]
 
     def _for_me(self, target_system: int, target_component: int | None = None) -> bool:
         if target_system not in (0, self.system_id):

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from typing import Any
 
 # mavutil picks MAVLink 1 or 2 from this variable at import; the autopilots speak MAVLink 2.
 os.environ.setdefault("MAVLINK20", "1")
@@ -222,14 +223,33 @@ class MavPeer:
         )
 
     def command(
-        self, command: int, *params: float, timeout_s: float = 5.0, target_system: int = 1
+        self,
+        command: int,
+        *params: float,
+        timeout_s: float = 5.0,
+        target_system: int = 1,
+        target_component: int = 1,
     ) -> int | None:
         """COMMAND_LONG and wait for its COMMAND_ACK; returns the MAV_RESULT (None on timeout)."""
+        ack = self.command_ack(
+            command, *params, timeout_s=timeout_s, target=(target_system, target_component)
+        )
+        return None if ack is None else ack.result
+
+    def command_ack(
+        self, command: int, *params: float, timeout_s: float = 5.0, target=(1, 1)
+    ) -> Any:
+        """COMMAND_LONG to `target` and its first COMMAND_ACK from there (None on timeout)."""
         p = [*params, *([0.0] * (7 - len(params)))]
         self.drain()  # an ACK must not land in a socket buffer already full of telemetry
-        self.mav.command_long_send(target_system, 1, command, 0, *p)
-        ack = self.recv("COMMAND_ACK", timeout_s, cond=lambda m: m.command == command)
-        return None if ack is None else ack.result
+        self.mav.command_long_send(*target, command, 0, *p)
+        return self.recv(
+            "COMMAND_ACK",
+            timeout_s,
+            cond=lambda m: (
+                m.command == command and (m.get_srcSystem(), m.get_srcComponent()) == tuple(target)
+            ),
+        )
 
     def velocity_ned(self, vn: float, ve: float, vd: float, yaw_rate: float = 0.0, frame=1):
         """Velocity + yaw-rate setpoint (type_mask 1479) in `frame`."""
