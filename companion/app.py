@@ -329,6 +329,26 @@ def _attach_mavlink_desk(profile: MissionProfile, vehicle: Vehicle, runner: Miss
     return desk
 
 
+async def _start_mqtt_link(
+    profile: MissionProfile,
+    runner: MissionRunner,
+    goal: dict[str, Any] | None,
+    stack: AsyncExitStack,
+):
+    """operator.mqtt: the MQTT operator link, in the background for the mission's length."""
+    config = profile.operator.mqtt
+    if config is None:
+        return None
+    from companion.operator.mqtt_link import MqttOperatorLink
+    from companion.operator.telemetry import TelemetrySnapshot
+
+    link = MqttOperatorLink(config, runner.operator, TelemetrySnapshot(runner, goal))
+    if goal is not None:
+        link.set_goal(goal)
+    await stack.enter_async_context(link)
+    return link
+
+
 async def fly_mission(
     profile: MissionProfile,
     navigator: Navigator,
@@ -337,12 +357,16 @@ async def fly_mission(
     camera_wait_s: float = 10.0,
     progress: Callable[[str], None] | None = None,
     handle_signals: bool = True,
+    goal: dict[str, Any] | None = None,
 ) -> tuple[MissionResult, CameraLog | None]:
     """Connect, fly the mission and close everything, whatever happens. With `handle_signals`,
-    SIGINT / SIGTERM stop the mission through the safety supervisor (see `StopSignals`)."""
+    SIGINT / SIGTERM stop the mission through the safety supervisor (see `StopSignals`).
+    `goal`: the grounded goal, shown to an MQTT operator."""
     signals = StopSignals()
     with signals if handle_signals else contextlib.nullcontext():
-        return await _fly_mission(profile, navigator, sdp_path, camera_wait_s, progress, signals)
+        return await _fly_mission(
+            profile, navigator, sdp_path, camera_wait_s, progress, signals, goal
+        )
 
 
 async def _fly_mission(
@@ -352,8 +376,15 @@ async def _fly_mission(
     camera_wait_s: float,
     progress: Callable[[str], None] | None,
     signals: StopSignals,
+    goal: dict[str, Any] | None = None,
 ) -> tuple[MissionResult, CameraLog | None]:
-    say = progress or (lambda text: log.info("%s", text))
+    printer = progress or (lambda text: log.info("%s", text))
+    listeners: list[Callable[[str], None]] = [printer]
+
+    def say(text: str) -> None:
+        for listener in listeners:
+            listener(text)
+
     camera = build_camera(profile, sdp_path)
     camera_log = CameraLog() if camera else None
     async with AsyncExitStack() as stack:
@@ -379,6 +410,9 @@ async def _fly_mission(
         )
         signals.runner = runner
         desk = _attach_mavlink_desk(profile, vehicle, runner)
+        mqtt = await _start_mqtt_link(profile, runner, goal, stack)
+        if mqtt is not None:
+            listeners.append(mqtt.event)
         try:
             result = await runner.run()
         finally:
@@ -391,6 +425,8 @@ async def _fly_mission(
             result.operator.update(
                 mavlink_unsupported=desk.unsupported, mavlink_malformed=desk.malformed
             )
+        if mqtt is not None:
+            result.operator["mqtt"] = mqtt.stats()
         if camera is not None:
             stats = camera.stats
             camera_log.decode_errors = stats.decode_errors

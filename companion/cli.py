@@ -86,7 +86,12 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     grounding = _ground_for_flight(profile, args.instruction)  # refuses when ambiguous
     try:
         result, camera_log = asyncio.run(
-            fly_mission(profile, navigator, progress=progress_printer())
+            fly_mission(
+                profile,
+                navigator,
+                progress=progress_printer(),
+                goal=grounding.goal_summary() if grounding else None,
+            )
         )
     except (VlflyError, asyncio.CancelledError, KeyboardInterrupt) as error:
         # Nothing flew (no link, no camera, interrupted while connecting): still a report.
@@ -107,6 +112,12 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, report)
     return exit_code(result.outcome)
+
+
+def _cmd_operator(args: argparse.Namespace) -> int:
+    from companion.operator.cli import run
+
+    return run(args)
 
 
 def _load_grounder(profile_path: Path | None):
@@ -242,6 +253,12 @@ def build_parser() -> argparse.ArgumentParser:
     ground.add_argument("--json", type=Path, default=None)
     ground.add_argument("--top-k", type=int, default=None)
     ground.set_defaults(handler=_cmd_ground)
+
+    operator = sub.add_parser("operator", help="command and watch a mission over MQTT")
+    from companion.operator.cli import add_arguments as operator_arguments
+
+    operator_arguments(operator)
+    operator.set_defaults(handler=_cmd_operator)
 
     check = sub.add_parser("check", help="validate a mission profile")
     check.add_argument("profile", type=Path)

@@ -57,6 +57,17 @@ class GroundingOutcome:
     def ambiguous(self) -> bool:
         return self.ranking.ambiguous
 
+    def goal_summary(self) -> dict[str, Any]:
+        """What an operator is shown of the chosen goal (MQTT P/goal)."""
+        best = self.ranking.best
+        return {
+            "instruction": self.instruction,
+            "item": self.item,
+            "probability": best.p,
+            "image": str(best.path),
+            "ambiguous": self.ambiguous,
+        }
+
     def to_dict(self, top_k: int | None = None) -> dict[str, Any]:
         entries = self.ranking.entries[:top_k] if top_k else self.ranking.entries
         return {

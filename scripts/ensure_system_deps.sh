@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Installs (as root) or names (otherwise) the Debian/Ubuntu packages the project needs:
-# Mesa EGL + OSMesa for offscreen MuJoCo rendering on the CPU.
+# Mesa EGL + OSMesa for offscreen MuJoCo rendering on the CPU; mosquitto (the tests start their
+# own broker for the MQTT operator link) and openssl (the tests make its TLS certificates).
 set -euo pipefail
-packages=(libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libosmesa6)
+packages=(libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libosmesa6 mosquitto openssl)
 missing=()
 for pkg in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")

@@ -161,16 +161,25 @@ def test_depacketize_and_decode_real_stream_including_fu_a() -> None:
 @pytest.mark.parametrize("mode", ["slice", "single", "frame"])
 def test_capture_time_stays_with_its_frame_through_decoder_delay(mode: str) -> None:
     depack = H264Depacketizer()
-    decoder = TimedDecoder(mode)  # "frame" threading returns frames packets late
-    pairs = []
-    access_units = 0  # the k-th access unit holds pattern frame k
+    units = []
     for d in _capture_datagrams(20):
         pkt = parse_rtp(d)
         assert pkt is not None
         au, _ = depack.push(pkt)
         if au is not None:
-            pairs.extend(decoder.decode(au, 1000.0 + access_units))
-            access_units += 1
+            units.append(au)
+    # Which pattern each access unit holds, from a decoder with no delay (a loaded machine's
+    # streamer may drop a frame, so the k-th unit need not hold pattern k).
+    reference = TimedDecoder("single")
+    held = []
+    for au in units:
+        frames = reference.decode(au, None)
+        held.append(read_pattern_index(frames[0][0]) if frames else None)
+    reference.close()
+    decoder = TimedDecoder(mode)  # "frame" threading returns frames packets late
+    pairs = []
+    for au, index in zip(units, held, strict=True):
+        pairs.extend(decoder.decode(au, None if index is None else 1000.0 + index))
     decoder.close()
     assert len(pairs) >= 15
     for image, capture_time_s in pairs:

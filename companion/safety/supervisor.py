@@ -164,6 +164,7 @@ class SafetySupervisor:
         self.mission_started_s: float | None = None
         self.counters = SupervisorCounters()
         self.closest_fence_margin_m = math.inf
+        self.fence_margin_m = math.inf  # at the last navigator command through the fence
         self.final = asyncio.Event()  # the mission reached a state nothing can change
         self.streamer = SetpointStreamer(
             vehicle, rate_hz=config.rate_hz, clock=clock, source=self._tick
@@ -215,6 +216,11 @@ class SafetySupervisor:
         commands are expected from now on, and their age counts."""
         self._navigating = True
         self.planner = PlannerStatus(last_command_s=self.clock())
+
+    @property
+    def last_sent(self) -> VelocityCommand | None:
+        """The last setpoint the supervisor let through (the navigator's, cut, or a hover)."""
+        return self._last_sent
 
     @property
     def navigating(self) -> bool:
@@ -392,6 +398,7 @@ class SafetySupervisor:
         result = filter_command(planner.last_command, telemetry, home, self.config)
         self.counters.limited_ticks += result.limited
         self.counters.fence_cuts += result.fence_cut
+        self.fence_margin_m = result.fence_margin_m
         self.closest_fence_margin_m = min(self.closest_fence_margin_m, result.fence_margin_m)
         return result.command
 
