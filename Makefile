@@ -21,6 +21,9 @@ $(STAMP): requirements.txt setup.cfg pyproject.toml scripts/ensure_system_deps.s
 	@$(PYTHON) -c 'import sys; assert sys.version_info[:2] == (3, 11), "Python 3.11 is required, found " + sys.version.split()[0] + ": run make PYTHON=/path/to/python3.11"'
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	# MAVProxy, the tests' GCS: without its optional GUI dependencies (they pull a second,
+	# non-headless OpenCV and VTK); its console needs only what requirements.txt has.
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps MAVProxy==1.8.75
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 

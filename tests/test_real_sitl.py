@@ -180,3 +180,30 @@ def test_arducopter_gcs_mode_change_is_never_overridden(tmp_path):
     report = comp.report()
     assert report["outcome"] == "operator_took_over", comp.output
     assert after and all(m == APM_BRAKE for m in after), after
+
+
+def test_px4_forwards_a_gcs_pause_and_resume_to_the_companion(tmp_path):
+    """A GCS on PX4's GCS port pauses and resumes the companion on the offboard port: PX4
+    forwards the commands to it and its answers back (MAV_x_FORWARD on the SITL links)."""
+    with px4_sih(PX4_INSTANCE), px4_gcs() as gcs:
+        target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
+        profile = profile_for(tmp_path, target, goal=(8.0, 0.0))
+        system = PX4_INSTANCE + 1
+        with companion(tmp_path, profile) as comp:
+            comp.wait_for("navigating", 60)
+            time.sleep(1.0)
+            pause = gcs.command_ack(M.MAV_CMD_DO_PAUSE_CONTINUE, 0, target=(system, 191))
+            paused_at = gcs.recv("LOCAL_POSITION_NED", 2.0)
+            time.sleep(2.0)
+            still = gcs.recv("LOCAL_POSITION_NED", 2.0)
+            resume = gcs.command_ack(M.MAV_CMD_DO_PAUSE_CONTINUE, 1, target=(system, 191))
+            land = gcs.command_ack(M.MAV_CMD_NAV_LAND, target=(system, 191))
+            code = comp.wait(60)
+        report = comp.report()
+    assert pause is not None and pause.result == M.MAV_RESULT_ACCEPTED, comp.output
+    assert resume is not None and resume.result == M.MAV_RESULT_ACCEPTED
+    assert land is not None and land.result == M.MAV_RESULT_IN_PROGRESS
+    assert report["outcome"] == "landed_on_command" and code != 0, report["failsafe"]
+    if paused_at is not None and still is not None:  # PX4 streams position to the GCS at 1 Hz+
+        drift = ((still.x - paused_at.x) ** 2 + (still.y - paused_at.y) ** 2) ** 0.5
+        assert drift < 0.6, drift  # hovering while paused
