@@ -31,10 +31,28 @@ def _ground_for_flight(profile, instruction: str | None):
     instruction = instruction or config.instruction
     if not instruction:
         return None
-    outcome = resolve_ambiguity(Grounder(config).ground(instruction), config.on_ambiguous,
-                                config.top_k)  # fmt: skip
+    outcome = Grounder(config).ground(instruction)
+    mqtt = profile.operator.mqtt
+    ask = outcome.ambiguous or config.confirm_always
+    if ask and config.on_ambiguous == "ask" and mqtt is not None and not sys.stdin.isatty():
+        outcome = _confirm_over_mqtt(mqtt, outcome, config)
+    else:
+        outcome = resolve_ambiguity(outcome, config.on_ambiguous, config.top_k,
+                                    always=config.confirm_always)  # fmt: skip
     print(format_outcome(outcome, config.top_k), flush=True)
     return outcome
+
+
+def _confirm_over_mqtt(mqtt, outcome, config):
+    """The operator picks the goal on P/goal / P/command before anything arms (no terminal)."""
+    from companion.operator.goal_confirm import chosen_outcome, confirm_over_mqtt
+
+    print(f"waiting up to {config.confirm_timeout_s:g} s for the operator to confirm the goal "
+          f"over MQTT ({mqtt.topic_prefix}/goal)", file=sys.stderr, flush=True)  # fmt: skip
+    choice = asyncio.run(confirm_over_mqtt(mqtt, outcome, config.top_k, config.confirm_timeout_s))
+    if choice is None:
+        raise AmbiguousGoal(outcome, "the operator refused or did not answer over MQTT")
+    return chosen_outcome(outcome, choice)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -130,14 +148,14 @@ def _load_grounder(profile_path: Path | None):
     return Grounder(config)
 
 
-def resolve_ambiguity(outcome, on_ambiguous: str, top_k: int):
+def resolve_ambiguity(outcome, on_ambiguous: str, top_k: int, *, always: bool = False):
     """Ask the operator to pick a goal (only on a terminal), or refuse. Returns the outcome
-    with the chosen entry first, or raises AmbiguousGoal."""
+    with the chosen entry first, or raises AmbiguousGoal. `always`: ask even when clear."""
     from dataclasses import replace
 
     from companion.grounding import format_outcome
 
-    if not outcome.ambiguous:
+    if not outcome.ambiguous and not always:
         return outcome
     if on_ambiguous != "ask" or not sys.stdin.isatty():
         raise AmbiguousGoal(outcome)

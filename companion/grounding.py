@@ -30,11 +30,11 @@ from models.retrieval import (
 class AmbiguousGoal(VlflyError):
     """The grounding could not single out one goal; carries the outcome for the operator."""
 
-    def __init__(self, outcome: GroundingOutcome) -> None:
+    def __init__(self, outcome: GroundingOutcome, detail: str | None = None) -> None:
         self.outcome = outcome
         super().__init__(
             f"ambiguous goal for {outcome.instruction!r}: {outcome.ranking.reason}; "
-            "refusing to fly (set grounding.on_ambiguous: ask to choose interactively)"
+            + (detail or "refusing to fly (set grounding.on_ambiguous: ask to choose)")
         )
 
 

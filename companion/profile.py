@@ -197,6 +197,18 @@ class GroundingConfig(_Strict):
     min_margin: float = Field(default=0.2, ge=0, le=1)
     top_k: int = Field(default=5, ge=1)
     on_ambiguous: Literal["ask", "refuse"] = "refuse"
+    confirm_always: bool = Field(
+        default=False, description="ask the operator (terminal or MQTT) even when unambiguous"
+    )
+    confirm_timeout_s: float = Field(
+        default=120.0, gt=0, description="no answer over MQTT in this long: refuse to fly"
+    )
+
+    @model_validator(mode="after")
+    def _confirm_needs_ask(self) -> GroundingConfig:
+        if self.confirm_always and self.on_ambiguous != "ask":
+            raise ValueError("confirm_always needs on_ambiguous: ask (someone must answer)")
+        return self
 
 
 class GoalSeekerPlannerConfig(_Strict):

@@ -63,3 +63,23 @@ safety:
   planner: {hang_after_s: 2.0, action: hold, delay_s: 3.0}                    # stale: rates.stale_command_s
   tracking: {max_error_m_s: 0.7, after_s: 1.5, action: hold, delay_s: 3.0}
   battery: {min_remaining_pct: 20, action: land, delay_s: 1.0}
+operator:
+  # Who may pause / resume / abort / land the mission (README "Operator").
+  mavlink:
+    enabled: true
+    allowed_systems: [255]                  # GCS system ids whose commands to component 191 count
+  rc:
+    enabled: false                          # true: the pilot's sticks pause (or take over)
+    channels: [1, 2, 3, 4]
+    threshold_us: 150                       # from where the sticks rested when navigation began
+    action: pause                           # pause | takeover (the autopilot's hold, for the pilot)
+  pause_timeout_s: 300                      # a longer pause hands to the autopilot's hold
+  # mqtt:                                   # the MQTT operator link (pip extra "mqtt")
+  #   host: 127.0.0.1
+  #   port: 8883
+  #   topic_prefix: vlfly/drone1
+  #   username: drone1
+  #   password_file: /etc/vlfly/mqtt.password
+  #   tls: {ca_file: /etc/vlfly/ca.crt}
+  #   telemetry_hz: 2
+  #   command_max_age_s: 10                 # older (or future) commands are refused

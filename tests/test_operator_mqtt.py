@@ -320,3 +320,73 @@ def test_10000_fuzzed_mqtt_and_10000_fuzzed_mavlink_commands_then_operator_cli_a
     assert len(acks) >= n  # every fuzzed COMMAND_LONG answered (+ the abort's none: MQTT)
     # 0.07 s measured on an idle machine; PX4 fails safe past 1 s (another test's load here)
     assert report["setpoint_max_gap_s"] < 0.5, report["setpoint_max_gap_s"]
+
+
+@pytest.mark.network
+def test_goal_confirmation_over_mqtt_shows_candidates_and_takes_the_operators_pick(tmp_path):
+    import asyncio
+    from pathlib import Path
+
+    from companion.grounding import GroundingOutcome
+    from companion.operator.goal_confirm import chosen_outcome, confirm_over_mqtt
+    from companion.profile import MqttConfig, MqttTlsConfig
+    from models.instruction.base import EncodeResult
+    from models.retrieval.ranker import RankedImage, Ranking
+
+    images = []
+    for name in ("mug", "cup"):
+        path = tmp_path / f"{name}.png"
+        path.write_bytes(b"\x89PNG fake " + name.encode())
+        images.append(path)
+    ranking = Ranking(
+        "a photo of coffee cup",
+        [RankedImage(images[0], None, "mug", 0.52, 0.3),
+         RankedImage(images[1], None, "cup", 0.41, 0.29)],
+        ambiguous=True, latency_ms=1.0, reason="top-1 p 0.52 < 0.6",
+    )  # fmt: skip
+    outcome = GroundingOutcome(
+        "fly where I get my caffeine",
+        EncodeResult("coffee cup", "a photo of coffee cup", "", "embedding"),
+        ranking,
+    )
+    with Broker(tmp_path / "broker") as broker:
+        config = MqttConfig(
+            host="127.0.0.1", port=broker.port, topic_prefix=PREFIX, username="drone1",
+            password_file=broker.password_file("drone1"),
+            tls=MqttTlsConfig(ca_file=broker.certs["ca"]),
+        )  # fmt: skip
+        operator = Operator(broker, "operator")
+        operator.client.subscribe(f"{PREFIX}/goal/image/+", qos=1)
+        images_seen: dict[str, bytes] = {}
+        operator.client.on_message = lambda c, u, m: (
+            images_seen.__setitem__(m.topic, m.payload)
+            if "/goal/image/" in m.topic
+            else Operator._on_message(operator, c, u, m)
+        )
+
+        def answer() -> None:
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and not operator.latest("goal"):
+                time.sleep(0.05)
+            operator.send("pause")  # not now: only a confirmation is awaited
+            operator.send("confirm", choice=7)  # no such candidate
+            operator.send("confirm", choice=2)
+
+        threading.Thread(target=answer, daemon=True).start()
+        try:
+            choice = asyncio.run(confirm_over_mqtt(config, outcome, 5, timeout_s=15))
+            time.sleep(0.3)
+        finally:
+            operator.close()
+    goal = operator.latest("goal")[-1]
+    assert goal["awaiting_confirmation"] and [c["label"] for c in goal["candidates"]] == [
+        "mug",
+        "cup",
+    ]
+    assert images_seen[f"{PREFIX}/goal/image/2"] == images[1].read_bytes()
+    replies = [(r["command"], r["outcome"]) for r in operator.latest("command/reply")]
+    assert replies == [("pause", "rejected"), ("confirm", "rejected"), ("confirm", "accepted")]
+    assert choice == 2
+    picked = chosen_outcome(outcome, choice)
+    assert picked.ranking.best.label == "cup" and not picked.ambiguous
+    assert Path(picked.goal_summary()["image"]) == images[1]

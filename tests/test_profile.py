@@ -165,3 +165,29 @@ def test_sim_scenarios_match_the_simulator():
     from sitl.world import SCENARIOS
 
     assert get_args(SimScenario) == tuple(SCENARIOS)
+
+
+@pytest.mark.parametrize(
+    ("operator", "field", "words"),
+    [
+        ({"rc": {"enabled": True, "channels": [0, 2]}}, "operator.rc.channels", "1-18"),
+        ({"rc": {"action": "ignore"}}, "operator.rc.action", "'pause' or 'takeover'"),
+        ({"mavlink": {"allowed_systems": [256]}}, "operator.mavlink.allowed_systems", "1-255"),
+        ({"mqtt": {"topic_prefix": "vlfly/#"}}, "operator.mqtt.topic_prefix", "wildcards"),
+        ({"mqtt": {"port": 0}}, "operator.mqtt.port", "greater than or equal to 1"),
+        ({"pause_timeout_s": -1}, "operator.pause_timeout_s", "greater than 0"),
+        ({"mqtt": {"tls": {}}}, "operator.mqtt.tls.ca_file", "required"),
+    ],
+)
+def test_operator_section_errors_name_the_field(tmp_path, operator, field, words):
+    data = base()
+    data["operator"] = operator
+    message = error_for(tmp_path, data)
+    assert field in message and words in message, message
+
+
+def test_goal_confirmation_always_needs_someone_to_ask(tmp_path):
+    data = base()
+    data["grounding"] = {"confirm_always": True}
+    message = error_for(tmp_path, data)
+    assert "grounding" in message and "on_ambiguous: ask" in message

@@ -21,7 +21,7 @@ from typing import Any
 from companion.errors import ConfigError
 from companion.profile import MqttConfig, MqttTlsConfig, load_profile
 
-COMMANDS = ("pause", "resume", "abort", "land", "status")
+COMMANDS = ("pause", "resume", "abort", "land", "status", "confirm")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,6 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     send = sub.add_parser("send", help="send one command and print the vehicle's reply")
     send.add_argument("command", choices=COMMANDS)
     send.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the reply")
+    send.add_argument("--choice", type=int, help="confirm: the candidate (1-based; 0 refuses)")
     watch = sub.add_parser("watch", help="tail telemetry (one line a second) and events")
     watch.add_argument("--duration", type=float, default=None, help="stop after this long")
 
@@ -62,28 +63,22 @@ def _config(args: argparse.Namespace) -> MqttConfig:
 
 
 def _client(config: MqttConfig) -> Any:
-    import aiomqtt
+    from companion.operator.mqtt_link import make_client
 
-    from companion.operator.mqtt_link import read_password, tls_context
-
-    tls = config.tls
-    return aiomqtt.Client(
-        config.host,
-        config.port,
-        username=config.username,
-        password=read_password(config.password_file),
-        tls_context=None if tls is None else tls_context(tls.ca_file, tls.cert_file, tls.key_file),
-        timeout=5.0,
-    )
+    return make_client(config)
 
 
-async def send(config: MqttConfig, command: str, timeout_s: float) -> int:
+async def send(
+    config: MqttConfig, command: str, timeout_s: float, choice: int | None = None
+) -> int:
     """Publish one command; print the reply. 0 accepted / in progress, 1 rejected, 2 none."""
     prefix = config.topic_prefix
     message_id = uuid.uuid4().hex[:16]
     async with _client(config) as client:
         await client.subscribe(f"{prefix}/command/reply", qos=1)
-        payload = {"id": message_id, "command": command, "timestamp": time.time()}
+        payload: dict[str, Any] = {"id": message_id, "command": command, "timestamp": time.time()}
+        if choice is not None:
+            payload["choice"] = choice
         await client.publish(f"{prefix}/command", json.dumps(payload), qos=1)
         try:
             async with asyncio.timeout(timeout_s):
@@ -118,6 +113,18 @@ def format_telemetry(t: dict[str, Any]) -> str:
     )
 
 
+def format_goal(goal: dict[str, Any]) -> str:
+    if not goal.get("awaiting_confirmation"):
+        return f"{goal.get('item')} p={goal.get('probability')} {goal.get('image')}"
+    options = "; ".join(
+        f"{c['choice']}: {c['label']} p={c['probability']:.2f}" for c in goal.get("candidates", [])
+    )
+    return (
+        f"CONFIRM for {goal.get('instruction')!r} ({goal.get('reason')}): {options} "
+        "-- vlfly operator ... send confirm --choice K"
+    )
+
+
 async def watch(config: MqttConfig, duration_s: float | None) -> int:
     prefix = config.topic_prefix
     last_line = 0.0
@@ -141,7 +148,7 @@ async def watch(config: MqttConfig, duration_s: float | None) -> int:
                     elif topic == "status":
                         print(f"  vehicle {'online' if data.get('online') else 'OFFLINE'}")
                     elif topic == "goal":
-                        print(f"  goal: {data.get('item')} p={data.get('probability')}")
+                        print(f"  goal: {format_goal(data)}", flush=True)
                     else:
                         print(
                             f"  reply {data.get('id')}: {data.get('outcome')} {data.get('reason')}"
@@ -157,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
     config = _config(args)
     try:
         if args.action == "send":
-            return asyncio.run(send(config, args.command, args.timeout))
+            return asyncio.run(send(config, args.command, args.timeout, args.choice))
         return asyncio.run(watch(config, args.duration))
     except aiomqtt.MqttError as error:
         print(f"MQTT broker {config.host}:{config.port}: {error}", file=sys.stderr)

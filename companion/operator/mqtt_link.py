@@ -70,6 +70,37 @@ def read_password(path: Path | None) -> str | None:
         raise ConfigError(f"operator.mqtt.password_file: {error}") from None
 
 
+def make_client(
+    config: MqttConfig,
+    *,
+    password: str | None = None,
+    tls: ssl.SSLContext | None = None,
+    will: bool = False,
+) -> Any:
+    """An aiomqtt client for `config` (password and TLS read from its files unless given);
+    `will`: the broker announces the vehicle offline on P/status if the connection dies."""
+    import aiomqtt
+
+    if password is None:
+        password = read_password(config.password_file)
+    if tls is None and config.tls is not None:
+        tls = tls_context(config.tls.ca_file, config.tls.cert_file, config.tls.key_file)
+    offline = _json({"online": False, "time": None, "reason": "connection lost"})
+    return aiomqtt.Client(
+        config.host,
+        config.port,
+        identifier=config.client_id,
+        username=config.username,
+        password=password,
+        tls_context=tls,
+        will=aiomqtt.Will(f"{config.topic_prefix}/status", offline, qos=1, retain=True)
+        if will
+        else None,
+        keepalive=5,
+        timeout=5.0,
+    )
+
+
 class MqttOperatorLink:
     """Async context manager running the link for one mission (see the module docstring).
 
@@ -138,21 +169,7 @@ class MqttOperatorLink:
     # --- the connection loop ----------------------------------------------------------------
 
     def _client_for(self) -> Any:
-        import aiomqtt
-
-        status = f"{self.prefix}/status"
-        offline = _json({"online": False, "time": None, "reason": "connection lost"})
-        return aiomqtt.Client(
-            self.config.host,
-            self.config.port,
-            identifier=self.config.client_id,
-            username=self.config.username,
-            password=self._password,
-            tls_context=self._tls,
-            will=aiomqtt.Will(status, offline, qos=1, retain=True),
-            keepalive=5,
-            timeout=5.0,
-        )
+        return make_client(self.config, password=self._password, tls=self._tls, will=True)
 
     async def _run(self) -> None:
         import aiomqtt
@@ -254,6 +271,17 @@ class MqttOperatorLink:
                 time=now,
             )
         else:
+            if message.command == "confirm":
+                reply = CommandReply(
+                    id=message.id,
+                    command="confirm",
+                    outcome="rejected",
+                    reason="nothing to confirm: the goal was chosen before take-off",
+                    time=now,
+                )
+                self.counts["rejected_not_now"] += 1
+                await self._publish(client, "command/reply", reply.model_dump(), qos=1)
+                return
             answer = self.control.handle(OperatorCommand(message.command), "MQTT operator")
             self.counts[f"{message.command}_{answer.outcome}"] += 1
             reply = CommandReply(

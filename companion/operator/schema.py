@@ -29,8 +29,9 @@ class CommandMessage(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     id: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$")
-    command: Literal["pause", "resume", "abort", "land", "status"]
+    command: Literal["pause", "resume", "abort", "land", "status", "confirm"]
     timestamp: float = Field(description="unix time the operator sent it (stale ones refused)")
+    choice: int | None = Field(default=None, description="confirm: the candidate, 1-based; 0 no")
 
 
 class CommandReply(BaseModel):
