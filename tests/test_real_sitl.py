@@ -207,3 +207,34 @@ def test_px4_forwards_a_gcs_pause_and_resume_to_the_companion(tmp_path):
     if paused_at is not None and still is not None:  # PX4 streams position to the GCS at 1 Hz+
         drift = ((still.x - paused_at.x) ** 2 + (still.y - paused_at.y) ** 2) ** 0.5
         assert drift < 0.6, drift  # hovering while paused
+
+
+def test_arducopter_pilot_sticks_pause_and_a_gcs_land_reaches_the_companion(tmp_path):
+    """The pilot's sticks as ArduCopter reports them (RC_CHANNELS, here overridden by the GCS
+    as MAVProxy's `rc` does) pause the companion; a GCS's NAV_LAND for component 191 is routed
+    to it by ArduPilot and lands it."""
+    with arducopter(APM_INSTANCE):
+        target = Target("ardupilot", f"tcp:127.0.0.1:{APM_SERIAL0}")
+        profile = profile_for(tmp_path, target, goal=(8.0, 0.0))
+        profile.write_text(profile.read_text() + "operator:\n  rc:\n    enabled: true\n")
+        with companion(tmp_path, profile) as comp, MavPeer(
+            f"tcp:127.0.0.1:{APM_SERIAL1}", source_system=255, source_component=190,
+            heartbeat_as=M.MAV_TYPE_GCS,
+        ) as gcs:  # fmt: skip
+            comp.wait_for("navigating", 120)
+            time.sleep(1.0)
+            ignore = 0xFFFF
+            for _ in range(10):  # the pitch stick pulled, 2 s (ArduPilot's RC_OVERRIDE_TIME 3 s)
+                gcs.mav.rc_channels_override_send(1, 1, ignore, 1800, *[ignore] * 6)
+                gcs.pump(0.2)
+            comp.wait_for("RC sticks (ch2 1800 us", 5.0)
+            for _ in range(5):
+                gcs.mav.rc_channels_override_send(1, 1, *[0] * 8)  # released to the radio
+                gcs.pump(0.2)
+            land = gcs.command_ack(M.MAV_CMD_NAV_LAND, target=(1, 191))
+            code = comp.wait(60)
+        report = comp.report()
+    assert land is not None and land.result == M.MAV_RESULT_IN_PROGRESS, comp.output
+    assert report["outcome"] == "landed_on_command" and code != 0, report["failsafe"]
+    states = [t["state"] for t in timeline(report)]
+    assert states[0] == "PAUSED" and "LANDING" in states, states

@@ -101,8 +101,9 @@ class OperatorControl:
         sup = self.supervisor
         if (why := self._over()) is not None:
             return Outcome.REJECTED, why
-        if sup.is_posted(Trigger.ABORT) or sup.is_posted(Trigger.OPERATOR_LAND):
-            return Outcome.REJECTED, "the mission is being ended"
+        if sup.is_ending:
+            ending = ", ".join(sorted(str(t) for t in sup.conditions if sup.is_posted(t)))
+            return Outcome.REJECTED, f"the mission is being ended ({ending or 'posted'})"
         if sup.phase is Phase.PREFLIGHT:
             return Outcome.REJECTED, "not airborne: nothing to pause (abort cancels the mission)"
         if sup.is_held(Trigger.PAUSE):

@@ -284,6 +284,11 @@ class SafetySupervisor:
         return trigger in self._events
 
     @property
+    def is_ending(self) -> bool:
+        """An arrival, stop, abort, land or error was posted: the mission is on its way out."""
+        return bool(self._events)
+
+    @property
     def end(self) -> str:
         """How the mission ended, in words ("" until it has)."""
         return self._end
