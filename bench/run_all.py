@@ -17,6 +17,7 @@ BENCHES = (
     "bench_closed_loop.py",
     "bench_supervisor.py",
     "bench_geofence.py",
+    "bench_operator.py",
 )
 
 

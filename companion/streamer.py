@@ -51,6 +51,7 @@ class StreamerStats:
     interval_error_max_s: float
     interval_max_s: float  # the longest time between two sends
     lateness_p99_s: float  # how far after its deadline a send happened
+    extra_ticks: int = 0  # sends between ticks (`tick_now`: an operator's command)
 
 
 def _percentile(sorted_values: list[float], q: float) -> float:
@@ -61,20 +62,9 @@ def _percentile(sorted_values: list[float], q: float) -> float:
     return sorted_values[index]
 
 
-def _wake(future: asyncio.Future[None]) -> None:
+def _wake(future: asyncio.Future[bool], early: bool) -> None:
     if not future.done():
-        future.set_result(None)
-
-
-async def _sleep_until(loop: asyncio.AbstractEventLoop, deadline: float) -> None:
-    """Sleep to an absolute loop time: `call_at` on the deadline itself, so the time spent
-    computing a relative delay never accumulates (what asyncio.sleep(delay) would do)."""
-    future = loop.create_future()
-    handle = loop.call_at(deadline, _wake, future)
-    try:
-        await future
-    finally:
-        handle.cancel()
+        future.set_result(early)
 
 
 class SetpointStreamer:
@@ -114,6 +104,8 @@ class SetpointStreamer:
         self._silent = 0
         self._skipped = 0
         self._errors = 0
+        self._extra = 0
+        self._sleeping: asyncio.Future[bool] | None = None
 
     async def __aenter__(self) -> Self:
         if self._task is not None:
@@ -136,6 +128,24 @@ class SetpointStreamer:
                 await task
         if self.stop_reason is None:
             self._stop("closed")
+
+    def tick_now(self) -> None:
+        """Send one setpoint now, between two ticks, and keep the schedule: what the source
+        decided on an operator's command then reaches the wire at once, not a period later."""
+        if self._sleeping is not None:
+            _wake(self._sleeping, True)
+
+    async def _sleep_until(self, loop: asyncio.AbstractEventLoop, deadline: float) -> bool:
+        """Sleep to an absolute loop time (`call_at` on the deadline itself, so the time spent
+        computing a relative delay never accumulates); True when `tick_now` woke it early."""
+        future: asyncio.Future[bool] = loop.create_future()
+        handle = loop.call_at(deadline, _wake, future, False)
+        self._sleeping = future
+        try:
+            return await future
+        finally:
+            self._sleeping = None
+            handle.cancel()
 
     def set(self, command: VelocityCommand) -> None:
         """Make `command` the one to send from the next tick on."""
@@ -188,7 +198,16 @@ class SetpointStreamer:
                 missed = int((now - deadline) / period)
                 self._skipped += missed
                 deadline += missed * period
-            await _sleep_until(loop, deadline)  # takeover is checked again on waking
+            while await self._sleep_until(loop, deadline):  # takeover is checked on waking
+                await self._extra_tick()
+
+    async def _extra_tick(self) -> None:
+        """One `tick_now` send; outside the schedule, so not in the interval statistics."""
+        try:
+            if await self._send_one():
+                self._extra += 1
+        except (OperatorTookOver, OSError, LinkLostError) as exc:
+            log.debug("extra setpoint not sent: %s", exc)
 
     async def _send_one(self) -> bool:
         """Send this tick's setpoint; False when there was nothing to send."""
@@ -226,4 +245,5 @@ class SetpointStreamer:
             interval_error_max_s=errors[-1] if errors else math.nan,
             interval_max_s=max(intervals, default=math.nan),
             lateness_p99_s=_percentile(sorted(self.lateness_s), 99),
+            extra_ticks=self._extra,
         )

@@ -7,6 +7,7 @@ only reads.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -16,10 +17,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import paho.mqtt.client as mqtt
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 ACL_FILE = REPO / "mission_profiles" / "mosquitto" / "acl"
+PREFIX = "vlfly/drone1"
 USERS = {"drone1": "drone-secret", "operator": "operator-secret", "viewer": "viewer-secret"}
 
 
@@ -152,3 +155,51 @@ class Broker:
                 self.proc.wait(5)
             except subprocess.TimeoutExpired:
                 self.kill()
+
+
+class MqttOperator:
+    """A paho-mqtt client logged in as `user`; records what it receives, with its times."""
+
+    def __init__(self, broker: Broker, user: str) -> None:
+        self.received: list[tuple[float, str, dict]] = []
+        client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"test-{user}")
+        client.username_pw_set(user, USERS[user])
+        client.tls_set(ca_certs=str(broker.certs["ca"]))
+        client.on_message = self._on_message
+        client.connect("127.0.0.1", broker.port)
+        for topic in ("status", "telemetry", "event", "goal", "command/reply"):
+            client.subscribe(f"{PREFIX}/{topic}", qos=1)
+        client.loop_start()
+        self.client = client
+        self._count = 0
+
+    def _on_message(self, client, userdata, message) -> None:
+        try:
+            data = json.loads(message.payload)
+        except (ValueError, RecursionError):
+            return
+        self.received.append((time.monotonic(), message.topic, data))
+
+    def send(self, command: str, **extra) -> tuple[str, float]:
+        self._count += 1
+        message_id = f"{command}-{self._count}"
+        payload = {"id": message_id, "command": command, "timestamp": time.time(), **extra}
+        sent = time.monotonic()
+        self.client.publish(f"{PREFIX}/command", json.dumps(payload), qos=1)
+        return message_id, sent
+
+    def reply(self, message_id: str, timeout_s: float = 5.0) -> dict | None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for _, topic, data in list(self.received):
+                if topic.endswith("/command/reply") and data.get("id") == message_id:
+                    return data
+            time.sleep(0.01)
+        return None
+
+    def latest(self, topic: str) -> list[dict]:
+        return [d for _, t, d in list(self.received) if t == f"{PREFIX}/{topic}"]
+
+    def close(self) -> None:
+        self.client.loop_stop()
+        self.client.disconnect()

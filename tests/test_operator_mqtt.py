@@ -14,7 +14,6 @@ import sys
 import threading
 import time
 
-import paho.mqtt.client as mqtt
 import pytest
 from fault_harness import (
     REPO,
@@ -26,12 +25,11 @@ from fault_harness import (
     save_reaction,
     write_profile,
 )
-from mqtt_broker import USERS, Broker
+from mqtt_broker import PREFIX, Broker, MqttOperator
 
 from companion.operator.schema import CommandRejected, CommandValidator
 from sitl.autopilot.testing import MAV_MSG
 
-PREFIX = "vlfly/drone1"
 EFFECT_BOUND_S = 2 * SETPOINT_PERIOD_S  # one period by design, jitter on shared cores
 
 
@@ -77,54 +75,6 @@ def test_a_valid_command_once_then_its_duplicate_is_refused():
 # --- flights -----------------------------------------------------------------------------
 
 
-class Operator:
-    """A paho-mqtt client logged in as `user`; records what it receives, with its times."""
-
-    def __init__(self, broker: Broker, user: str) -> None:
-        self.received: list[tuple[float, str, dict]] = []
-        client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"test-{user}")
-        client.username_pw_set(user, USERS[user])
-        client.tls_set(ca_certs=str(broker.certs["ca"]))
-        client.on_message = self._on_message
-        client.connect("127.0.0.1", broker.port)
-        for topic in ("status", "telemetry", "event", "goal", "command/reply"):
-            client.subscribe(f"{PREFIX}/{topic}", qos=1)
-        client.loop_start()
-        self.client = client
-        self._count = 0
-
-    def _on_message(self, client, userdata, message) -> None:
-        try:
-            data = json.loads(message.payload)
-        except (ValueError, RecursionError):
-            return
-        self.received.append((time.monotonic(), message.topic, data))
-
-    def send(self, command: str, **extra) -> tuple[str, float]:
-        self._count += 1
-        message_id = f"{command}-{self._count}"
-        payload = {"id": message_id, "command": command, "timestamp": time.time(), **extra}
-        sent = time.monotonic()
-        self.client.publish(f"{PREFIX}/command", json.dumps(payload), qos=1)
-        return message_id, sent
-
-    def reply(self, message_id: str, timeout_s: float = 5.0) -> dict | None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for _, topic, data in list(self.received):
-                if topic.endswith("/command/reply") and data.get("id") == message_id:
-                    return data
-            time.sleep(0.01)
-        return None
-
-    def latest(self, topic: str) -> list[dict]:
-        return [d for _, t, d in list(self.received) if t == f"{PREFIX}/{topic}"]
-
-    def close(self) -> None:
-        self.client.loop_stop()
-        self.client.disconnect()
-
-
 def _first_setpoint(rig_, after_s: float, hover: bool) -> float:
     for row in rig_.records("setpoint"):
         if row["t"] >= after_s and is_hover(row) == hover:
@@ -149,8 +99,8 @@ def test_mqtt_pause_resume_viewer_refused_broker_killed_mission_completes(tmp_pa
         profile = _profile(
             tmp_path, r, broker, goal=(9.0, 0.0), safety={"geofence": {"radius_m": 30}}
         )
-        operator = Operator(broker, "operator")
-        viewer = Operator(broker, "viewer")
+        operator = MqttOperator(broker, "operator")
+        viewer = MqttOperator(broker, "viewer")
         try:
             with companion(tmp_path, profile) as comp:
                 comp.wait_for("navigating", 40.0)
@@ -160,10 +110,19 @@ def test_mqtt_pause_resume_viewer_refused_broker_killed_mission_completes(tmp_pa
                 denied_id, _ = viewer.send("pause")  # the ACL lets viewers only read
                 assert operator.reply(denied_id, 1.0) is None
 
+                watch = subprocess.Popen(
+                    [sys.executable, "-m", "companion.cli", "operator", "--profile", str(profile),
+                     "--username", "operator", "--password-file",
+                     str(broker.password_file("operator")), "watch", "--duration", "4"],
+                    cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                )  # fmt: skip
+                time.sleep(1.5)  # the CLI starts
                 pause_id, pause_s = operator.send("pause")
                 reply = operator.reply(pause_id)
                 assert reply is not None and reply["outcome"] == "accepted", reply
                 assert reply["status"]["state"] in ("NOMINAL", "PAUSED")
+                confirm_id, _ = operator.send("confirm", choice=1)
+                assert "nothing to confirm" in operator.reply(confirm_id)["reason"]
                 time.sleep(1.5)
                 paused = operator.latest("telemetry")[-1]["supervisor"]
                 assert paused["state"] == "PAUSED" and paused["paused"], paused
@@ -176,7 +135,7 @@ def test_mqtt_pause_resume_viewer_refused_broker_killed_mission_completes(tmp_pa
                 time.sleep(1.0)
                 operator.close()
                 broker.start()  # the link comes back by itself (back-off, max 1 s here)
-                watcher = Operator(broker, "operator")
+                watcher = MqttOperator(broker, "operator")
                 deadline = time.monotonic() + 10
                 while time.monotonic() < deadline and not watcher.latest("status"):
                     time.sleep(0.1)
@@ -186,7 +145,10 @@ def test_mqtt_pause_resume_viewer_refused_broker_killed_mission_completes(tmp_pa
                 watcher.close()
         finally:
             viewer.close()
+    watched = watch.communicate(timeout=20)[0]
     assert report["outcome"] == "reached" and code == 0, report["failsafe"]
+    assert " PAUSED HOVER [pause] OFFBOARD alt " in watched, watched
+    assert "event: operator pause from MQTT operator: accepted" in watched, watched
     assert back_online and back_online[-1]["online"] is True
     assert report["operator"]["mqtt"]["connects"] >= 2
     assert report["operator"]["pause:accepted"] == 1  # the viewer's pause never arrived
@@ -270,7 +232,7 @@ def test_10000_fuzzed_mqtt_and_10000_fuzzed_mavlink_commands_then_operator_cli_a
             tmp_path, r, broker, goal=(60.0, 0.0), safety={"geofence": {"radius_m": 70}},
             mission={"timeout_s": 120},
         )  # fmt: skip
-        operator = Operator(broker, "operator")
+        operator = MqttOperator(broker, "operator")
         try:
             with companion(tmp_path, profile) as comp:
                 comp.wait_for("navigating", 40.0)
@@ -355,13 +317,13 @@ def test_goal_confirmation_over_mqtt_shows_candidates_and_takes_the_operators_pi
             password_file=broker.password_file("drone1"),
             tls=MqttTlsConfig(ca_file=broker.certs["ca"]),
         )  # fmt: skip
-        operator = Operator(broker, "operator")
+        operator = MqttOperator(broker, "operator")
         operator.client.subscribe(f"{PREFIX}/goal/image/+", qos=1)
         images_seen: dict[str, bytes] = {}
         operator.client.on_message = lambda c, u, m: (
             images_seen.__setitem__(m.topic, m.payload)
             if "/goal/image/" in m.topic
-            else Operator._on_message(operator, c, u, m)
+            else MqttOperator._on_message(operator, c, u, m)
         )
 
         def answer() -> None:

@@ -123,12 +123,6 @@ async def _answer(
             time=now,
         )
     except CommandRejected as rejected:
-        reply = CommandReply(
-            id=rejected.id,
-            command=rejected.command,
-            outcome="rejected",
-            reason=rejected.text,
-            time=now,
-        )
+        reply = CommandReply.refusal(rejected, now)
     await client.publish(f"{prefix}/command/reply", reply.model_dump_json(), qos=1)
     return choice

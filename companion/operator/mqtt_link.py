@@ -261,27 +261,15 @@ class MqttOperatorLink:
         now = self.wall_clock()
         try:
             message = self.validator.parse(payload, now)
+            if message.command == "confirm":
+                raise CommandRejected(
+                    "not_now", "nothing to confirm: the goal is chosen before take-off",
+                    message.id, message.command,
+                )  # fmt: skip
         except CommandRejected as rejected:
             self.counts[f"rejected_{rejected.kind}"] += 1
-            reply = CommandReply(
-                id=rejected.id,
-                command=rejected.command,
-                outcome="rejected",
-                reason=rejected.text,
-                time=now,
-            )
+            reply = CommandReply.refusal(rejected, now)
         else:
-            if message.command == "confirm":
-                reply = CommandReply(
-                    id=message.id,
-                    command="confirm",
-                    outcome="rejected",
-                    reason="nothing to confirm: the goal was chosen before take-off",
-                    time=now,
-                )
-                self.counts["rejected_not_now"] += 1
-                await self._publish(client, "command/reply", reply.model_dump(), qos=1)
-                return
             answer = self.control.handle(OperatorCommand(message.command), "MQTT operator")
             self.counts[f"{message.command}_{answer.outcome}"] += 1
             reply = CommandReply(

@@ -42,6 +42,16 @@ class CommandReply(BaseModel):
     status: dict[str, Any] = Field(default_factory=dict)
     time: float
 
+    @classmethod
+    def refusal(cls, rejected: CommandRejected, now_unix_s: float) -> CommandReply:
+        return cls(
+            id=rejected.id,
+            command=rejected.command,
+            outcome="rejected",
+            reason=rejected.text,
+            time=now_unix_s,
+        )
+
 
 class CommandRejected(Exception):
     """A payload that is not a command to act on; `kind` counts it, `text` says why."""

@@ -261,21 +261,28 @@ class SafetySupervisor:
             self._events[Trigger.STOP] = "stop requested (signal)"
         else:
             self._events[Trigger.STOP_NOW] = "second stop request: hold now"
+        self.streamer.tick_now()
         return self._stop_requests
 
     def post_event(self, trigger: Trigger, reason: str) -> bool:
-        """An operator's command (abort, land): latched like a stop; False if already posted."""
+        """An operator's command (abort, land): latched like a stop, decided at once (an extra
+        tick, not the next one); False if already posted."""
         if trigger in self._events:
             return False
         self._events[trigger] = reason
+        self.streamer.tick_now()
         return True
 
     def hold_condition(self, trigger: Trigger, reason: str) -> None:
-        """A condition an operator holds (a pause) until `release_condition`."""
+        """A condition an operator holds (a pause) until `release_condition`; decided at once."""
         self._held[trigger] = reason
+        self.streamer.tick_now()
 
     def release_condition(self, trigger: Trigger) -> bool:
-        return self._held.pop(trigger, None) is not None
+        released = self._held.pop(trigger, None) is not None
+        if released:
+            self.streamer.tick_now()
+        return released
 
     def is_held(self, trigger: Trigger) -> bool:
         return trigger in self._held
