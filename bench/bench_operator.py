@@ -3,11 +3,12 @@
 One flight of the fault-injection rig (`tests/fault_harness.py`: the emulated PX4 recording what
 it receives, `vlfly fly`, a GCS on the autopilot's GCS link) with a real mosquitto (TLS,
 passwords, the documented ACL). The flight alternates pause and resume, `--cycles` times per
-channel, 0.4-0.6 s apart (at random, so that commands fall anywhere between two ticks). Each
-latency runs from the command (MAVLink: when it passed the autopilot on its way to the
-companion; MQTT: when the operator published it) to the first setpoint at the autopilot that
-obeys it (a hover after a pause, a move after a resume). The goal is one setpoint period (50 ms
-at 20 Hz); the supervisor decides a command at once, in an extra tick of the setpoint stream.
+channel, 0.4-0.6 s apart (at random, so that commands fall anywhere between two ticks), and
+ends with an MQTT abort. Each latency runs from the command (MAVLink: when it passed the
+autopilot on its way to the companion; MQTT: when the operator published it) to the first
+setpoint at the autopilot that obeys it (a hover after a pause or the abort, a move after a
+resume). The goal is one setpoint period (50 ms at 20 Hz); the supervisor decides a command at
+once, in an extra tick of the setpoint stream.
 
     python bench/bench_operator.py [--cycles 20] [--json out.json]
 """
@@ -47,7 +48,7 @@ def fly(cycles: int) -> dict[str, list[float | None]]:
     # Gaps drawn at random, so that commands fall anywhere between two of the stream's ticks
     # (a fixed 0.5 s gap is ten ticks: every command would land at the same phase).
     rng = random.Random(1)
-    sent: dict[str, list[float]] = {"mqtt pause": [], "mqtt resume": []}
+    sent: dict[str, list[float]] = {"mqtt pause": [], "mqtt resume": [], "mqtt abort": []}
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
         with Broker(tmp_path / "broker") as broker, rig("px4", tmp_path) as r:
@@ -76,7 +77,7 @@ def fly(cycles: int) -> dict[str, list[float | None]]:
                         for command in ("pause", "resume"):
                             sent[f"mqtt {command}"].append(operator.send(command)[1])
                             time.sleep(rng.uniform(0.4, 0.6))
-                    r.gcs.command_ack(MAV_MSG.MAV_CMD_NAV_LAND, target=COMPANION)
+                    sent["mqtt abort"].append(operator.send("abort")[1])  # its hover, then land
                     comp.wait(60)
                     report = comp.report()
             finally:
@@ -91,7 +92,7 @@ def fly(cycles: int) -> dict[str, list[float | None]]:
             setpoints = r.records("setpoint")
     sent["gcs pause"], sent["gcs resume"] = forwarded[0::2], forwarded[1::2]
     latencies = {
-        name: [_effect(setpoints, t, hover=name.endswith("pause")) for t in times]
+        name: [_effect(setpoints, t, hover=not name.endswith("resume")) for t in times]
         for name, times in sent.items()
     }
     latencies["setpoint_max_gap_s"] = [report["setpoint_max_gap_s"]]
