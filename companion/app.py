@@ -27,6 +27,8 @@ from companion.vehicle.base import Vehicle
 if TYPE_CHECKING:  # the route module is light, the navigator pulls in numpy only; typing only
     from companion.control.route import TopologicalRoute
     from companion.control.vlfly_navigator import VlflyNavigator
+    from companion.operator.mavlink_desk import MavlinkCommandDesk
+    from companion.operator.mqtt_link import MqttOperatorLink
 
 log = logging.getLogger(__name__)
 
@@ -315,7 +317,9 @@ class StopSignals:
             self.runner.abandon()
 
 
-def _attach_mavlink_desk(profile: MissionProfile, vehicle: Vehicle, runner: MissionRunner):
+def _attach_mavlink_desk(
+    profile: MissionProfile, vehicle: Vehicle, runner: MissionRunner
+) -> MavlinkCommandDesk | None:
     """GCS commands addressed to the companion (operator.mavlink) go to the runner's desk."""
     if not profile.operator.mavlink.enabled or not hasattr(vehicle, "on_command"):
         return None
@@ -334,7 +338,7 @@ async def _start_mqtt_link(
     runner: MissionRunner,
     goal: dict[str, Any] | None,
     stack: AsyncExitStack,
-):
+) -> MqttOperatorLink | None:
     """operator.mqtt: the MQTT operator link, in the background for the mission's length."""
     config = profile.operator.mqtt
     if config is None:
