@@ -1,0 +1,5 @@
+import sys
+
+from sitl.tello.server import main
+
+sys.exit(main())
