@@ -29,6 +29,8 @@ from companion.profile import MqttConfig
 log = logging.getLogger(__name__)
 
 PUBLISH_TIMEOUT_S = 1.0  # a publish the broker does not take in this long is dropped
+REPLY_QUEUE = 20_000  # replies waiting for the broker; more are dropped (and counted)
+CLOSE_ATTEMPTS = 3  # aiomqtt's graceful disconnect waits for the broker without a bound
 
 
 def _json(data: Any) -> bytes:
@@ -133,6 +135,9 @@ class MqttOperatorLink:
         self._client: Any = None
         self._task: asyncio.Task[None] | None = None
         self._events: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=256)
+        # Replies leave through their own sender, so a flood of commands waiting for PUBACKs
+        # never delays the decision on the next command (an abort behind 10,000 bad payloads).
+        self._replies: asyncio.Queue[CommandReply] = asyncio.Queue(maxsize=REPLY_QUEUE)
         self._goal: dict[str, Any] | None = None
 
     # --- what the mission tells the link ----------------------------------------------------
@@ -158,10 +163,17 @@ class MqttOperatorLink:
         if client is not None and self.connected.is_set():
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self._publish_status(client, online=False), 1.0)
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
+        task = self._task
+        if task is None:
+            return
+        for _ in range(CLOSE_ATTEMPTS):  # a second cancel ends a disconnect the broker stalls
+            task.cancel()
+            done, _ = await asyncio.wait({task}, timeout=1.0)
+            if done:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    task.result()
+                return
+        log.warning("MQTT operator link did not close in %d s; left behind", CLOSE_ATTEMPTS)
 
     def stats(self) -> dict[str, int]:
         return dict(self.counts)
@@ -203,12 +215,13 @@ class MqttOperatorLink:
         senders = [
             loop.create_task(self._telemetry_forever(client), name="mqtt-telemetry"),
             loop.create_task(self._events_forever(client), name="mqtt-events"),
+            loop.create_task(self._replies_forever(client), name="mqtt-replies"),
         ]
         try:
             async for message in client.messages:
                 payload = message.payload
                 data = bytes(payload) if isinstance(payload, bytes | bytearray) else b""
-                await self._on_command(client, data)
+                self._on_command(data)
         finally:
             for task in senders:
                 task.cancel()
@@ -254,9 +267,15 @@ class MqttOperatorLink:
         while True:
             await self._publish(client, "event", await self._events.get(), qos=1)
 
+    async def _replies_forever(self, client: Any) -> None:
+        while True:
+            reply = await self._replies.get()
+            await self._publish(client, "command/reply", reply.model_dump(), qos=1)
+
     # --- commands ---------------------------------------------------------------------------
 
-    async def _on_command(self, client: Any, payload: bytes) -> None:
+    def _on_command(self, payload: bytes) -> None:
+        """Decide at once; the reply joins the reply sender's queue."""
         self.counts["commands_received"] += 1
         now = self.wall_clock()
         try:
@@ -280,4 +299,7 @@ class MqttOperatorLink:
                 status=answer.status,
                 time=now,
             )
-        await self._publish(client, "command/reply", reply.model_dump(), qos=1)
+        try:
+            self._replies.put_nowait(reply)
+        except asyncio.QueueFull:
+            self.counts["replies_dropped"] += 1
