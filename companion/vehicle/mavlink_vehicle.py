@@ -231,9 +231,10 @@ class MavlinkVehicle(Vehicle):
         return text
 
     async def close(self) -> None:
-        for task in (*self._tasks, *self._follow_ups):
+        tasks = (*self._tasks, *self._follow_ups)
+        for task in tasks:
             task.cancel()
-        for task in self._tasks:
+        for task in tasks:
             with contextlib.suppress(asyncio.CancelledError):
                 await task
         self._tasks = []
@@ -347,15 +348,9 @@ class MavlinkVehicle(Vehicle):
         if peer is not None and address is not None and address != peer:
             self._counts["foreign_datagrams"] += 1  # arrived before the peer was pinned
             return False
-        if (
-            kind in ("COMMAND_LONG", "COMMAND_INT")
-            and (
-                msg.target_system,
-                msg.target_component,
-            )
-            == self.companion_id
-        ):
-            return self._on_inbound_command(msg, kind == "COMMAND_INT", now_s)
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if (msg.target_system, msg.target_component) == self.companion_id:
+                return self._on_inbound_command(msg, kind == "COMMAND_INT", now_s)
         if (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot_id:
             self._counts["foreign_messages"] += 1
             if kind == "HEARTBEAT":
