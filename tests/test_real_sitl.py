@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import pytest
+import yaml
 
 from sitl.autopilot.testing import MAV_MSG as M
 from sitl.autopilot.testing import MavPeer, UdpRelay, free_udp_port
@@ -44,7 +45,14 @@ def profile_for(tmp_path, target: Target, **kw):
         vehicle["autopilot_system_id"] = PX4_INSTANCE + 1  # PX4 SITL instance N is system N+1
     vehicle.update(kw.pop("vehicle", {}))
     safety = {**REAL_SAFETY, **kw.pop("safety", {})}
-    return write_profile(tmp_path, target, vehicle=vehicle, safety=safety, **kw)
+    path = write_profile(tmp_path, target, vehicle=vehicle, safety=safety, **kw)
+    if target.flavour == "px4":
+        # PX4 ends AUTO.TAKEOFF within NAV_MC_ALT_RAD (0.8 m) of its target: on a 1 m take-off
+        # that can be 0.2 m up, and a hold that low reads (rightly) as a take-over; 2 m it is.
+        data = yaml.safe_load(path.read_text())
+        data["limits"].update(takeoff_altitude_m=2.0, max_altitude_m=3.5)
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 @contextlib.contextmanager
