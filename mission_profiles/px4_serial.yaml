@@ -11,7 +11,7 @@ limits:
   max_lateral_m_s: 0.3
   max_vertical_m_s: 0.3
   max_yaw_rate_rad_s: 0.6
-  takeoff_altitude_m: 1.5
+  takeoff_altitude_m: 2.0                   # PX4 ends AUTO.TAKEOFF within NAV_MC_ALT_RAD (0.8 m)
   min_altitude_m: 0.8
   max_altitude_m: 3.0
 rates:
