@@ -116,7 +116,16 @@ def test_mqtt_pause_resume_viewer_refused_broker_killed_mission_completes(tmp_pa
                      str(broker.password_file("operator")), "watch", "--duration", "4"],
                     cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                 )  # fmt: skip
-                time.sleep(1.5)  # the CLI starts
+                watched_lines: list[str] = []
+                threading.Thread(
+                    target=lambda: watched_lines.extend(iter(watch.stdout.readline, "")),
+                    daemon=True,
+                ).start()
+                deadline = time.monotonic() + 15  # the CLI starts (slowly on a busy machine)
+                while time.monotonic() < deadline and not any(
+                    "vehicle online" in line for line in watched_lines
+                ):
+                    time.sleep(0.05)
                 pause_id, pause_s = operator.send("pause")
                 reply = operator.reply(pause_id)
                 assert reply is not None and reply["outcome"] == "accepted", reply
@@ -145,7 +154,9 @@ def test_mqtt_pause_resume_viewer_refused_broker_killed_mission_completes(tmp_pa
                 watcher.close()
         finally:
             viewer.close()
-    watched = watch.communicate(timeout=20)[0]
+    watch.wait(timeout=20)
+    time.sleep(0.2)
+    watched = "".join(watched_lines)
     assert report["outcome"] == "reached" and code == 0, report["failsafe"]
     assert " PAUSED HOVER [pause] OFFBOARD alt " in watched, watched
     assert "event: operator pause from MQTT operator: accepted" in watched, watched
