@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import ConfigError
+from companion.operator.mqtt_link import make_client
 from companion.profile import MqttConfig, MqttTlsConfig, load_profile
 
 COMMANDS = ("pause", "resume", "abort", "land", "status", "confirm")
@@ -62,19 +63,13 @@ def _config(args: argparse.Namespace) -> MqttConfig:
     return base.model_copy(update=changes)
 
 
-def _client(config: MqttConfig) -> Any:
-    from companion.operator.mqtt_link import make_client
-
-    return make_client(config)
-
-
 async def send(
     config: MqttConfig, command: str, timeout_s: float, choice: int | None = None
 ) -> int:
     """Publish one command; print the reply. 0 accepted / in progress, 1 rejected, 2 none."""
     prefix = config.topic_prefix
     message_id = uuid.uuid4().hex[:16]
-    async with _client(config) as client:
+    async with make_client(config) as client:
         await client.subscribe(f"{prefix}/command/reply", qos=1)
         payload: dict[str, Any] = {"id": message_id, "command": command, "timestamp": time.time()}
         if choice is not None:
@@ -128,7 +123,7 @@ def format_goal(goal: dict[str, Any]) -> str:
 async def watch(config: MqttConfig, duration_s: float | None) -> int:
     prefix = config.topic_prefix
     last_line = 0.0
-    async with _client(config) as client:
+    async with make_client(config) as client:
         for topic in ("telemetry", "event", "status", "goal", "command/reply"):
             await client.subscribe(f"{prefix}/{topic}", qos=1)
         try:
