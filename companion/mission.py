@@ -157,6 +157,7 @@ def supervisor_config(profile: MissionProfile, *, uses_camera: bool) -> Supervis
         thresholds=MonitorThresholds(
             link_timeout_s=profile.vehicle.heartbeat_timeout_s,
             position_timeout_s=s.position.timeout_s,
+            position_max_uncertainty_m=s.position.max_uncertainty_m,
             mission_timeout_s=mission.timeout_s,
             planner_stale_s=profile.rates.stale_command_s,
             planner_hang_s=s.planner.hang_after_s,

@@ -328,9 +328,11 @@ class LinkConfig(_TriggerConfig):
 
 
 class PositionConfig(_TriggerConfig):
-    """LOCAL_POSITION_NED older than `timeout_s` (or not finite)."""
+    """LOCAL_POSITION_NED older than `timeout_s` (or not finite), or a dead-reckoned position
+    (Tello) whose 1-sigma uncertainty passed `max_uncertainty_m` (None: never)."""
 
     timeout_s: float = Field(default=0.5, gt=0, le=10)
+    max_uncertainty_m: float | None = Field(default=2.0, gt=0)
     action: FailsafeAction = "land"
     delay_s: float = Field(default=1.0, ge=0, le=600)
 

@@ -106,3 +106,6 @@ class Telemetry:
     status_texts: tuple[str, ...] = field(default_factory=tuple)
     rc_channels_us: tuple[int, ...] = ()  # RC_CHANNELS (0: channel unused); () until received
     rc_time_s: float = -math.inf
+    # 1-sigma horizontal error of position_ned: 0 where the autopilot's estimator owns it, the
+    # dead-reckoning filter's where only velocity is measured (Tello).
+    position_uncertainty_m: float = 0.0

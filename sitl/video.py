@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import fractions
+import socket
 import struct
 import sys
 import threading
@@ -27,6 +28,7 @@ import time
 import uuid
 from pathlib import Path
 from types import TracebackType
+from typing import Self
 
 import av
 import numpy as np
@@ -101,64 +103,22 @@ def sdp_text(host: str, port: int, payload_type: int = RTP_PAYLOAD_TYPE) -> str:
     )
 
 
-class RtpH264Streamer:
-    """Encode RGB frames to H.264 in-process and send them as RTP (RFC 6184) over UDP.
+class _LatestFrameEncoder:
+    """The encoder thread both streamers share: `send()` hands a frame over and returns; a
+    frame still waiting when the next arrives is replaced and counted in `frames_dropped`.
+    Subclasses open their output and implement `_encode` / `_finish`."""
 
-    ``send()`` never blocks on the encoder: it hands the frame to the encoder thread and returns.
-    If the encoder is still busy with an earlier frame, the waiting frame is replaced and counted
-    in ``frames_dropped``.
-    """
-
-    def __init__(
-        self,
-        host: str = "127.0.0.1",
-        port: int = 5600,
-        width: int = 640,
-        height: int = 480,
-        fps: float = 30.0,
-        sdp_path: str | Path | None = None,
-        gop_s: float = 1.0,
-        bitrate_bps: int | None = None,
-    ) -> None:
-        self.host, self.port, self.width, self.height, self.fps = host, port, width, height, fps
+    def __init__(self, width: int, height: int, fps: float, thread_name: str) -> None:
+        self.width, self.height, self.fps = width, height, fps
         self.frames_sent = 0
         self.frames_dropped = 0
         self.encode_errors = 0
-        self._container = av.open(f"rtp://{host}:{port}?pkt_size=1200", "w", format="rtp")
-        stream = self._container.add_stream("libx264", rate=round(fps))
-        stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
-        ctx = stream.codec_context
-        ctx.time_base = fractions.Fraction(1, RTP_CLOCK_HZ)
-        gop = max(1, round(gop_s * fps))
-        ctx.options = {
-            "preset": "ultrafast",
-            "tune": "zerolatency",  # no lookahead, no frame reordering, sliced threads
-            "bf": "0",
-            "g": str(gop),
-            "keyint_min": str(gop),
-            # repeat-headers: SPS/PPS before every IDR so a late joiner can start decoding.
-            "x264-params": "repeat-headers=1:scenecut=0",
-        }
-        if bitrate_bps is not None:
-            ctx.bit_rate = bitrate_bps
-        self._stream = stream
         self._epoch_s: float | None = None
         self._last_pts = -1
         self._pending: tuple[np.ndarray, float] | None = None
         self._cond = threading.Condition()
         self._closing = False
-        self._thread = threading.Thread(target=self._run, name="rtp-h264-encoder", daemon=True)
-        self._thread.start()
-        if sdp_path is not None:
-            self.write_sdp(sdp_path)
-
-    def write_sdp(self, sdp_path: str | Path) -> Path:
-        """Write the SDP a receiver opens (atomically, so a reader never sees half a file)."""
-        path = Path(sdp_path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(sdp_text(self.host, self.port))
-        tmp.replace(path)
-        return path
+        self._thread = threading.Thread(target=self._run, name=thread_name, daemon=True)
 
     def send(self, frame_rgb: np.ndarray, capture_time_s: float) -> None:
         """Queue one HxWx3 uint8 RGB frame captured at ``capture_time_s`` (time.time() epoch)."""
@@ -189,20 +149,106 @@ class RtpH264Streamer:
             except (av.FFmpegError, OSError):
                 self.encode_errors += 1
         try:
-            for packet in self._stream.encode(None):  # flush (nothing buffered with zerolatency)
-                self._container.mux(packet)
+            self._finish()
         except (av.FFmpegError, OSError):
             self.encode_errors += 1
 
-    def _encode(self, frame_rgb: np.ndarray, capture_time_s: float) -> None:
+    def _video_frame(
+        self, frame_rgb: np.ndarray, capture_time_s: float, time_base
+    ) -> av.VideoFrame:
+        """The frame stamped on the 90 kHz capture clock, strictly increasing for the encoder."""
         if self._epoch_s is None:
             self._epoch_s = capture_time_s
-        # RTP timestamp from the capture clock (90 kHz), strictly increasing for the encoder.
         pts = max(self._last_pts + 1, round((capture_time_s - self._epoch_s) * RTP_CLOCK_HZ))
         self._last_pts = pts
         frame = av.VideoFrame.from_ndarray(frame_rgb, format="rgb24")
         frame.pts = pts
-        frame.time_base = self._stream.codec_context.time_base
+        frame.time_base = time_base
+        return frame
+
+    def _encode(self, frame_rgb: np.ndarray, capture_time_s: float) -> None:
+        raise NotImplementedError
+
+    def _finish(self) -> None:
+        """Flush the encoder (nothing is buffered with zerolatency) and close the output."""
+
+    def close(self) -> None:
+        """Encode what is waiting, flush and close the socket. Idempotent."""
+        with self._cond:
+            if self._closing:
+                return
+            self._closing = True
+            self._cond.notify()
+        self._thread.join()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def _low_latency_x264(ctx, fps: float, gop_s: float, bitrate_bps: int | None) -> None:
+    gop = max(1, round(gop_s * fps))
+    ctx.options = {
+        "preset": "ultrafast",
+        "tune": "zerolatency",  # no lookahead, no frame reordering, sliced threads
+        "bf": "0",
+        "g": str(gop),
+        "keyint_min": str(gop),
+        # repeat-headers: SPS/PPS before every IDR so a late joiner can start decoding.
+        "x264-params": "repeat-headers=1:scenecut=0",
+    }
+    if bitrate_bps is not None:
+        ctx.bit_rate = bitrate_bps
+
+
+class RtpH264Streamer(_LatestFrameEncoder):
+    """Encode RGB frames to H.264 in-process and send them as RTP (RFC 6184) over UDP.
+
+    ``send()`` never blocks on the encoder: it hands the frame to the encoder thread and returns.
+    If the encoder is still busy with an earlier frame, the waiting frame is replaced and counted
+    in ``frames_dropped``.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 5600,
+        width: int = 640,
+        height: int = 480,
+        fps: float = 30.0,
+        sdp_path: str | Path | None = None,
+        gop_s: float = 1.0,
+        bitrate_bps: int | None = None,
+    ) -> None:
+        super().__init__(width, height, fps, "rtp-h264-encoder")
+        self.host, self.port = host, port
+        self._container = av.open(f"rtp://{host}:{port}?pkt_size=1200", "w", format="rtp")
+        stream = self._container.add_stream("libx264", rate=round(fps))
+        stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
+        stream.codec_context.time_base = fractions.Fraction(1, RTP_CLOCK_HZ)
+        _low_latency_x264(stream.codec_context, fps, gop_s, bitrate_bps)
+        self._stream = stream
+        self._thread.start()
+        if sdp_path is not None:
+            self.write_sdp(sdp_path)
+
+    def write_sdp(self, sdp_path: str | Path) -> Path:
+        """Write the SDP a receiver opens (atomically, so a reader never sees half a file)."""
+        path = Path(sdp_path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(sdp_text(self.host, self.port))
+        tmp.replace(path)
+        return path
+
+    def _encode(self, frame_rgb: np.ndarray, capture_time_s: float) -> None:
+        frame = self._video_frame(frame_rgb, capture_time_s, self._stream.codec_context.time_base)
         sei = build_capture_time_sei(capture_time_s, self.frames_sent)
         for packet in self._stream.encode(frame):
             tagged = av.Packet(insert_before_first_slice(bytes(packet), sei))
@@ -213,26 +259,73 @@ class RtpH264Streamer:
             self._container.mux(tagged)
         self.frames_sent += 1
 
+    def _finish(self) -> None:
+        for packet in self._stream.encode(None):
+            self._container.mux(packet)
+
     def close(self) -> None:
-        """Encode what is waiting, flush and close the socket. Idempotent."""
-        with self._cond:
-            if self._closing:
-                return
-            self._closing = True
-            self._cond.notify()
-        self._thread.join()
+        if self._closing:
+            return
+        super().close()
         self._container.close()
 
-    def __enter__(self) -> RtpH264Streamer:
-        return self
 
-    def __exit__(
+#: The Tello's video datagrams: raw Annex-B H.264 cut into pieces of at most 1460 bytes, one
+#: access unit after another, with no framing of its own (the receiver's parser finds the NALs).
+TELLO_VIDEO_DATAGRAM = 1460
+
+
+class RawH264UdpStreamer(_LatestFrameEncoder):
+    """The Tello's video link: raw H.264 (Annex B) over UDP in Tello-sized datagrams.
+
+    The same encoder settings as the RTP streamer; each access unit carries the capture-time
+    SEI, so the companion can measure frame age (a real Tello sends none, and the receiver
+    falls back to the arrival time).
+    """
+
+    def __init__(
         self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
+        host: str,
+        port: int,
+        width: int,
+        height: int,
+        fps: float = 30.0,
+        gop_s: float = 1.0,
+        bitrate_bps: int | None = None,
     ) -> None:
-        self.close()
+        super().__init__(width, height, fps, "raw-h264-encoder")
+        self.address = (host, port)
+        self.datagrams_sent = 0
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        ctx = av.CodecContext.create("libx264", "w")
+        ctx.width, ctx.height, ctx.pix_fmt = width, height, "yuv420p"
+        ctx.time_base = fractions.Fraction(1, RTP_CLOCK_HZ)
+        ctx.framerate = fractions.Fraction(round(fps), 1)
+        _low_latency_x264(ctx, fps, gop_s, bitrate_bps)
+        self._codec = ctx
+        self._thread.start()
+
+    def _encode(self, frame_rgb: np.ndarray, capture_time_s: float) -> None:
+        frame = self._video_frame(frame_rgb, capture_time_s, self._codec.time_base)
+        sei = build_capture_time_sei(capture_time_s, self.frames_sent)
+        for packet in self._codec.encode(frame):
+            self._send_access_unit(insert_before_first_slice(bytes(packet), sei))
+        self.frames_sent += 1
+
+    def _send_access_unit(self, data: bytes) -> None:
+        for offset in range(0, len(data), TELLO_VIDEO_DATAGRAM):
+            self._sock.sendto(data[offset : offset + TELLO_VIDEO_DATAGRAM], self.address)
+            self.datagrams_sent += 1
+
+    def _finish(self) -> None:
+        for packet in self._codec.encode(None):
+            self._send_access_unit(bytes(packet))
+
+    def close(self) -> None:
+        if self._closing:
+            return
+        super().close()
+        self._sock.close()
 
 
 # ---- synthetic test pattern (for tests and benchmarks) -------------------------------------

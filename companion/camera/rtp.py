@@ -343,14 +343,8 @@ class RtpH264Source(FrameSource):
                 self._decode(self._decoder, au)
 
     def _decode(self, decoder: TimedDecoder, au: bytes) -> None:
-        capture_time_s = None
-        for start, end in _nal_spans(au):
-            if au[start] & 0x1F == NAL_SEI:
-                parsed = parse_capture_time_sei(au[start:end])
-                if parsed is not None:
-                    capture_time_s = parsed[0]
         try:
-            for image, frame_capture_time_s in decoder.decode(au, capture_time_s):
+            for image, frame_capture_time_s in decoder.decode(au, capture_time_in(au)):
                 self._publish(image, frame_capture_time_s)
         except (av.FFmpegError, ValueError):
             self._count("decode_errors")
@@ -404,12 +398,30 @@ def _has_sps(au: bytes) -> bool:
     return any(au[s] & 0x1F == NAL_SPS for s, e in _nal_spans(au) if e > s)
 
 
+def has_parameter_sets(au: bytes) -> bool:
+    """Whether an Annex-B buffer holds an SPS (decoding can only start from one)."""
+    return _has_sps(au)
+
+
+def capture_time_in(au: bytes) -> float | None:
+    """The capture time our SEI carries in an Annex-B access unit (None: no such SEI)."""
+    capture_time_s = None
+    for start, end in _nal_spans(au):
+        if end > start and au[start] & 0x1F == NAL_SEI:
+            parsed = parse_capture_time_sei(au[start:end])
+            if parsed is not None:
+                capture_time_s = parsed[0]
+    return capture_time_s
+
+
 __all__ = [
     "DecoderThreading",
     "H264Depacketizer",
     "RtpH264Source",
     "RtpPacket",
     "TimedDecoder",
+    "capture_time_in",
+    "has_parameter_sets",
     "make_decoder",
     "parse_capture_time_sei",
     "parse_rtp",

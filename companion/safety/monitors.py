@@ -24,6 +24,7 @@ class MonitorThresholds:
 
     link_timeout_s: float = 3.0
     position_timeout_s: float = 0.5
+    position_max_uncertainty_m: float | None = 2.0
     mission_timeout_s: float = 120.0
     planner_stale_s: float = 0.5
     planner_hang_s: float = 2.0
@@ -69,6 +70,17 @@ class MonitorInputs:
     tracking_error_s: float  # how long the velocity error has been over its threshold
 
 
+#: How many standard deviations of position uncertainty the geofence is shrunk by (about 95 %
+#: of a dead-reckoned position's error lies inside two).
+FENCE_UNCERTAINTY_SIGMAS = 2.0
+
+
+def fence_inflation_m(telemetry: Telemetry) -> float:
+    """How much closer to home the fence is taken to be for this position's uncertainty."""
+    sigma = telemetry.position_uncertainty_m
+    return FENCE_UNCERTAINTY_SIGMAS * sigma if math.isfinite(sigma) and sigma > 0 else 0.0
+
+
 def altitude_above_home_m(position: PositionNed, home: PositionNed | None) -> float:
     """Altitude above home (the EKF origin when home is not known yet)."""
     return -(position.down_m - (home.down_m if home is not None else 0.0))
@@ -84,8 +96,10 @@ def position_relative_to_home(position: PositionNed, home: PositionNed | None) -
     )
 
 
-def position_problem(telemetry: Telemetry, now_s: float, timeout_s: float) -> str | None:
-    """Why the local position cannot be trusted now (None: fresh and finite)."""
+def position_problem(
+    telemetry: Telemetry, now_s: float, timeout_s: float, max_uncertainty_m: float | None = None
+) -> str | None:
+    """Why the local position cannot be trusted now (None: fresh, finite and certain enough)."""
     position = telemetry.position_ned
     if position is None:
         return "no local position received"
@@ -95,6 +109,9 @@ def position_problem(telemetry: Telemetry, now_s: float, timeout_s: float) -> st
     age = now_s - telemetry.position_time_s
     if not age <= timeout_s:  # also NaN
         return f"local position {age:.2f} s old (limit {timeout_s} s)"
+    sigma = telemetry.position_uncertainty_m
+    if max_uncertainty_m is not None and not sigma <= max_uncertainty_m:
+        return f"position uncertain by {sigma:.2f} m, 1-sigma (limit {max_uncertainty_m} m)"
     return None
 
 
@@ -105,7 +122,7 @@ def evaluate(
     t, now, th = inputs.telemetry, inputs.now_s, thresholds
     found: dict[Trigger, str] = {}
     heartbeat_age, silent_s = now - t.last_heartbeat_s, now - t.time_s
-    problem = position_problem(t, now, th.position_timeout_s)
+    problem = position_problem(t, now, th.position_timeout_s, th.position_max_uncertainty_m)
     if not t.autopilot_connected or not heartbeat_age <= th.link_timeout_s:
         found[Trigger.LINK] = f"no autopilot heartbeat for {heartbeat_age:.1f} s"
     elif inputs.in_flight and problem is not None and not silent_s <= th.position_timeout_s:
@@ -119,8 +136,13 @@ def evaluate(
     if problem is None and fence.enabled and inputs.home is not None:
         rel = position_relative_to_home(t.position_ned, inputs.home)
         margin = fence.margin_m(rel.north_m, rel.east_m, -rel.down_m)
+        margin -= fence_inflation_m(t)
         if margin < 0.0:
-            found[Trigger.GEOFENCE] = f"outside the geofence by {-margin:.2f} m"
+            found[Trigger.GEOFENCE] = f"outside the geofence by {-margin:.2f} m" + (
+                f" (position uncertain by {t.position_uncertainty_m:.2f} m)"
+                if t.position_uncertainty_m > 0
+                else ""
+            )
     if inputs.mission_started_s is not None:
         elapsed = now - inputs.mission_started_s
         if elapsed > th.mission_timeout_s:

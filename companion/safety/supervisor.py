@@ -41,6 +41,7 @@ from companion.safety.monitors import (
     TrackingMonitor,
     altitude_above_home_m,
     evaluate,
+    fence_inflation_m,
     position_problem,
     position_relative_to_home,
 )
@@ -122,7 +123,10 @@ def filter_command(
     margin, cut = math.inf, []
     if config.fence.enabled and home is not None:
         rel = position_relative_to_home(position, home)
-        margin = config.fence.margin_m(rel.north_m, rel.east_m, -rel.down_m)
+        # An uncertain (dead-reckoned) position: the fence is that much nearer, and so is
+        # the point where commands towards it are cut.
+        inflation = fence_inflation_m(telemetry)
+        margin = config.fence.margin_m(rel.north_m, rel.east_m, -rel.down_m) - inflation
         yaw = telemetry.attitude.yaw_rad if telemetry.attitude is not None else 0.0
         command, cut = cut_to_fence(
             command,
@@ -132,7 +136,7 @@ def filter_command(
             altitude_m=-rel.down_m,
             yaw_rad=yaw,
             stopping_time_s=stopping,
-            buffer_m=config.fence_buffer_m,
+            buffer_m=config.fence_buffer_m + inflation,
         )
         if cut:
             log.debug("fence: %s", "; ".join(cut))
@@ -404,7 +408,10 @@ class SafetySupervisor:
             th.planner_stale_s
         ):
             return VelocityCommand.hover(now_s)
-        if position_problem(telemetry, now_s, th.position_timeout_s) is not None:
+        problem = position_problem(
+            telemetry, now_s, th.position_timeout_s, th.position_max_uncertainty_m
+        )
+        if problem is not None:
             return VelocityCommand.hover(now_s)
         home = self.home or telemetry.home_ned
         result = filter_command(planner.last_command, telemetry, home, self.config)

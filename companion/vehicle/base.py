@@ -24,7 +24,7 @@ from types import TracebackType
 from typing import Self
 
 from companion.errors import LinkLostError, VehicleRejected
-from companion.types import Telemetry, VelocityCommand
+from companion.types import PositionNed, Telemetry, VelocityCommand
 
 
 class CommandTimeout(VehicleRejected):
@@ -228,11 +228,22 @@ class Vehicle(ABC):
     ) -> Telemetry:
         return await self._hub.wait_until(predicate, timeout_s)
 
+    @abstractmethod
+    async def wait_ready(self, timeout_s: float) -> Telemetry:
+        """Return once the vehicle could fly: position (or its estimate), estimator and
+        battery known and fresh. TimeoutError after `timeout_s`."""
+
+    @property
+    @abstractmethod
+    def home(self) -> PositionNed | None:
+        """Home (the take-off point) in the local frame; None until known."""
+
     # --- commands --------------------------------------------------------------------------
 
     @abstractmethod
-    async def arm(self) -> None:
-        """Arm the motors; VehicleRejected(command, result) if the autopilot refuses."""
+    async def arm(self, ready_timeout_s: float = 20.0) -> None:
+        """Arm the motors (where the vehicle has no arming, check what take-off would refuse);
+        VehicleRejected if the vehicle refuses for longer than `ready_timeout_s`."""
 
     @abstractmethod
     async def takeoff(self, altitude_m: float) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -20,7 +21,35 @@ from companion.vehicle.tello_protocol import (
     TelloState,
     parse_command,
 )
-from sitl.dynamics import Multirotor, MultirotorLimits, body_to_ned, wrap_pi
+from sitl.dynamics import Multirotor, MultirotorLimits, MultirotorState, body_to_ned, wrap_pi
+
+
+class TelloBody(Protocol):
+    """What the emulator flies: the free kinematic body below, or the simulator's `World`
+    (obstacles, collisions, the rendered camera) behind the same five members."""
+
+    @property
+    def state(self) -> MultirotorState: ...
+
+    def set_velocity_target_ned(
+        self, north_m_s: float, east_m_s: float, down_m_s: float, yaw_rate_rad_s: float
+    ) -> None: ...
+
+    def set_velocity_target_body(
+        self, forward_m_s: float, right_m_s: float, down_m_s: float, yaw_rate_rad_s: float
+    ) -> None: ...
+
+    def step(self, dt_s: float) -> Any: ...
+
+    def place(self, position_ned: tuple[float, float, float], yaw_rad: float) -> Any: ...
+
+
+class FreeBody(Multirotor):
+    """The kinematic multirotor alone (no world), for tests and the bare UDP emulator."""
+
+    def place(self, position_ned: tuple[float, float, float], yaw_rad: float) -> MultirotorState:
+        self.reset(position_ned, yaw_rad)
+        return self.state
 
 
 @dataclass(frozen=True)
@@ -44,9 +73,16 @@ class EmulatedTello:
     """Feed it datagrams with `command(data, now_s)` and time with `step(now_s)`; it returns
     the replies to send (bytes) as they become due."""
 
-    def __init__(self, sticks: StickResponse | None = None, battery_pct: float = 100.0) -> None:
+    def __init__(
+        self,
+        sticks: StickResponse | None = None,
+        battery_pct: float = 100.0,
+        body: TelloBody | None = None,
+    ) -> None:
         self.sticks = sticks or StickResponse()
-        self.body = Multirotor(MultirotorLimits(max_horizontal_speed_m_s=3.0))
+        self.body: TelloBody = body or FreeBody(MultirotorLimits(max_horizontal_speed_m_s=3.0))
+        # The drone's own frame: yaw 0 and x forward at power-on (it has no compass heading).
+        self.power_on_yaw_rad = float(self.body.state.yaw_rad)
         self.battery_pct = battery_pct
         self.sdk_mode = False
         self.streaming = False
@@ -110,7 +146,7 @@ class EmulatedTello:
         self._task = None
         self._rc = (0, 0, 0, 0)
         st = self.body.state
-        self.body.reset((float(st.position_ned[0]), float(st.position_ned[1]), 0.0), st.yaw_rad)
+        self.body.place((float(st.position_ned[0]), float(st.position_ned[1]), 0.0), st.yaw_rad)
         return b"ok"
 
     def _do_stop(self) -> bytes:
@@ -213,7 +249,8 @@ class EmulatedTello:
             self._rc = (0, 0, 0, 0)
             self._task = ("auto_land", 0.0)
         self._steer()
-        st = self.body.step(dt)
+        self.body.step(dt)
+        st = self.body.state
         if self.flying:
             self.motor_time_s += dt
         drain = FLYING_DRAIN_PCT_S if self.flying else IDLE_DRAIN_PCT_S
@@ -277,16 +314,18 @@ class EmulatedTello:
 
     def state(self) -> TelloState:
         st = self.body.state
-        yaw = st.yaw_rad
+        yaw0 = self.power_on_yaw_rad
         north, east, down = (float(v) for v in st.velocity_ned)
-        # vgx / vgy along the power-on heading (here: north / east), as the drone reports them.
+        # vgx / vgy along the power-on heading's axes, yaw from it, as the drone reports them.
+        ahead = north * math.cos(yaw0) + east * math.sin(yaw0)
+        right = -north * math.sin(yaw0) + east * math.cos(yaw0)
         height_m = st.altitude_m
         return TelloState(
             pitch_deg=0.0,
             roll_deg=0.0,
-            yaw_deg=math.degrees(yaw),
-            vgx_cm_s=100 * north,
-            vgy_cm_s=100 * east,
+            yaw_deg=math.degrees(wrap_pi(st.yaw_rad - yaw0)),
+            vgx_cm_s=100 * ahead,
+            vgy_cm_s=100 * right,
             vgz_cm_s=100 * down,
             tof_cm=max(10.0, 100 * height_m),
             height_cm=100 * height_m,
