@@ -3,7 +3,9 @@
 One process, one thread for the world (MuJoCo's GL context belongs to the thread that made
 it): physics at 200 Hz, the autopilot at 100 Hz, the camera rendered at its frame rate and
 handed to the H.264/RTP encoder thread. Towards the companion it looks like the real SITL of
-that autopilot (ports and behaviour in sitl/autopilot/), plus video on UDP 5600.
+that autopilot (ports and behaviour in sitl/autopilot/), plus video on UDP 5600. With
+`--vehicle tello` it is an emulated Tello instead (sitl/tello/): SDK commands on UDP 8889,
+state to the client's 8890 and, after `streamon`, raw H.264 to its 11111.
 
 Writes, when asked, the scene description (JSON) once the sockets are open, and a summary with
 the simulator's ground truth (collisions, track) on exit (SIGINT/SIGTERM or --duration).
@@ -21,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from companion.vehicle.tello_protocol import COMMAND_PORT, STATE_PORT, VIDEO_PORT
 from sitl.autopilot.runner import (
     VEHICLES,
     add_fault_arguments,
@@ -30,6 +33,8 @@ from sitl.autopilot.runner import (
     signing_key_from,
 )
 from sitl.autopilot.transport import LinkSpec
+from sitl.tello.drone import EmulatedTello
+from sitl.tello.server import TelloServer
 from sitl.world import SCENARIOS, CameraConfig, World
 
 log = logging.getLogger("sitl.realtime")
@@ -79,6 +84,12 @@ class SimulatedVehicle:
     def set_velocity_target_ned(self, north, east, down, yaw_rate) -> None:
         self.world.set_velocity_target_ned(north, east, down, yaw_rate)
 
+    def set_velocity_target_body(self, forward, right, down, yaw_rate) -> None:
+        self.world.set_velocity_target_body(forward, right, down, yaw_rate)
+
+    def place(self, position_ned, yaw_rad):
+        return self.world.place(position_ned, yaw_rad)
+
     def step(self, dt_s: float) -> None:
         result = self.world.step(dt_s)
         if result.new_collision:
@@ -87,7 +98,7 @@ class SimulatedVehicle:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="vlfly sim", description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicle", choices=VEHICLES, default="px4")
+    ap.add_argument("--vehicle", choices=(*VEHICLES, "tello"), default="px4")
     ap.add_argument("--scenario", choices=SCENARIOS, default="box")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument(
@@ -97,6 +108,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="replace the default MAVLink links: udp:LISTEN[:HOST:PORT][@profile] "
         "or tcp:PORT[@profile]; repeatable (see python -m sitl.autopilot --help)",
     )
+    ap.add_argument("--tello-host", default="127.0.0.1", help="tello: address to listen on")
+    ap.add_argument("--tello-command-port", type=int, default=COMMAND_PORT, help="0: any free")
+    ap.add_argument("--tello-state-port", type=int, default=STATE_PORT, help="the client's")
+    ap.add_argument("--tello-battery", type=float, default=100.0, help="battery at start, %%")
     ap.add_argument("--system-id", type=int, default=1)
     ap.add_argument(
         "--param", action="append", type=parse_param, default=[], help="autopilot NAME=VALUE"
@@ -106,7 +121,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--camera-fov", type=float, default=82.6, help="horizontal, degrees")
     ap.add_argument("--camera-fps", type=float, default=15.0)
     ap.add_argument("--video-host", default="127.0.0.1")
-    ap.add_argument("--video-port", type=int, default=5600, help="0 disables video")
+    ap.add_argument(
+        "--video-port",
+        type=int,
+        default=None,
+        help="0 disables video; default 5600 (RTP), for a Tello 11111 (raw H.264 to the client)",
+    )
     ap.add_argument("--sdp", type=Path, default=None, help="write the stream's SDP here")
     ap.add_argument(
         "--scene-json",
@@ -128,6 +148,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.video_port is None:
+        args.video_port = VIDEO_PORT if args.vehicle == "tello" else 5600
     logging.basicConfig(
         level=args.log_level.upper(),
         stream=sys.stderr,
@@ -150,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
             autopilot.send_statustext(SEVERITY_WARNING, text)
 
     vehicle = SimulatedVehicle(world, on_collision)
+    if args.vehicle == "tello":
+        return _run_tello(args, world, vehicle, recorder, camera)
     try:
         autopilot = build_autopilot(
             args.vehicle,
@@ -179,26 +203,11 @@ def main(argv: list[str] | None = None) -> int:
             sdp_path=args.sdp,
         )
     if args.scene_json:
-        home = [float(v) for v in world.state.position_ned]
-        _write_json(
-            args.scene_json,
-            {
-                "vehicle": args.vehicle,
-                "layout": layout.to_dict(),
-                "home_world_ned": home,
-                "goal_local_ne": [layout.goal_north_m - home[0], layout.goal_east_m - home[1]],
-                "reference_path_local_ne": [
-                    [n - home[0], e - home[1]] for n, e in layout.reference_path_ned
-                ],
-                "video": None
-                if streamer is None
-                else {
-                    "host": args.video_host,
-                    "port": args.video_port,
-                    "sdp": str(args.sdp) if args.sdp else None,
-                },
-            },
-        )
+        video = None
+        if streamer is not None:
+            sdp = str(args.sdp) if args.sdp else None
+            video = {"host": args.video_host, "port": args.video_port, "sdp": sdp}
+        _write_json(args.scene_json, _scene(args, world, video))
     print(
         f"READY {args.vehicle} scenario={args.scenario} seed={args.seed} "
         f"goal={layout.goal_item!r} at N{layout.goal_north_m:.1f} E{layout.goal_east_m:.1f}",
@@ -241,6 +250,110 @@ def main(argv: list[str] | None = None) -> int:
         if streamer is not None:
             streamer.close()
         autopilot.close()
+        world.close()
+        if args.summary_json:
+            _write_json(args.summary_json, summary)
+        print(
+            "SUMMARY " + json.dumps({k: summary[k] for k in ("collisions", "sim_time_s")}),
+            flush=True,
+        )
+    return 0
+
+
+def _scene(args: argparse.Namespace, world: World, video: dict[str, Any] | None) -> dict[str, Any]:
+    layout = world.layout
+    home = [float(v) for v in world.state.position_ned]
+    return {
+        "vehicle": args.vehicle,
+        "layout": layout.to_dict(),
+        "home_world_ned": home,
+        "goal_local_ne": [layout.goal_north_m - home[0], layout.goal_east_m - home[1]],
+        "reference_path_local_ne": [
+            [n - home[0], e - home[1]] for n, e in layout.reference_path_ned
+        ],
+        "video": video,
+    }
+
+
+def _run_tello(
+    args: argparse.Namespace,
+    world: World,
+    vehicle: SimulatedVehicle,
+    recorder: GroundTruthRecorder,
+    camera: CameraConfig,
+) -> int:
+    """The emulated Tello flying the world's body; video starts on `streamon`, towards the
+    client that sent it (as the drone does), and stops on `streamoff`."""
+    drone = EmulatedTello(battery_pct=args.tello_battery, body=vehicle)
+    try:
+        server = TelloServer(drone, args.tello_host, args.tello_command_port, args.tello_state_port)
+    except OSError as error:
+        print(f"error: cannot start the emulated Tello: {error}", file=sys.stderr)
+        world.close()
+        return 2
+    video = {"port": args.video_port, "format": "raw-h264"} if args.video_port else None
+    if args.scene_json:
+        scene = _scene(args, world, video)
+        # The Tello's frame: x along its heading at power-on, not north.
+        scene["local_frame_yaw_rad"] = drone.power_on_yaw_rad
+        scene["tello"] = {"command_port": server.command_port, "state_port": server.state_port}
+        _write_json(args.scene_json, scene)
+    layout = world.layout
+    print(
+        f"READY tello scenario={args.scenario} seed={args.seed} command_port="
+        f"{server.command_port} goal={layout.goal_item!r} at N{layout.goal_north_m:.1f} "
+        f"E{layout.goal_east_m:.1f}",
+        flush=True,
+    )
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    streamer = None
+    frames_sent = frames_dropped = 0
+    frame_period = 1.0 / args.camera_fps
+    next_frame = time.monotonic()
+    started = time.monotonic()
+    try:
+        while not stop.is_set():
+            if args.duration is not None and time.monotonic() - started >= args.duration:
+                break
+            server.poll()
+            recorder.sample(world.state.time_s, False)
+            now = time.monotonic()
+            wanted = bool(args.video_port) and drone.streaming and server.client is not None
+            if wanted and streamer is None:
+                from sitl.video import RawH264UdpStreamer  # PyAV loads only when video is on
+
+                streamer = RawH264UdpStreamer(
+                    server.client[0], args.video_port, camera.width, camera.height, args.camera_fps
+                )
+            elif not wanted and streamer is not None:
+                frames_sent += streamer.frames_sent
+                frames_dropped += streamer.frames_dropped
+                streamer.close()
+                streamer = None
+            if streamer is not None and now >= next_frame:
+                next_frame = max(next_frame + frame_period, now - frame_period)
+                streamer.send(world.render(), time.time())
+    finally:
+        if streamer is not None:
+            frames_sent += streamer.frames_sent
+            frames_dropped += streamer.frames_dropped
+            streamer.close()
+        server.close()
+        summary = {
+            "scenario": args.scenario,
+            "seed": args.seed,
+            "vehicle": "tello",
+            "wall_time_s": time.monotonic() - started,
+            "sim_time_s": world.state.time_s,
+            "collisions": world.collisions,
+            "collision_points_world_ne": recorder.collision_points,
+            "track_world": recorder.track,
+            "final_world_ned": [float(v) for v in world.state.position_ned],
+            "tello_stats": server.summary(),
+            "video": {"frames_sent": frames_sent, "frames_dropped": frames_dropped},
+        }
         world.close()
         if args.summary_json:
             _write_json(args.summary_json, summary)

@@ -1,8 +1,10 @@
-"""The emulated Tello on real sockets: SDK commands on UDP, state datagrams to the client.
+"""The emulated Tello on real sockets: SDK commands on UDP, state and video to the client.
 
-Like the drone: it answers on its command port to whoever sent the command, and sends the state
+Like the drone: it answers on its command port to whoever sent the command, sends the state
 string about every 100 ms to that client's address on the state port (8890 by default; the real
-drone always uses 8890). Loopback ports are configurable so tests run side by side.
+drone always uses 8890) and, after `streamon`, raw H.264 to the client's video port (11111).
+Loopback ports are configurable so tests run side by side. `TelloServer` is the socket side
+only; `serve` runs it on the free kinematic body, `vlfly sim --vehicle tello` in the world.
 
     python -m sitl.tello [--host 127.0.0.1] [--command-port 8889] [--state-port 8890]
 """
@@ -25,50 +27,78 @@ from companion.vehicle.tello_protocol import (
 )
 from sitl.tello.drone import EmulatedTello
 
-TICK_S = 0.01
+TICK_S = 0.005
+
+
+class TelloServer:
+    """The drone's UDP side around an `EmulatedTello`; call `poll()` in the caller's loop."""
+
+    def __init__(self, drone: EmulatedTello, host: str, command_port: int, state_port: int) -> None:
+        self.drone = drone
+        self.state_port = state_port
+        self._commands = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._commands.bind((host, command_port))
+        self.command_port = self._commands.getsockname()[1]
+        self._state_out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._selector = selectors.DefaultSelector()
+        self._selector.register(self._commands, selectors.EVENT_READ)
+        self.client: tuple[str, int] | None = None
+        self.stats = {"datagrams": 0, "replies": 0, "state_sent": 0}
+        self._next_state = time.monotonic()
+
+    def poll(self, timeout_s: float = TICK_S) -> None:
+        """Wait up to `timeout_s` for commands, answer them, advance the drone, send state."""
+        for _key, _ in self._selector.select(timeout=timeout_s):
+            data, address = self._commands.recvfrom(2048)
+            self.stats["datagrams"] += 1
+            reply = self.drone.command(data, time.monotonic())
+            if self.drone.sdk_mode:
+                self.client = address
+            if reply is not None:
+                self._reply(reply, address)
+        now = time.monotonic()
+        for reply in self.drone.step(now):
+            if self.client is not None:
+                self._reply(reply, self.client)
+        if self.client is not None and now >= self._next_state:
+            self._next_state = max(self._next_state + STATE_PERIOD_S, now - STATE_PERIOD_S)
+            state = format_state(self.drone.state())
+            self._state_out.sendto(state, (self.client[0], self.state_port))
+            self.stats["state_sent"] += 1
+
+    def _reply(self, reply: bytes, address: tuple[str, int]) -> None:
+        self._commands.sendto(reply, address)
+        self.stats["replies"] += 1
+
+    def summary(self) -> dict[str, int]:
+        d = self.drone
+        return {
+            **self.stats,
+            "errors": d.errors,
+            "ignored": d.ignored,
+            "auto_landed": d.auto_landed,
+        }
+
+    def close(self) -> None:
+        self._selector.close()
+        self._commands.close()
+        self._state_out.close()
 
 
 def serve(host: str, command_port: int, state_port: int, battery_pct: float) -> dict[str, int]:
-    drone = EmulatedTello(battery_pct=battery_pct)
-    commands = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    commands.bind((host, command_port))
-    state_out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    selector = selectors.DefaultSelector()
-    selector.register(commands, selectors.EVENT_READ)
+    server = TelloServer(EmulatedTello(battery_pct=battery_pct), host, command_port, state_port)
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
-    client: tuple[str, int] | None = None
-    stats = {"datagrams": 0, "replies": 0, "state_sent": 0}
-    print("READY " + json.dumps({"command_port": commands.getsockname()[1],
+    print("READY " + json.dumps({"command_port": server.command_port,
                                  "state_port": state_port}), flush=True)  # fmt: skip
-    next_state = time.monotonic()
     try:
         while not stop["now"]:
-            for _key, _ in selector.select(timeout=TICK_S):
-                data, address = commands.recvfrom(2048)
-                stats["datagrams"] += 1
-                reply = drone.command(data, time.monotonic())
-                if drone.sdk_mode:
-                    client = address
-                if reply is not None:
-                    commands.sendto(reply, address)
-                    stats["replies"] += 1
-            now = time.monotonic()
-            for reply in drone.step(now):
-                if client is not None:
-                    commands.sendto(reply, client)
-                    stats["replies"] += 1
-            if client is not None and now >= next_state:
-                next_state = max(next_state + STATE_PERIOD_S, now - STATE_PERIOD_S)
-                state_out.sendto(format_state(drone.state()), (client[0], state_port))
-                stats["state_sent"] += 1
+            server.poll()
     except KeyboardInterrupt:
         pass
     finally:
-        commands.close()
-        state_out.close()
-    stats.update(errors=drone.errors, ignored=drone.ignored, auto_landed=drone.auto_landed)
-    return stats
+        server.close()
+    return server.summary()
 
 
 def main(argv: list[str] | None = None) -> int:
