@@ -35,6 +35,8 @@ log = logging.getLogger(__name__)
 
 def build_vehicle(profile: MissionProfile) -> Vehicle:
     config = profile.vehicle
+    if config.type == "tello":
+        return build_tello(profile)
     from companion.vehicle.mavlink_vehicle import MavlinkVehicle
     from companion.vehicle.signing import load_signing_key
 
@@ -54,10 +56,40 @@ def build_vehicle(profile: MissionProfile) -> Vehicle:
     )
 
 
+def build_tello(profile: MissionProfile) -> Vehicle:
+    """The Tello backend (imported only here: a PX4 user loads no Tello code)."""
+    from companion.vehicle.tello import StickCalibration, TelloVehicle
+
+    config = profile.vehicle
+    cal = config.calibration
+    return TelloVehicle(
+        config.host,
+        command_port=config.command_port,
+        state_port=config.state_port,
+        local_command_port=config.local_command_port,
+        calibration=StickCalibration(
+            rc_per_m_s=cal.rc_per_m_s,
+            rc_per_m_s_vertical=cal.rc_per_m_s_vertical,
+            rc_per_rad_s=cal.rc_per_rad_s,
+            dead_band=cal.dead_band,
+        ),
+        link_timeout_s=config.heartbeat_timeout_s,
+        reply_timeout_s=config.reply_timeout_s,
+        attempts=config.attempts,
+        keepalive_s=config.keepalive_s,
+        takeoff_timeout_s=config.takeoff_timeout_s,
+        stream_video=profile.camera.type == "tello",
+    )
+
+
 def build_camera(profile: MissionProfile, sdp_path: Path | None = None) -> FrameSource | None:
     camera = profile.camera
     if camera.type == "none":
         return None
+    if camera.type == "tello":
+        from companion.camera.tello_video import TelloVideoSource
+
+        return TelloVideoSource(camera.port)
     if camera.type == "rtp":
         from companion.camera.rtp import RtpH264Source
 
@@ -393,15 +425,24 @@ async def _fly_mission(
     camera_log = CameraLog() if camera else None
     async with AsyncExitStack() as stack:
         watcher = None
-        if camera is not None:
-            await stack.enter_async_context(camera)
+
+        async def first_frame() -> asyncio.Task[None]:
             first = await camera.wait_first_frame(timeout_s=camera_wait_s)
             say(f"camera: first frame {first.image_rgb.shape[1]}x{first.image_rgb.shape[0]}")
-            watcher = asyncio.create_task(_watch_camera(camera, camera_log), name="camera-log")
+            return asyncio.create_task(_watch_camera(camera, camera_log), name="camera-log")
+
+        # A Tello streams only after `streamon`, which its backend sends once connected.
+        video_after_connect = profile.camera.type == "tello"
+        if camera is not None:
+            await stack.enter_async_context(camera)
+            if not video_after_connect:
+                watcher = await first_frame()
         vehicle = build_vehicle(profile)
         stack.push_async_callback(vehicle.close)
         await vehicle.connect(timeout_s=profile.vehicle.connect_timeout_s)
         say(f"connected to the {profile.vehicle.type} autopilot at {profile.vehicle.connection}")
+        if camera is not None and video_after_connect:
+            watcher = await first_frame()
         uses_camera = planner_uses_camera(profile)
         runner = MissionRunner(
             profile,

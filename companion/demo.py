@@ -50,7 +50,15 @@ def _port_of(url: str) -> int:
 
 
 def sim_link_args(profile: MissionProfile, gcs_port: int = 14550) -> list[str]:
-    """The simulator's MAVLink links that match the profile's connection URL."""
+    """The simulator's MAVLink links (or Tello ports) that match the profile's vehicle."""
+    vehicle = profile.vehicle
+    if vehicle.type == "tello":
+        if vehicle.host not in ("127.0.0.1", "localhost"):
+            raise ConfigError(f"vehicle.host {vehicle.host!r}: the emulated Tello is on 127.0.0.1")
+        return [
+            "--tello-command-port", str(vehicle.command_port),
+            "--tello-state-port", str(vehicle.state_port),
+        ]  # fmt: skip
     url, port = profile.vehicle.connection, _port_of(profile.vehicle.connection)
     if profile.vehicle.type == "px4":
         if not url.startswith("udpin:"):
@@ -189,6 +197,8 @@ def run_demo(
     ]  # fmt: skip
     if profile.camera.type == "rtp":
         args += ["--video-port", str(profile.camera.port), "--sdp", str(sdp_path)]
+    elif profile.camera.type == "tello":
+        args += ["--video-port", str(profile.camera.port)]
     else:
         args += ["--video-port", "0"]
     started = time.monotonic()
@@ -219,7 +229,7 @@ def run_demo(
             fly_mission(
                 profile,
                 navigator,
-                sdp_path=sdp_path if scene.get("video") else None,
+                sdp_path=sdp_path if scene.get("video") and profile.camera.type == "rtp" else None,
                 progress=progress,
             )
         )
@@ -245,7 +255,12 @@ def run_demo(
     if result.outcome == "reached" and not arrived_near:
         report["outcome"] = "arrived_off_goal"
     report["reached_goal"] = result.outcome == "reached" and arrived_near
-    track_world = [(p.north_m + home[0], p.east_m + home[1]) for p in result.track]
+    yaw0 = scene.get("local_frame_yaw_rad", 0.0)
+    c, s = math.cos(yaw0), math.sin(yaw0)
+    track_world = [
+        (home[0] + c * p.north_m - s * p.east_m, home[1] + s * p.north_m + c * p.east_m)
+        for p in result.track
+    ]
     plot_trajectory(
         out_dir / "trajectory.png",
         title=f"{profile.vehicle.type} SITL, {scenario} seed {seed}: {result.outcome}, "

@@ -90,6 +90,46 @@ class MavlinkVehicleConfig(_Strict):
         return self
 
 
+class StickCalibrationConfig(_Strict):
+    """Tello `rc` sticks per unit of velocity (measure with `vlfly tello calibrate`): the drone
+    moves at `rc / rc_per_m_s` for sticks beyond `dead_band`, not at all inside it."""
+
+    rc_per_m_s: float = Field(default=100.0, gt=0, le=1000)
+    rc_per_m_s_vertical: float = Field(default=100.0, gt=0, le=1000)
+    rc_per_rad_s: float = Field(default=57.3, gt=0, le=1000)
+    dead_band: int = Field(default=5, ge=0, le=50)
+
+
+class TelloVehicleConfig(_Strict):
+    """A DJI Tello (SDK 2.0) on its Wi-Fi: commands to `host:command_port`, state back on
+    local UDP `state_port` (the drone always sends to 8890; other values are for emulators)."""
+
+    type: Literal["tello"]
+    host: str = "192.168.10.1"
+    command_port: int = Field(default=8889, ge=1, le=65535)
+    state_port: int = Field(default=8890, ge=1, le=65535)
+    local_command_port: int = Field(
+        default=0, ge=0, le=65535, description="where replies come back; 0: any free port"
+    )
+    reply_timeout_s: float = Field(default=7.0, gt=0, le=60)
+    attempts: int = Field(default=3, ge=1, le=10, description="for commands safe to repeat")
+    keepalive_s: float = Field(default=5.0, gt=0, lt=15, description="under the 15 s auto-land")
+    takeoff_timeout_s: float = Field(default=20.0, gt=0, le=120)
+    heartbeat_timeout_s: float = Field(
+        default=1.0, gt=0, le=60, description="no state datagram this long: link lost"
+    )
+    connect_timeout_s: float = Field(default=30.0, gt=0)
+    ready_timeout_s: float = Field(default=20.0, gt=0)
+    calibration: StickCalibrationConfig = StickCalibrationConfig()
+
+    @property
+    def connection(self) -> str:
+        return f"udp:{self.host}:{self.command_port}"
+
+
+VehicleConfig = Annotated[MavlinkVehicleConfig | TelloVehicleConfig, Field(discriminator="type")]
+
+
 class LimitsConfig(_Strict):
     """Hard limits the safety supervisor enforces on every command."""
 
@@ -136,8 +176,17 @@ class NoCameraConfig(_Strict):
     type: Literal["none"]
 
 
+class TelloCameraConfig(_Strict):
+    """The Tello's own camera: raw H.264 on local UDP `port` after `streamon` (sent by the
+    Tello backend; needs `vehicle.type: tello`)."""
+
+    type: Literal["tello"]
+    port: int = Field(default=11111, ge=1, le=65535)
+
+
 CameraConfig = Annotated[
-    RtpCameraConfig | OpenCvCameraConfig | NoCameraConfig, Field(discriminator="type")
+    RtpCameraConfig | OpenCvCameraConfig | NoCameraConfig | TelloCameraConfig,
+    Field(discriminator="type"),
 ]
 
 
@@ -503,7 +552,7 @@ class OperatorConfig(_Strict):
 
 class MissionProfile(_Strict):
     name: str
-    vehicle: MavlinkVehicleConfig
+    vehicle: VehicleConfig
     limits: LimitsConfig = LimitsConfig()
     rates: RatesConfig = RatesConfig()
     camera: CameraConfig = NoCameraConfig(type="none")
@@ -513,6 +562,18 @@ class MissionProfile(_Strict):
     planner: PlannerConfig = GoalSeekerPlannerConfig(type="goal_seeker")
     safety: SafetyConfig = SafetyConfig()
     operator: OperatorConfig = OperatorConfig()
+
+    @model_validator(mode="after")
+    def _check_tello(self) -> MissionProfile:
+        tello = self.vehicle.type == "tello"
+        if self.camera.type == "tello" and not tello:
+            raise ValueError("camera type 'tello' needs vehicle type 'tello'")
+        if tello and self.operator.rc.enabled:
+            raise ValueError(
+                "operator.rc needs an autopilot's RC_CHANNELS; a Tello has no RC link "
+                "(use the MQTT operator link)"
+            )
+        return self
 
 
 def _format_error(path: Path, error: ValidationError) -> str:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import signal
 import sys
 import threading
@@ -260,17 +261,29 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _scene(args: argparse.Namespace, world: World, video: dict[str, Any] | None) -> dict[str, Any]:
+def _scene(
+    args: argparse.Namespace,
+    world: World,
+    video: dict[str, Any] | None,
+    local_frame_yaw_rad: float = 0.0,
+) -> dict[str, Any]:
+    """What the companion's side needs to know about the world, in the vehicle's local frame:
+    the autopilots' is north/east from home; the Tello's has x along its power-on heading."""
     layout = world.layout
     home = [float(v) for v in world.state.position_ned]
+    c, s = math.cos(local_frame_yaw_rad), math.sin(local_frame_yaw_rad)
+
+    def local(north: float, east: float) -> list[float]:
+        dn, de = north - home[0], east - home[1]
+        return [c * dn + s * de, -s * dn + c * de]
+
     return {
         "vehicle": args.vehicle,
         "layout": layout.to_dict(),
         "home_world_ned": home,
-        "goal_local_ne": [layout.goal_north_m - home[0], layout.goal_east_m - home[1]],
-        "reference_path_local_ne": [
-            [n - home[0], e - home[1]] for n, e in layout.reference_path_ned
-        ],
+        "local_frame_yaw_rad": local_frame_yaw_rad,
+        "goal_local_ne": local(layout.goal_north_m, layout.goal_east_m),
+        "reference_path_local_ne": [local(n, e) for n, e in layout.reference_path_ned],
         "video": video,
     }
 
@@ -293,9 +306,7 @@ def _run_tello(
         return 2
     video = {"port": args.video_port, "format": "raw-h264"} if args.video_port else None
     if args.scene_json:
-        scene = _scene(args, world, video)
-        # The Tello's frame: x along its heading at power-on, not north.
-        scene["local_frame_yaw_rad"] = drone.power_on_yaw_rad
+        scene = _scene(args, world, video, drone.power_on_yaw_rad)
         scene["tello"] = {"command_port": server.command_port, "state_port": server.state_port}
         _write_json(args.scene_json, scene)
     layout = world.layout

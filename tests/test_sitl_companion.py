@@ -1,22 +1,21 @@
 """The companion's real MAVLink backend against each emulated autopilot in its own process.
 
-One conformance suite run over both flavours: the same flight, the same failure injections,
-over real UDP/TCP sockets. The emulators fly the kinematic multirotor (no rendering) so the
-suite stays fast; `test_sitl_demo.py` flies the full MuJoCo world with video.
+What is particular to each autopilot (its setpoint-loss behaviour, garbage on its links), over
+real UDP/TCP sockets; what every backend must do alike is in `test_vehicle_conformance.py`.
+The emulators fly the kinematic multirotor (no rendering) so the suite stays fast;
+`test_sitl_demo.py` flies the full MuJoCo world with video.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import math
 import socket
 import time
 from dataclasses import dataclass
 
 import pytest
 
-from companion.control.goal_seeker import GoalSeeker, SeekerLimits
 from companion.streamer import SetpointStreamer
 from companion.types import VelocityCommand
 from companion.vehicle.mavlink_vehicle import MavlinkVehicle
@@ -25,7 +24,6 @@ from sitl.autopilot.testing import EmulatorProcess, MavPeer, free_udp_port
 pytestmark = pytest.mark.sitl
 
 FLAVOURS = ("px4", "ardupilot")
-HOLD_MODE = {"px4": (1, 4, 3), "ardupilot": (1, 5, 0)}  # DO_SET_MODE params: AUTO.LOITER / LOITER
 
 
 def free_tcp_port() -> int:
@@ -87,40 +85,6 @@ def speed(vehicle: MavlinkVehicle) -> float:
     return v.horizontal_speed_m_s
 
 
-@pytest.mark.parametrize("flavour", FLAVOURS)
-def test_connect_arm_takeoff_fly_to_target_and_land(flavour):
-    async def mission(env: Sitl) -> None:
-        async with MavlinkVehicle(env.url, flavour) as vehicle:
-            assert vehicle.telemetry.autopilot_connected
-            await airborne(vehicle, 1.5)
-            assert -position(vehicle).down_m == pytest.approx(1.5, abs=0.35)
-            target = (3.0, 2.0)
-            seeker = GoalSeeker([target], 1.5, SeekerLimits(1.0, 0.5, 0.5, 0.8), 0.3)
-            async with SetpointStreamer(vehicle, rate_hz=20) as streamer:
-                await vehicle.start_velocity_control()
-                assert vehicle.in_companion_mode
-                deadline = time.monotonic() + 30
-                while not seeker.reached(position(vehicle)):
-                    assert time.monotonic() < deadline, "did not reach the target"
-                    assert not vehicle.operator_took_over.is_set()
-                    streamer.set(seeker.command(vehicle.telemetry, time.monotonic()))
-                    await asyncio.sleep(0.1)
-                streamer.set(VelocityCommand.hover(time.monotonic()))
-                await asyncio.sleep(0.5)
-                assert streamer.stats.achieved_rate_hz == pytest.approx(20, rel=0.15)
-            p = position(vehicle)
-            assert math.hypot(p.north_m - 3.0, p.east_m - 2.0) <= 0.45
-            await vehicle.land()
-            assert not vehicle.telemetry.armed
-            assert -position(vehicle).down_m < 0.1
-            assert vehicle.counters.bad_packets == 0
-
-    with sitl(flavour) as env:
-        run(mission(env))
-        stats = env.emulator.stop()
-    assert stats is not None
-
-
 def test_px4_setpoint_loss_triggers_px4_failsafe_after_about_one_second():
     async def mission(env: Sitl) -> tuple[float, str]:
         async with MavlinkVehicle(env.url, "px4") as vehicle:
@@ -170,35 +134,6 @@ def test_ardupilot_setpoint_loss_holds_velocity_for_guid_timeout_then_stops():
     assert 2.5 <= held_s <= 3.6  # GUID_TIMEOUT 3 s: the last command is held
     assert stopped_s <= 5.0  # then it decelerates to a stop
     assert mode == "GUIDED"  # no mode change: ArduPilot just stops
-
-
-@pytest.mark.parametrize("flavour", FLAVOURS)
-def test_gcs_mode_change_stops_the_companion_which_does_not_take_control_back(flavour):
-    async def mission(env: Sitl, gcs: MavPeer) -> None:
-        async with MavlinkVehicle(env.url, flavour) as vehicle:
-            await airborne(vehicle)
-            async with SetpointStreamer(vehicle, rate_hz=20) as streamer:
-                await vehicle.start_velocity_control()
-                for _ in range(10):
-                    streamer.set(VelocityCommand(0.5, 0.0, 0.0, 0.0, time.monotonic()))
-                    await asyncio.sleep(0.1)
-                # The operator switches to a hold mode from the ground station.
-                result = await asyncio.to_thread(gcs.command, 176, *HOLD_MODE[flavour])
-                assert result == 0  # MAV_RESULT_ACCEPTED
-                await asyncio.wait_for(vehicle.operator_took_over.wait(), 5)
-                await asyncio.wait_for(streamer.stopped.wait(), 2)
-                sent = vehicle.counters.setpoints_sent
-                for _ in range(30):  # the mission loop keeps trying for 3 s ...
-                    streamer.set(VelocityCommand(0.5, 0.0, 0.0, 0.0, time.monotonic()))
-                    await asyncio.sleep(0.1)
-                assert vehicle.counters.setpoints_sent == sent  # ... but nothing is sent
-            assert vehicle.telemetry.mode in ("AUTO.LOITER", "LOITER")
-            assert not vehicle.in_companion_mode
-
-    with sitl(flavour) as env, MavPeer(f"udpin:127.0.0.1:{env.gcs_port}", source_system=255,
-                                       source_component=190) as gcs:  # fmt: skip
-        assert gcs.wait_heartbeat(10) is not None
-        run(mission(env, gcs))
 
 
 def corrupted_frames() -> list[bytes]:

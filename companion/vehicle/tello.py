@@ -179,6 +179,7 @@ class TelloVehicle(Vehicle):
         self._armed = False
         self._commanding = False  # from arm() on: a mode change nobody asked for is a take-over
         self._ground_since_s: float | None = None
+        self._last_rc_up = 0  # the up/down stick we last sent
         self._mode = "GROUND"
         self._home: PositionNed | None = None
         self._last_yaw: tuple[float, float] | None = None
@@ -303,7 +304,7 @@ class TelloVehicle(Vehicle):
         self._counts["messages_received"] += 1
         self._last_state_s = now
         self._state_seen.set()
-        self._watch_ground(height_m, tof_cm, now)
+        self._watch_self_landing(height_m, tof_cm, vgz, now)
         self.estimator.update(vgx, vgy, now, moving=self._flying)
         north, east = self.estimator.position_ne
         yaw_rate = 0.0
@@ -331,21 +332,34 @@ class TelloVehicle(Vehicle):
             battery_time_s=now,
         )
 
-    def _watch_ground(self, height_m: float, tof_cm: float, now: float) -> None:
-        """A drone we think flies but that sits on the ground landed by itself."""
+    def _watch_self_landing(
+        self, height_m: float, tof_cm: float, down_m_s: float, now: float
+    ) -> None:
+        """The one take-over a Tello can show: it lands by itself (its 15 s auto-land, a low
+        battery, another app's `land`). Seen as a descent our sticks never asked for, lasting
+        `LANDED_AFTER_S`, or as sitting on the ground while we think it flies."""
         on_ground = height_m <= 0.0 and tof_cm <= GROUND_TOF_CM
-        if not (self._flying and on_ground) or self._mode in ("TAKEOFF", "LANDING"):
+        if self._mode == "AUTO_LAND" and on_ground:
+            self._flying = self._armed = False  # down: the hub update that follows says so
+        if not self._flying or self._mode in ("TAKEOFF", "LANDING", "AUTO_LAND"):
+            self._ground_since_s = None
+            return
+        sinking = self._mode == COMPANION_MODE and down_m_s >= 0.3 and self._last_rc_up >= 0
+        if not (on_ground or sinking):
             self._ground_since_s = None
             return
         if self._ground_since_s is None:
             self._ground_since_s = now
-        elif now - self._ground_since_s >= LANDED_AFTER_S:
-            self._ground_since_s = None
+            return
+        if now - self._ground_since_s < LANDED_AFTER_S:
+            return
+        self._ground_since_s = None
+        if on_ground:
             self._flying = self._armed = False
-            if self._commanding:
-                log.warning("the Tello landed by itself (auto-land or battery)")
-                self._flag_takeover("AUTO_LAND")
-            self._set_mode("AUTO_LAND", by_companion=False)
+        if self._commanding:
+            log.warning("the Tello is landing by itself (auto-land, battery or another app)")
+            self._flag_takeover("AUTO_LAND")
+        self._set_mode("AUTO_LAND", by_companion=False)
 
     async def _watch_link_forever(self) -> None:
         was_connected = True
@@ -492,6 +506,7 @@ class TelloVehicle(Vehicle):
             self._counts["setpoints_dropped"] += 1  # sticks would cancel the manoeuvre
             return
         self._send_text("rc {} {} {} {}".format(*sticks))
+        self._last_rc_up = sticks[2]
         self._counts["setpoints_sent"] += 1
 
     async def hover(self) -> None:

@@ -31,10 +31,13 @@ def free_udp_port() -> int:
 
 
 class EmulatorProcess:
-    """`python -m sitl.autopilot ARGS` as a child process (context manager)."""
+    """`python -m sitl.autopilot ARGS` (or another emulator `module` that prints READY and
+    STATS lines the same way, such as sitl.tello) as a child process (context manager)."""
 
-    def __init__(self, args: Sequence[str], startup_timeout_s: float = 30.0) -> None:
-        self.args = [sys.executable, "-m", "sitl.autopilot", *args]
+    def __init__(
+        self, args: Sequence[str], startup_timeout_s: float = 30.0, module: str = "sitl.autopilot"
+    ) -> None:
+        self.args = [sys.executable, "-m", module, *args]
         self.startup_timeout_s = startup_timeout_s
         self.proc: subprocess.Popen[str] | None = None
         self.ready: dict = {}

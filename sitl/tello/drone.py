@@ -78,11 +78,14 @@ class EmulatedTello:
         sticks: StickResponse | None = None,
         battery_pct: float = 100.0,
         body: TelloBody | None = None,
+        auto_land_s: float = AUTO_LAND_S,
     ) -> None:
+        self.auto_land_s = auto_land_s
         self.sticks = sticks or StickResponse()
         self.body: TelloBody = body or FreeBody(MultirotorLimits(max_horizontal_speed_m_s=3.0))
         # The drone's own frame: yaw 0 and x forward at power-on (it has no compass heading).
         self.power_on_yaw_rad = float(self.body.state.yaw_rad)
+        self._origin_ned = np.array(self.body.state.position_ned, dtype=float)
         self.battery_pct = battery_pct
         self.sdk_mode = False
         self.streaming = False
@@ -242,7 +245,7 @@ class EmulatedTello:
             return []
         self._now_s = now_s
         replies: list[bytes] = []
-        quiet = self.last_command_s is not None and now_s - self.last_command_s > AUTO_LAND_S
+        quiet = self.last_command_s is not None and now_s - self.last_command_s > self.auto_land_s
         landing = self._task is not None and self._task[0] in ("land", "auto_land")
         if self.flying and quiet and not landing:
             self.auto_landed += 1
@@ -311,6 +314,18 @@ class EmulatedTello:
         return None
 
     # --- what the state string says ---------------------------------------------------------
+
+    def local_position(self) -> tuple[float, float, float]:
+        """Where the drone is in its own frame (x ahead at power-on, y right, z down) from
+        where it was powered on: the truth the companion's dead reckoning estimates."""
+        yaw0 = self.power_on_yaw_rad
+        delta = np.asarray(self.body.state.position_ned, dtype=float) - self._origin_ned
+        north, east, down = (float(v) for v in delta)
+        return (
+            north * math.cos(yaw0) + east * math.sin(yaw0),
+            -north * math.sin(yaw0) + east * math.cos(yaw0),
+            down,
+        )
 
     def state(self) -> TelloState:
         st = self.body.state

@@ -20,6 +20,7 @@ import sys
 import time
 
 from companion.vehicle.tello_protocol import (
+    AUTO_LAND_S,
     COMMAND_PORT,
     STATE_PERIOD_S,
     STATE_PORT,
@@ -70,13 +71,17 @@ class TelloServer:
         self._commands.sendto(reply, address)
         self.stats["replies"] += 1
 
-    def summary(self) -> dict[str, int]:
+    def summary(self) -> dict[str, object]:
         d = self.drone
         return {
             **self.stats,
             "errors": d.errors,
             "ignored": d.ignored,
             "auto_landed": d.auto_landed,
+            "flying": d.flying,
+            "battery_pct": round(d.battery_pct, 2),
+            # Ground truth, in the drone's own frame (x along its heading at power-on).
+            "position_local": [round(v, 3) for v in d.local_position()],
         }
 
     def close(self) -> None:
@@ -85,8 +90,11 @@ class TelloServer:
         self._state_out.close()
 
 
-def serve(host: str, command_port: int, state_port: int, battery_pct: float) -> dict[str, int]:
-    server = TelloServer(EmulatedTello(battery_pct=battery_pct), host, command_port, state_port)
+def serve(
+    host: str, command_port: int, state_port: int, battery_pct: float, auto_land_s: float
+) -> dict[str, object]:
+    drone = EmulatedTello(battery_pct=battery_pct, auto_land_s=auto_land_s)
+    server = TelloServer(drone, host, command_port, state_port)
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     print("READY " + json.dumps({"command_port": server.command_port,
@@ -107,8 +115,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--command-port", type=int, default=COMMAND_PORT, help="0: any free")
     parser.add_argument("--state-port", type=int, default=STATE_PORT)
     parser.add_argument("--battery", type=float, default=100.0, help="battery at start, %%")
+    parser.add_argument(
+        "--auto-land-s", type=float, default=AUTO_LAND_S, help="quiet time before it lands itself"
+    )
     args = parser.parse_args(argv)
-    stats = serve(args.host, args.command_port, args.state_port, args.battery)
+    stats = serve(args.host, args.command_port, args.state_port, args.battery, args.auto_land_s)
     print("STATS " + json.dumps(stats), flush=True)
     return 0
 

@@ -1,0 +1,284 @@
+"""One conformance suite for every `Vehicle` backend, each against its emulator in real time.
+
+The same checks run on pymavlink-PX4, pymavlink-ArduPilot and the Tello: connect, arm, take
+off, fly a velocity plan to a target, hover on stale commands, land, an operator take-over,
+link loss, and the safety supervisor's signal exit with `vlfly fly` as a separate process. Each
+emulator runs in its own process over real sockets. What a backend cannot do the same way is
+said where it differs: a Tello's position is dead-reckoned (checked against the emulator's truth),
+and its only take-over is landing by itself (here: another app sends it `land`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import signal
+import socket
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+import yaml
+from fault_harness import FAST_SAFETY, companion
+
+from companion.control.goal_seeker import GoalSeeker, SeekerLimits
+from companion.errors import LinkLostError, OperatorTookOver
+from companion.streamer import SetpointStreamer
+from companion.types import VelocityCommand
+from companion.vehicle.base import Vehicle
+from companion.vehicle.mavlink_vehicle import MavlinkVehicle
+from companion.vehicle.tello import TelloVehicle
+from sitl.autopilot.testing import EmulatorProcess, MavPeer, free_udp_port
+
+pytestmark = pytest.mark.sitl
+
+BACKENDS = ("pymavlink-px4", "pymavlink-ardupilot", "tello")
+HOLD_MODE = {"px4": (1, 4, 3), "ardupilot": (1, 5, 0)}  # DO_SET_MODE: AUTO.LOITER / LOITER
+
+
+@dataclass
+class Rig:
+    name: str
+    make_vehicle: Callable[[], Vehicle]
+    emulator: EmulatorProcess
+    take_over: Callable[[], None]  # what a pilot (or, for a Tello, another app) does
+    profile_vehicle: dict  # the profile's `vehicle:` section for `vlfly fly`
+
+    def truth_local(self) -> tuple[float, float, float] | None:
+        """The emulator's own position in the vehicle's frame (Tello only; after stop)."""
+        stats = self.emulator.stop()
+        return tuple(stats["position_local"]) if stats and "position_local" in stats else None
+
+
+@contextlib.contextmanager
+def rig(name: str) -> Iterator[Rig]:
+    if name == "tello":
+        yield from _tello_rig()
+    else:
+        yield from _mavlink_rig(name.split("-", 1)[1])
+
+
+def _mavlink_rig(flavour: str) -> Iterator[Rig]:
+    port, gcs_port = free_udp_port(), free_udp_port()
+    profile = "onboard" if flavour == "px4" else "ardupilot"
+    gcs_profile = "normal" if flavour == "px4" else "ardupilot_gcs"
+    args = ["--vehicle", flavour, "--ready-delay", "0.3"]
+    args += ["--link", f"udp:0:127.0.0.1:{port}@{profile}"]
+    args += ["--link", f"udp:0:127.0.0.1:{gcs_port}@{gcs_profile}"]
+    url = f"udpin:127.0.0.1:{port}"
+    with (
+        EmulatorProcess(args) as emulator,
+        MavPeer(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190) as gcs,
+    ):
+        assert gcs.wait_heartbeat(10) is not None
+
+        def take_over() -> None:
+            assert gcs.command(176, *HOLD_MODE[flavour]) == 0  # MAV_RESULT_ACCEPTED
+
+        yield Rig(
+            f"pymavlink-{flavour}",
+            lambda: MavlinkVehicle(url, flavour, link_timeout_s=1.5),
+            emulator,
+            take_over,
+            {"type": flavour, "connection": url, "heartbeat_timeout_s": 2.0},
+        )
+
+
+def _tello_rig() -> Iterator[Rig]:
+    state_port = free_udp_port()
+    args = ["--command-port", "0", "--state-port", str(state_port)]
+    with EmulatorProcess(args, module="sitl.tello") as emulator:
+        command_port = emulator.ready["command_port"]
+
+        def take_over() -> None:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other_app:
+                other_app.settimeout(2.0)
+                for text in (b"command", b"land"):
+                    other_app.sendto(text, ("127.0.0.1", command_port))
+                    if text == b"command":
+                        assert other_app.recv(64) == b"ok"
+
+        yield Rig(
+            "tello",
+            lambda: TelloVehicle(
+                "127.0.0.1",
+                command_port=command_port,
+                state_port=state_port,
+                bind_host="127.0.0.1",
+                keepalive_s=2.0,
+            ),
+            emulator,
+            take_over,
+            {
+                "type": "tello",
+                "host": "127.0.0.1",
+                "command_port": command_port,
+                "state_port": state_port,
+            },
+        )
+
+
+def run(coro, timeout_s: float = 90.0):
+    return asyncio.run(asyncio.wait_for(coro, timeout_s))
+
+
+def horizontal(vehicle: Vehicle) -> tuple[float, float]:
+    p = vehicle.telemetry.position_ned
+    assert p is not None
+    return p.north_m, p.east_m
+
+
+async def airborne(vehicle: Vehicle, altitude_m: float = 1.5) -> None:
+    await vehicle.wait_ready(20)
+    await vehicle.arm()
+    await vehicle.takeoff(altitude_m)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_connect_arm_take_off_fly_to_a_target_and_land(backend):
+    target = (3.0, 2.0)
+
+    async def mission(r: Rig) -> tuple[float, float]:
+        async with r.make_vehicle() as vehicle:
+            assert vehicle.is_connected and vehicle.telemetry.autopilot_connected
+            await airborne(vehicle, 1.5)
+            height = -vehicle.telemetry.position_ned.down_m
+            assert height == pytest.approx(1.5, abs=0.35)
+            seeker = GoalSeeker([target], 1.5, SeekerLimits(1.0, 0.5, 0.5, 0.8), 0.3)
+            async with SetpointStreamer(vehicle, rate_hz=20) as streamer:
+                await vehicle.start_velocity_control()
+                assert vehicle.in_companion_mode
+                deadline = time.monotonic() + 30
+                while not seeker.reached(vehicle.telemetry.position_ned):
+                    assert time.monotonic() < deadline, "did not reach the target"
+                    assert not vehicle.operator_took_over.is_set()
+                    streamer.set(seeker.command(vehicle.telemetry, time.monotonic()))
+                    await asyncio.sleep(0.1)
+                streamer.set(VelocityCommand.hover(time.monotonic()))
+                await asyncio.sleep(0.5)
+                assert streamer.stats.achieved_rate_hz == pytest.approx(20, rel=0.15)
+            north, east = horizontal(vehicle)
+            assert math.hypot(north - target[0], east - target[1]) <= 0.45
+            await vehicle.land()
+            assert not vehicle.telemetry.in_air and not vehicle.telemetry.armed
+            assert -vehicle.telemetry.position_ned.down_m < 0.1
+            assert vehicle.counters.bad_packets == 0
+            return north, east
+
+    with rig(backend) as r:
+        estimate = run(mission(r))
+        truth = r.truth_local()
+    if truth is not None:  # the Tello: its dead reckoning against the emulator's truth
+        error = math.hypot(estimate[0] - truth[0], estimate[1] - truth[1])
+        print(f"dead reckoning error after the flight: {error:.3f} m")
+        assert error <= 0.3
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_stale_commands_make_it_hover(backend):
+    async def mission(r: Rig) -> float:
+        async with r.make_vehicle() as vehicle:
+            await airborne(vehicle, 1.2)
+            async with SetpointStreamer(vehicle, rate_hz=20, stale_after_s=0.5) as streamer:
+                await vehicle.start_velocity_control()
+                for _ in range(20):
+                    streamer.set(VelocityCommand(0.8, 0.0, 0.0, 0.0, time.monotonic()))
+                    await asyncio.sleep(0.1)
+                speed = vehicle.telemetry.velocity_ned.horizontal_speed_m_s
+                assert speed > 0.5
+                last_fresh = time.monotonic()  # the navigator goes quiet
+                await vehicle.wait_until(
+                    lambda t: t.velocity_ned.horizontal_speed_m_s < 0.1, timeout_s=4
+                )
+                stopped_after = time.monotonic() - last_fresh
+                assert streamer.stats.stale_ticks > 0
+                assert not vehicle.operator_took_over.is_set()
+            await vehicle.land()
+            return stopped_after
+
+    with rig(backend) as r:
+        stopped_after = run(mission(r))
+    assert stopped_after <= 2.5  # 0.5 s stale limit, then braking from 0.8 m/s
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_an_operator_take_over_stops_the_companion_for_good(backend):
+    async def mission(r: Rig) -> None:
+        async with r.make_vehicle() as vehicle:
+            await airborne(vehicle, 1.2)
+            async with SetpointStreamer(vehicle, rate_hz=20) as streamer:
+                await vehicle.start_velocity_control()
+                for _ in range(10):
+                    streamer.set(VelocityCommand(0.5, 0.0, 0.0, 0.0, time.monotonic()))
+                    await asyncio.sleep(0.1)
+                await asyncio.to_thread(r.take_over)
+                await asyncio.wait_for(vehicle.operator_took_over.wait(), 5)
+                await asyncio.wait_for(streamer.stopped.wait(), 2)
+                sent = vehicle.counters.setpoints_sent
+                for _ in range(20):  # the mission loop keeps trying ...
+                    streamer.set(VelocityCommand(0.5, 0.0, 0.0, 0.0, time.monotonic()))
+                    await asyncio.sleep(0.1)
+                assert vehicle.counters.setpoints_sent == sent  # ... and nothing goes out
+            assert not vehicle.in_companion_mode
+            with pytest.raises(OperatorTookOver):
+                await vehicle.send_velocity(VelocityCommand(0.5, 0, 0, 0, time.monotonic()))
+            with pytest.raises(OperatorTookOver):
+                await vehicle.start_velocity_control()
+
+    with rig(backend) as r:
+        run(mission(r))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_link_loss_is_seen_and_fails_whoever_waits(backend):
+    async def mission(r: Rig) -> float:
+        async with r.make_vehicle() as vehicle:
+            await airborne(vehicle, 1.2)
+            waiting = asyncio.ensure_future(vehicle.wait_until(lambda t: False, timeout_s=20))
+            await asyncio.to_thread(r.emulator.stop)  # the aircraft's side goes silent
+            gone = time.monotonic()
+            with pytest.raises(LinkLostError):
+                await waiting
+            lost_after = time.monotonic() - gone
+            assert not vehicle.is_connected
+            assert not vehicle.telemetry.autopilot_connected
+            assert vehicle.counters.link_losses >= 1
+            return lost_after
+
+    with rig(backend) as r:
+        lost_after = run(mission(r))
+    assert lost_after <= 3.0  # the backend's link timeout (1-1.5 s here) plus a poll
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_sigint_in_flight_ends_landed_through_the_supervisor(backend, tmp_path: Path):
+    with rig(backend) as r:
+        data = {
+            "name": f"conformance-{backend}",
+            "vehicle": {**r.profile_vehicle, "connect_timeout_s": 15, "ready_timeout_s": 20},
+            "limits": {"max_forward_m_s": 0.5, "takeoff_altitude_m": 1.2, "max_altitude_m": 2.5},
+            "rates": {"setpoint_hz": 20, "control_hz": 20, "stale_command_s": 0.5},
+            "mission": {"goal": {"north_m": 6.0, "east_m": 0.0}, "timeout_s": 60},
+            "planner": {"type": "goal_seeker"},
+            "safety": FAST_SAFETY,
+        }
+        if backend == "tello":
+            data["operator"] = {"mavlink": {"enabled": False}}
+        profile = tmp_path / "profile.yaml"
+        profile.write_text(yaml.safe_dump(data, sort_keys=False))
+        with companion(tmp_path, profile) as proc:
+            proc.wait_for("navigating", timeout_s=40)
+            time.sleep(1.0)
+            proc.signal(signal.SIGINT)
+            code = proc.wait(60)
+            report = proc.report()
+            time.sleep(0.5)
+        stats = r.emulator.stop()
+    assert code == 130 and report["outcome"] == "stopped", proc.output
+    failsafe = report["failsafe"]
+    assert failsafe["end"] == "landed" and failsafe["deciding_trigger"] == "stop", failsafe
+    if backend == "tello":
+        assert stats is not None and stats["flying"] is False
