@@ -567,7 +567,9 @@ class MissionProfile(_Strict):
     def _check_tello(self) -> MissionProfile:
         tello = self.vehicle.type == "tello"
         if self.camera.type == "tello" and not tello:
-            raise ValueError("camera type 'tello' needs vehicle type 'tello'")
+            raise ValueError(
+                f"camera.type 'tello' needs vehicle.type 'tello', not {self.vehicle.type!r}"
+            )
         if tello and self.operator.rc.enabled:
             raise ValueError(
                 "operator.rc needs an autopilot's RC_CHANNELS; a Tello has no RC link "
@@ -586,7 +588,9 @@ def _format_error(path: Path, error: ValidationError) -> str:
         elif item["type"] == "literal_error":
             message = f"{message}, got {item.get('input')!r}"
         elif item["type"] == "union_tag_invalid":
-            message = f"{message}"
+            ctx = item.get("ctx", {})
+            field = f"{field}.{ctx.get('discriminator', 'type')}".replace("'", "")
+            message = f"must be one of {ctx.get('expected_tags')}, got {ctx.get('tag')!r}"
         elif "input" in item and not isinstance(item["input"], dict):
             message = f"{message} (got {item['input']!r})"
         lines.append(f"  field '{field}': {message}")

@@ -44,9 +44,14 @@ def random_fence(rng: random.Random) -> tuple[dict, Geofence]:
     )
 
 
-def fly_one(seed: int) -> tuple[float, int]:
-    """(closest approach to the fence in metres over the flight, commands cut)."""
+def fly_one(seed: int, drift_m_s: float = 0.0, sigma_m_s: float = 0.0) -> tuple[float, int]:
+    """(closest approach to the fence in metres over the flight, commands cut).
+
+    `drift_m_s`: the position the supervisor sees drifts off the truth at this speed, in a
+    random direction (a dead-reckoned Tello); `sigma_m_s` is how fast its stated 1-sigma
+    uncertainty grows."""
     rng = random.Random(seed)
+    drift_heading = rng.uniform(-math.pi, math.pi)
     fence_yaml, fence = random_fence(rng)
     speed = rng.uniform(0.5, 2.0)
     profile = parse_profile(
@@ -77,9 +82,12 @@ def fly_one(seed: int) -> tuple[float, int]:
         st = vehicle.state
         n, e, d = (float(v) for v in st.position_ned)
         closest = min(closest, fence.margin_m(n, e, -d))
+        drift = drift_m_s * now
+        seen_n, seen_e = n + drift * math.cos(drift_heading), e + drift * math.sin(drift_heading)
         telemetry = Telemetry(
             time_s=now,
-            position_ned=PositionNed(n, e, d),
+            position_ned=PositionNed(seen_n, seen_e, d),
+            position_uncertainty_m=sigma_m_s * now,
             velocity_ned=VelocityNed(*(float(v) for v in st.velocity_ned)),
             position_time_s=now,
             attitude=Attitude(0.0, 0.0, float(st.yaw_rad), float(st.yaw_rate_rad_s)),
@@ -109,3 +117,13 @@ def test_fifty_randomized_flights_at_the_fence_never_breach_it():
     assert all(cuts > 0 for _, cuts in results)  # every flight pushed at the fence
     # Close to it, not far from it: the cut is not so cautious that nothing gets near.
     assert sorted(closest)[len(closest) // 2] < 1.0
+
+
+def test_a_drifting_dead_reckoned_position_stays_inside_when_its_uncertainty_is_stated():
+    """The Tello's case: the position drifts 5 cm/s off the truth. Stated as an uncertainty
+    growing 3 cm/s (1-sigma; the fence shrinks by 2 sigma) no flight breaches; the same drift
+    unstated breaches (what the inflation is for)."""
+    stated = [fly_one(seed, drift_m_s=0.05, sigma_m_s=0.03)[0] for seed in range(25)]
+    unstated = [fly_one(seed, drift_m_s=0.05)[0] for seed in range(25)]
+    assert min(stated) > 0.0, sorted(stated)[:5]
+    assert min(unstated) < 0.0

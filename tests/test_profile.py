@@ -12,7 +12,7 @@ PROFILES = sorted(Path(__file__).parent.parent.joinpath("mission_profiles").glob
 @pytest.mark.parametrize("path", PROFILES, ids=lambda p: p.name)
 def test_shipped_profiles_validate(path):
     profile = load_profile(path)
-    assert profile.vehicle.type in ("px4", "ardupilot")
+    assert profile.vehicle.type in ("px4", "ardupilot", "tello")
 
 
 def write(tmp_path: Path, data) -> Path:
@@ -38,7 +38,7 @@ def test_unknown_vehicle_type_names_field_and_allowed_values(tmp_path):
     data = base()
     data["vehicle"]["type"] = "inav"
     message = error_for(tmp_path, data)
-    assert "vehicle.type" in message and "'px4' or 'ardupilot'" in message and "inav" in message
+    assert "field 'vehicle.type': must be one of 'px4', 'ardupilot', 'tello', got 'inav'" in message
 
 
 def test_misspelt_field_is_rejected_not_ignored(tmp_path):
@@ -191,3 +191,30 @@ def test_goal_confirmation_always_needs_someone_to_ask(tmp_path):
     data["grounding"] = {"confirm_always": True}
     message = error_for(tmp_path, data)
     assert "grounding" in message and "on_ambiguous: ask" in message
+
+
+def tello() -> dict:
+    return yaml.safe_load(
+        Path(__file__).parent.parent.joinpath("mission_profiles/tello_sitl_vlfly.yaml").read_text()
+    )
+
+
+def test_tello_profile_fields_and_the_combinations_it_refuses(tmp_path):
+    profile = load_profile(write(tmp_path, tello()))
+    assert (profile.vehicle.host, profile.vehicle.command_port) == ("127.0.0.1", 8889)
+    assert profile.vehicle.connection == "udp:127.0.0.1:8889"
+    assert profile.camera.type == "tello" and profile.safety.position.max_uncertainty_m == 2.0
+    data = tello()
+    data["vehicle"]["calibration"]["rc_per_ms"] = 90
+    assert "field 'vehicle.tello.calibration.rc_per_ms': unknown field" in error_for(tmp_path, data)
+    data = tello()
+    data["vehicle"]["keepalive_s"] = 20
+    assert "vehicle.tello.keepalive_s" in error_for(tmp_path, data)  # over the 15 s auto-land
+    data = base()
+    data["camera"] = {"type": "tello"}
+    assert "camera.type 'tello' needs vehicle.type 'tello', not 'ardupilot'" in error_for(
+        tmp_path, data
+    )
+    data = tello()
+    data["operator"]["rc"] = {"enabled": True}
+    assert "a Tello has no RC link" in error_for(tmp_path, data)
