@@ -29,6 +29,9 @@ def profile_on_free_ports(tmp_path: Path, name: str) -> Path:
     data = yaml.safe_load((REPO / "mission_profiles" / name).read_text())
     if data["vehicle"]["type"] == "px4":
         data["vehicle"]["connection"] = f"udpin:127.0.0.1:{free_udp_port()}"
+    elif data["vehicle"]["type"] == "tello":
+        data["vehicle"]["command_port"] = free_udp_port()
+        data["vehicle"]["state_port"] = free_udp_port()
     else:
         data["vehicle"]["connection"] = f"tcp:127.0.0.1:{free_tcp_port()}"
     data["camera"]["port"] = free_udp_port()
@@ -82,11 +85,13 @@ def test_demo_takes_off_flies_to_the_goal_lands_and_reports(tmp_path, profile, s
     assert summary["collisions"] == 0 and len(summary["track_world"]) > 50
 
 
-def test_demo_with_the_vlfly_planner_flies_by_camera_at_the_plan_rate(tmp_path):
+@pytest.mark.parametrize("name", ["px4_sitl_vlfly.yaml", "tello_sitl_vlfly.yaml"])
+def test_demo_with_the_vlfly_planner_flies_by_camera_at_the_plan_rate(tmp_path, name):
     """`vlfly demo --planner vint`: route recorded by the expert, flown with the committed
-    checkpoint over the real RTP stream; the planner keeps its rate and never faults."""
+    checkpoint over the real video stream (RTP from PX4's camera, raw H.264 from the Tello's);
+    the planner keeps its rate and never faults."""
     report_path = tmp_path / "report.json"
-    profile = profile_on_free_ports(tmp_path, "px4_sitl_vlfly.yaml")
+    profile = profile_on_free_ports(tmp_path, name)
     done = vlfly("demo", "--profile", str(profile), "--out", str(tmp_path / "out"),
                  "--json", str(report_path), "--scenario", "box", "--seed", "3",
                  "--gcs-port", str(free_udp_port()))  # fmt: skip

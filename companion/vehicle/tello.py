@@ -579,7 +579,7 @@ class TelloVehicle(Vehicle):
     def send_statustext(self, severity: str, text: str) -> None:
         """No GCS listens to a Tello: the text is logged (and kept in `status_log`)."""
         self.status_log.append((severity, text))
-        log.log(logging.WARNING if severity in ("warning", "error", "critical") else 20, text)
+        log.info("%s: %s", severity, text)  # the supervisor has announced it already
 
     def set_health(self, health: CompanionHealth) -> None:
         self._health = health
