@@ -63,7 +63,9 @@ def test_mavsdk_arms_takes_off_and_flies_offboard(system) -> None:
     action.takeoff()
     assert wait_for(lambda: telemetry.position_velocity_ned().position.down_m < -1.9, 20)
     assert wait_for(lambda: telemetry.flight_mode() == FlightMode.HOLD, 5)
-    assert telemetry.landed_state() == LandedState.IN_AIR
+    # EXTENDED_SYS_STATE (landed state) and HEARTBEAT (mode) are separate streams: one may
+    # show the end of the take-off a message period before the other (seen in CI under load).
+    assert wait_for(lambda: telemetry.landed_state() == LandedState.IN_AIR, 2)
 
     offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
     time.sleep(1.5)  # MAVSDK streams the setpoint at 20 Hz; PX4 wants ~1 s of it
