@@ -37,6 +37,10 @@ def build_vehicle(profile: MissionProfile) -> Vehicle:
     config = profile.vehicle
     if config.type == "tello":
         return build_tello(profile)
+    if config.type == "mavsdk":
+        from companion.vehicle.mavsdk_vehicle import MavsdkVehicle
+
+        return MavsdkVehicle(config.connection, link_timeout_s=config.heartbeat_timeout_s)
     from companion.vehicle.mavlink_vehicle import MavlinkVehicle
     from companion.vehicle.signing import load_signing_key
 

@@ -127,7 +127,33 @@ class TelloVehicleConfig(_Strict):
         return f"udp:{self.host}:{self.command_port}"
 
 
-VehicleConfig = Annotated[MavlinkVehicleConfig | TelloVehicleConfig, Field(discriminator="type")]
+class MavsdkVehicleConfig(_Strict):
+    """PX4 through MAVSDK (`pip install 'vlfly-companion[mavsdk]'`), for stacks built on it."""
+
+    type: Literal["mavsdk"]
+    connection: str = Field(
+        default="udpin://0.0.0.0:14540",
+        description="MAVSDK URL: udpin://HOST:PORT, udpout://, tcpin://, tcpout:// or "
+        "serial:///dev/ttyACM0:57600",
+    )
+    heartbeat_timeout_s: float = Field(default=3.0, gt=0, le=60)
+    connect_timeout_s: float = Field(default=30.0, gt=0)
+    ready_timeout_s: float = Field(default=60.0, gt=0)
+
+    @model_validator(mode="after")
+    def _check_url(self) -> MavsdkVehicleConfig:
+        schemes = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
+        if not self.connection.startswith(schemes):
+            raise ValueError(
+                f"connection {self.connection!r} is not a MAVSDK URL; use udpin://HOST:PORT, "
+                "udpout://HOST:PORT, tcpin://, tcpout:// or serial://DEVICE:BAUD"
+            )
+        return self
+
+
+VehicleConfig = Annotated[
+    MavlinkVehicleConfig | TelloVehicleConfig | MavsdkVehicleConfig, Field(discriminator="type")
+]
 
 
 class LimitsConfig(_Strict):

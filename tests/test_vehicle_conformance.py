@@ -35,7 +35,7 @@ from sitl.autopilot.testing import EmulatorProcess, MavPeer, free_udp_port
 
 pytestmark = pytest.mark.sitl
 
-BACKENDS = ("pymavlink-px4", "pymavlink-ardupilot", "tello")
+BACKENDS = ("pymavlink-px4", "pymavlink-ardupilot", "mavsdk-px4", "tello")
 HOLD_MODE = {"px4": (1, 4, 3), "ardupilot": (1, 5, 0)}  # DO_SET_MODE: AUTO.LOITER / LOITER
 
 
@@ -58,10 +58,11 @@ def rig(name: str) -> Iterator[Rig]:
     if name == "tello":
         yield from _tello_rig()
     else:
-        yield from _mavlink_rig(name.split("-", 1)[1])
+        library, flavour = name.split("-", 1)
+        yield from _mavlink_rig(flavour, library)
 
 
-def _mavlink_rig(flavour: str) -> Iterator[Rig]:
+def _mavlink_rig(flavour: str, library: str) -> Iterator[Rig]:
     port, gcs_port = free_udp_port(), free_udp_port()
     profile = "onboard" if flavour == "px4" else "ardupilot"
     gcs_profile = "normal" if flavour == "px4" else "ardupilot_gcs"
@@ -78,6 +79,19 @@ def _mavlink_rig(flavour: str) -> Iterator[Rig]:
         def take_over() -> None:
             assert gcs.command(176, *HOLD_MODE[flavour]) == 0  # MAV_RESULT_ACCEPTED
 
+        if library == "mavsdk":
+            pytest.importorskip("mavsdk")
+            from companion.vehicle.mavsdk_vehicle import MavsdkVehicle
+
+            sdk_url = f"udpin://127.0.0.1:{port}"
+            yield Rig(
+                "mavsdk-px4",
+                lambda: MavsdkVehicle(sdk_url, link_timeout_s=1.5),
+                emulator,
+                take_over,
+                {"type": "mavsdk", "connection": sdk_url, "heartbeat_timeout_s": 2.0},
+            )
+            return
         yield Rig(
             f"pymavlink-{flavour}",
             lambda: MavlinkVehicle(url, flavour, link_timeout_s=1.5),
@@ -265,7 +279,7 @@ def test_sigint_in_flight_ends_landed_through_the_supervisor(backend, tmp_path: 
             "planner": {"type": "goal_seeker"},
             "safety": FAST_SAFETY,
         }
-        if backend == "tello":
+        if backend in ("tello", "mavsdk-px4"):  # no MAVLink command desk on these
             data["operator"] = {"mavlink": {"enabled": False}}
         profile = tmp_path / "profile.yaml"
         profile.write_text(yaml.safe_dump(data, sort_keys=False))

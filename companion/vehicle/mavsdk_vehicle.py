@@ -1,0 +1,531 @@
+"""PX4 through MAVSDK (the `mavsdk` 4.x native binding) as a `Vehicle`.
+
+For integrators whose stack is built on MAVSDK: the same contract as the pymavlink backend, on
+MAVSDK's own connection, telemetry and offboard plugins. MAVSDK's calls block (they wait for the
+autopilot's acknowledgement), so each runs in a worker thread (`asyncio.to_thread`); telemetry
+arrives on MAVSDK's threads through callbacks and is handed to the event loop with
+`call_soon_threadsafe` into the same `TelemetryHub` every backend uses.
+
+Two MAVSDK behaviours the supervisor's contract has to be defended against:
+- Offboard resends the last setpoint by itself (about 20 Hz). PX4's own setpoint-loss failsafe
+  then never fires if the companion's event loop hangs, and the vehicle keeps the last velocity.
+  A watchdog thread, outside the event loop, sets a hover setpoint once `send_velocity` has been
+  silent for `stale_setpoint_s`, and after `hand_back_after_s` ends offboard (PX4 goes to Hold),
+  which is what PX4 itself does when setpoints stop arriving.
+- MAVSDK reports no heartbeat and no local home: the link is `System.is_connected()` (MAVSDK's
+  own 3 s heartbeat timeout) and telemetry arriving within `link_timeout_s`, polled at 10 Hz;
+  home is the local position at arming.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from companion.errors import (
+    LinkLostError,
+    NotReadyError,
+    OperatorTookOver,
+    VehicleRejected,
+    VlflyError,
+)
+from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
+from companion.vehicle.base import (
+    CompanionHealth,
+    ModeChange,
+    SafeMode,
+    Vehicle,
+    VehicleCounters,
+)
+
+log = logging.getLogger(__name__)
+
+#: MAVSDK's flight modes by the names the pymavlink backend reports for PX4.
+PX4_MODE_NAMES = {
+    "READY": "AUTO.READY",
+    "TAKEOFF": "AUTO.TAKEOFF",
+    "HOLD": "AUTO.LOITER",
+    "MISSION": "AUTO.MISSION",
+    "RETURN_TO_LAUNCH": "AUTO.RTL",
+    "LAND": "AUTO.LAND",
+    "OFFBOARD": "OFFBOARD",
+    "FOLLOW_ME": "AUTO.FOLLOW_TARGET",
+    "MANUAL": "MANUAL",
+    "ALTCTL": "ALTCTL",
+    "POSCTL": "POSCTL",
+    "ACRO": "ACRO",
+    "STABILIZED": "STABILIZED",
+    "RATTITUDE": "RATTITUDE",
+}
+SAFE_MODES = {SafeMode.HOLD: "AUTO.LOITER", SafeMode.RETURN: "AUTO.RTL", SafeMode.LAND: "AUTO.LAND"}
+
+
+class MavsdkRejected(VehicleRejected):
+    """MAVSDK said no (an ActionResult / OffboardResult other than SUCCESS)."""
+
+    def __init__(self, what: str, error: Exception) -> None:
+        VlflyError.__init__(self, f"MAVSDK {what} failed: {error}")
+        self.command = -1
+        self.result = -1
+
+
+def _import_mavsdk() -> Any:
+    try:
+        import mavsdk
+    except ImportError as error:  # pragma: no cover - the extra is installed in CI
+        raise VlflyError(
+            "vehicle type 'mavsdk' needs the mavsdk package: pip install 'vlfly-companion[mavsdk]'"
+        ) from error
+    return mavsdk
+
+
+class MavsdkVehicle(Vehicle):
+    """A PX4 autopilot at MAVSDK connection `url` (udpin://0.0.0.0:14540 for PX4 SITL)."""
+
+    def __init__(
+        self,
+        url: str = "udpin://0.0.0.0:14540",
+        *,
+        link_timeout_s: float = 3.0,
+        stale_setpoint_s: float = 0.5,
+        hand_back_after_s: float = 1.0,
+        telemetry_hz: float = 30.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        super().__init__()
+        self.url = url
+        self.link_timeout_s = link_timeout_s
+        self.stale_setpoint_s = stale_setpoint_s
+        self.hand_back_after_s = hand_back_after_s
+        self.telemetry_hz = telemetry_hz
+        self._clock = clock
+        self._counts: dict[str, int] = dict.fromkeys(VehicleCounters.__dataclass_fields__, 0)
+        self._sdk: Any = None
+        self._system: Any = None
+        self._plugins: dict[str, Any] = {}
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._pending_modes: set[str] = set()  # modes we asked for (not a take-over)
+        self._commanding = False
+        self._has_control = False
+        self._home: PositionNed | None = None
+        self._health = CompanionHealth.STANDBY
+        self._last_setpoint_s = -math.inf
+        self._watchdog_stop = threading.Event()
+        self._watchdog: threading.Thread | None = None
+        self.watchdog_hovers = 0  # hover setpoints the watchdog set (a stalled event loop)
+        self.watchdog_hand_backs = 0
+
+    # --- lifecycle -------------------------------------------------------------------------
+
+    async def connect(self, timeout_s: float = 30) -> None:
+        mavsdk = _import_mavsdk()
+        self._loop = asyncio.get_running_loop()
+        config = mavsdk.Configuration.create_with_component_type(
+            mavsdk.ComponentType.COMPANION_COMPUTER
+        )
+        self._sdk = mavsdk.Mavsdk(config)
+        result = self._sdk.add_any_connection(self.url)
+        if result != mavsdk.ConnectionResult.SUCCESS:
+            raise LinkLostError(f"MAVSDK cannot open {self.url!r}: {result}")
+        system = await asyncio.to_thread(self._sdk.first_autopilot, timeout_s)
+        if system is None:
+            raise LinkLostError(
+                f"no autopilot heard on {self.url} within {timeout_s:.0f} s (MAVSDK); is PX4 "
+                "sending to this port?"
+            )
+        self._system = system
+        self._open_plugins()
+        self._subscribe()
+        self._hub.update(autopilot_connected=True, last_heartbeat_s=self._clock())
+        self._tasks = [asyncio.create_task(self._watch_link_forever(), name="mavsdk-link")]
+        self._watchdog = threading.Thread(target=self._watchdog_main, name="mavsdk-watchdog")
+        self._watchdog.daemon = True
+        self._watchdog.start()
+
+    def _open_plugins(self) -> None:
+        from mavsdk.plugins.action import Action
+        from mavsdk.plugins.offboard import Offboard
+        from mavsdk.plugins.server_utility import ServerUtility
+        from mavsdk.plugins.telemetry import Telemetry as MavsdkTelemetry
+
+        system = self._system
+        self._plugins = {
+            "telemetry": MavsdkTelemetry(system),
+            "action": Action(system),
+            "offboard": Offboard(system),
+            "server_utility": ServerUtility(system),
+        }
+
+    async def close(self) -> None:
+        self._watchdog_stop.set()
+        tasks, self._tasks = self._tasks, []
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        if self._watchdog is not None:
+            await asyncio.to_thread(self._watchdog.join, 2.0)
+            self._watchdog = None
+        plugins, self._plugins = self._plugins, {}
+        for plugin in plugins.values():
+            with contextlib.suppress(Exception):
+                plugin.destroy()
+        if self._sdk is not None:
+            sdk, self._sdk = self._sdk, None
+            await asyncio.to_thread(sdk.destroy)
+        self._system = None
+        self._hub.fail_waiters(LinkLostError("vehicle closed"))
+
+    @property
+    def is_connected(self) -> bool:
+        t = self._hub.latest
+        return t.autopilot_connected and self._clock() - t.last_heartbeat_s <= self.link_timeout_s
+
+    @property
+    def counters(self) -> VehicleCounters:
+        return VehicleCounters(**self._counts)
+
+    @property
+    def in_companion_mode(self) -> bool:
+        return self._hub.latest.mode == "OFFBOARD"
+
+    @property
+    def home(self) -> PositionNed | None:
+        return self._home
+
+    # --- telemetry (MAVSDK's threads -> the event loop) ------------------------------------
+
+    def _post(self, **changes: Any) -> None:
+        loop = self._loop
+        if loop is None:
+            return
+        with contextlib.suppress(RuntimeError):  # the loop closed during shutdown
+            loop.call_soon_threadsafe(self._apply, changes)
+
+    def _apply(self, changes: dict[str, Any]) -> None:
+        now = self._clock()
+        mode = changes.get("mode")
+        if mode is not None and mode != self._hub.latest.mode:
+            self._on_mode(self._hub.latest.mode, mode, now)
+        self._counts["messages_received"] += 1
+        self._hub.update(time_s=now, **changes)
+
+    def _subscribe(self) -> None:
+        tel = self._plugins["telemetry"]
+        with contextlib.suppress(Exception):  # the autopilot may refuse a rate: keep its own
+            tel.set_rate_position_velocity_ned(self.telemetry_hz)
+            tel.set_rate_attitude_euler(self.telemetry_hz)
+
+        def position(pv: Any, _: Any) -> None:
+            p, v = pv.position, pv.velocity
+            values = (p.north_m, p.east_m, p.down_m, v.north_m_s, v.east_m_s, v.down_m_s)
+            if not all(math.isfinite(x) for x in values):
+                self._counts["invalid_values"] += 1
+                return
+            self._post(
+                position_ned=PositionNed(p.north_m, p.east_m, p.down_m),
+                velocity_ned=VelocityNed(v.north_m_s, v.east_m_s, v.down_m_s),
+                position_time_s=self._clock(),
+            )
+
+        def attitude(e: Any, _: Any) -> None:
+            rad = math.radians
+            previous = self._hub.latest.attitude
+            rate = previous.yaw_rate_rad_s if previous is not None else 0.0
+            self._post(
+                attitude=Attitude(rad(e.roll_deg), rad(e.pitch_deg), rad(e.yaw_deg), rate),
+                attitude_time_s=self._clock(),
+            )
+
+        def angular(a: Any, _: Any) -> None:
+            t = self._hub.latest.attitude
+            if t is not None:
+                yaw_rate = a.yaw_rad_s
+                self._post(attitude=Attitude(t.roll_rad, t.pitch_rad, t.yaw_rad, yaw_rate))
+
+        def flight_mode(mode: Any, _: Any) -> None:
+            self._post(mode=PX4_MODE_NAMES.get(mode.name, mode.name))
+
+        def health(h: Any, _: Any) -> None:
+            ok = bool(h.is_local_position_ok)
+            self._post(estimator_ok=ok, estimator_detail="" if ok else "local position not ok",
+                       estimator_time_s=self._clock())  # fmt: skip
+
+        def battery(b: Any, _: Any) -> None:
+            pct = b.remaining_percent
+            self._post(
+                battery_remaining_pct=pct if math.isfinite(pct) and pct >= 0 else None,
+                battery_voltage_v=b.voltage_v if math.isfinite(b.voltage_v) else None,
+                battery_time_s=self._clock(),
+            )
+
+        tel.subscribe_position_velocity_ned(position)
+        tel.subscribe_attitude_euler(attitude)
+        tel.subscribe_attitude_angular_velocity_body(angular)
+        tel.subscribe_flight_mode(flight_mode)
+        tel.subscribe_armed(lambda armed, _: self._post(armed=bool(armed)))
+        tel.subscribe_in_air(lambda in_air, _: self._post(in_air=bool(in_air)))
+        tel.subscribe_health(health)
+        tel.subscribe_battery(battery)
+        tel.subscribe_status_text(
+            lambda st, _: self._post(
+                status_texts=(*self._hub.latest.status_texts[-19:], str(st.text))
+            )
+        )
+
+    def _on_mode(self, old: str, new: str, now: float) -> None:
+        ours = new in self._pending_modes
+        self._pending_modes.discard(new)
+        # PX4 ends AUTO.TAKEOFF in AUTO.LOITER by itself: part of the take-off we asked for.
+        natural = old == "AUTO.TAKEOFF" and new == "AUTO.LOITER"
+        by_companion = ours or natural
+        if self._commanding and not by_companion and not self._operator_took_over.is_set():
+            log.warning("mode changed %s -> %s by someone else: operator took over", old, new)
+            self._has_control = False
+            self._flag_takeover(new)
+        self._notify_mode_change(ModeChange(old, new, 0, by_companion, now))
+
+    async def _watch_link_forever(self) -> None:
+        was = True
+        while True:
+            await asyncio.sleep(0.1)
+            system = self._system
+            # MAVSDK's own verdict comes after its fixed 3 s heartbeat timeout; telemetry
+            # (position at `telemetry_hz`) that stops for `link_timeout_s` says it sooner.
+            fresh = self._clock() - self._hub.latest.time_s <= self.link_timeout_s
+            connected = system is not None and system.is_connected() and fresh
+            if connected:
+                self._hub.update(autopilot_connected=True, last_heartbeat_s=self._clock())
+            elif was:
+                self._counts["link_losses"] += 1
+                log.warning("MAVSDK lost the autopilot")
+                self._hub.update(autopilot_connected=False)
+            was = connected
+
+    def _watchdog_main(self) -> None:
+        """Outside the event loop: MAVSDK would go on resending a stale setpoint."""
+        hovered = False
+        while not self._watchdog_stop.wait(0.1):
+            if not self._has_control:
+                hovered = False
+                continue
+            quiet = self._clock() - self._last_setpoint_s
+            offboard = self._plugins.get("offboard")
+            if offboard is None:
+                continue
+            try:
+                if quiet >= self.hand_back_after_s:
+                    log.error("no setpoint for %.1f s: ending offboard (PX4 holds)", quiet)
+                    self._has_control = False
+                    self._pending_modes.add("AUTO.LOITER")
+                    self.watchdog_hand_backs += 1
+                    offboard.stop()
+                elif quiet >= self.stale_setpoint_s and not hovered:
+                    self._set_velocity(VelocityCommand.hover(self._clock()))
+                    self.watchdog_hovers += 1
+                    hovered = True
+                elif quiet < self.stale_setpoint_s:
+                    hovered = False
+            except Exception as error:  # the watchdog itself must never die
+                log.warning("watchdog: %r", error)
+
+    # --- commands --------------------------------------------------------------------------
+
+    def _refuse_after_takeover(self) -> None:
+        if self._operator_took_over.is_set():
+            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+
+    async def _call(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
+        """One blocking MAVSDK call in a thread; its failure as MavsdkRejected."""
+        self._counts["commands_sent"] += 1
+        try:
+            result = await asyncio.to_thread(fn, *args)
+        except VlflyError:
+            raise
+        except Exception as error:  # ActionError, OffboardError: MAVSDK's result codes
+            self._counts["commands_rejected"] += 1
+            raise MavsdkRejected(what, error) from None
+        self._counts["commands_acked"] += 1
+        return result
+
+    async def wait_ready(self, timeout_s: float, *, max_age_s: float = 1.0) -> Telemetry:
+        def ready(t: Telemetry) -> bool:
+            return (
+                t.position_ned is not None
+                and self._clock() - t.position_time_s <= max_age_s
+                and t.attitude is not None
+                and t.estimator_ok is True
+            )
+
+        try:
+            return await self._hub.wait_until(ready, timeout_s)
+        except TimeoutError:
+            t = self._hub.latest
+            raise NotReadyError(
+                f"not ready after {timeout_s:.0f} s: position "
+                f"{'ok' if t.position_ned else 'missing'}, estimator {t.estimator_ok}"
+            ) from None
+
+    async def arm(self, ready_timeout_s: float = 20.0) -> None:
+        self._refuse_after_takeover()
+        action = self._plugins["action"]
+        deadline = self._clock() + ready_timeout_s
+        self._commanding = True
+        while True:  # PX4 refuses while its preflight checks are still settling
+            try:
+                await self._call("arm", action.arm)
+                break
+            except MavsdkRejected:
+                if self._clock() >= deadline:
+                    raise
+                await asyncio.sleep(0.5)
+        await self._hub.wait_until(lambda t: t.armed, 5.0)
+        self._home = self._hub.latest.position_ned
+        self._hub.update(home_ned=self._home)
+
+    async def takeoff(self, altitude_m: float, timeout_s: float | None = None) -> None:
+        self._refuse_after_takeover()
+        action = self._plugins["action"]
+        await self._call("set_takeoff_altitude", action.set_takeoff_altitude, altitude_m)
+        self._pending_modes.add("AUTO.TAKEOFF")
+        await self._call("takeoff", action.takeoff)
+        home_down = self._home.down_m if self._home is not None else 0.0
+        limit = timeout_s if timeout_s is not None else 30.0 + altitude_m / 0.5
+
+        def height(t: Telemetry) -> float:
+            return home_down - t.position_ned.down_m if t.position_ned is not None else 0.0
+
+        def checked(predicate: Callable[[Telemetry], bool]) -> Callable[[Telemetry], bool]:
+            def check(t: Telemetry) -> bool:
+                if self._operator_took_over.is_set():
+                    raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+                return predicate(t)
+
+            return check
+
+        try:
+            # AUTO.TAKEOFF, then PX4 itself goes AUTO.LOITER within NAV_MC_ALT_RAD (0.8 m)
+            # of the altitude and climbs the rest there.
+            await self._hub.wait_until(checked(lambda t: t.mode == "AUTO.TAKEOFF"), 10.0)
+            await self._hub.wait_until(checked(lambda t: t.mode != "AUTO.TAKEOFF"), limit)
+            with contextlib.suppress(TimeoutError):
+                await self._hub.wait_until(checked(lambda t: height(t) >= altitude_m - 0.15), 5.0)
+        except TimeoutError:
+            up = height(self._hub.latest)
+            raise TimeoutError(
+                f"take-off to {altitude_m} m not done in {limit:.0f} s (at {up:.2f} m)"
+            ) from None
+
+    async def start_velocity_control(self) -> None:
+        self._refuse_after_takeover()
+        self._clear_takeover()
+        if self.in_companion_mode:
+            self._has_control = True
+            return
+        # MAVSDK refuses `start` without a setpoint (and resends it itself, so PX4's
+        # one-second pre-stream is met while start() waits for the mode).
+        self._set_velocity(VelocityCommand.hover(self._clock()))
+        await asyncio.sleep(1.0)
+        self._pending_modes.add("OFFBOARD")
+        await self._call("offboard start", self._plugins["offboard"].start)
+        self._has_control = True
+        await self._hub.wait_until(lambda t: t.mode == "OFFBOARD", 5.0)
+
+    def _set_velocity(self, command: VelocityCommand) -> None:
+        from mavsdk.plugins.offboard import VelocityBodyYawspeed
+
+        self._plugins["offboard"].set_velocity_body(
+            VelocityBodyYawspeed(
+                command.forward_m_s,
+                command.right_m_s,
+                command.down_m_s,
+                math.degrees(command.yaw_rate_rad_s),
+            )
+        )
+
+    async def send_velocity(self, command: VelocityCommand) -> None:
+        self._refuse_after_takeover()
+        if self._system is None:
+            raise LinkLostError("not connected")
+        self._set_velocity(command)
+        self._last_setpoint_s = self._clock()
+        self._counts["setpoints_sent"] += 1
+
+    async def hover(self) -> None:
+        await self.send_velocity(VelocityCommand.hover(self._clock()))
+
+    def _safe_mode_call(self, mode: SafeMode) -> Callable[[], Any]:
+        action = self._plugins["action"]
+        return {SafeMode.HOLD: action.hold, SafeMode.RETURN: action.return_to_launch,
+                SafeMode.LAND: action.land}[mode]  # fmt: skip
+
+    async def enter_safe_mode(self, mode: SafeMode) -> None:
+        self._refuse_after_takeover()
+        name = SAFE_MODES[mode]
+        self._has_control = False
+        if self._hub.latest.mode == name:
+            return
+        self._pending_modes.add(name)
+        await self._call(f"{mode.value}", self._safe_mode_call(mode))
+        await self._hub.wait_until(lambda t: t.mode == name or not t.armed, 5.0)
+
+    def send_safe_mode_blind(self, mode: SafeMode) -> None:
+        if not self._plugins:
+            return
+        self._pending_modes.add(SAFE_MODES[mode])
+        self._has_control = False
+        self._counts["commands_sent"] += 1
+        threading.Thread(target=self._try, args=(self._safe_mode_call(mode),), daemon=True).start()
+
+    @staticmethod
+    def _try(fn: Callable[[], Any]) -> None:
+        with contextlib.suppress(Exception):
+            fn()
+
+    async def wait_landed(self, timeout_s: float) -> None:
+        def landed(t: Telemetry) -> bool:
+            if self._operator_took_over.is_set():
+                raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+            return not t.in_air
+
+        try:
+            await self._hub.wait_until(landed, timeout_s)
+        except TimeoutError:
+            raise TimeoutError(f"still in the air after {timeout_s:.0f} s") from None
+        with contextlib.suppress(TimeoutError):
+            await self._hub.wait_until(lambda t: not t.armed, 10.0)
+
+    async def land(self) -> None:
+        await self.enter_safe_mode(SafeMode.LAND)
+        await self.wait_landed(120.0)
+
+    async def hand_back(self) -> None:
+        had, self._has_control = self._has_control, False
+        if self._operator_took_over.is_set() or not self.is_connected:
+            return
+        if (had or self.in_companion_mode) and self._hub.latest.armed:
+            await self.enter_safe_mode(SafeMode.HOLD)
+
+    def send_statustext(self, severity: str, text: str) -> None:
+        if "server_utility" not in self._plugins:
+            return
+        from mavsdk.plugins.server_utility import StatusTextType
+
+        level = getattr(StatusTextType, severity.upper(), StatusTextType.INFO)
+        threading.Thread(
+            target=self._try,
+            args=(lambda: self._plugins["server_utility"].send_status_text(level, text[:50]),),
+            daemon=True,
+        ).start()
+
+    def set_health(self, health: CompanionHealth) -> None:
+        """Kept only: MAVSDK sends the companion's heartbeat itself, with no state to set."""
+        self._health = health
