@@ -90,6 +90,25 @@ def test_px4_flies_to_a_goal_and_lands(tmp_path):
     assert report["link"]["foreign_datagrams"] == 0 and report["setpoint_rate_hz"] > 18
 
 
+def test_px4_through_mavsdk_flies_to_a_goal_and_lands(tmp_path):
+    """The MAVSDK backend (`vehicle.type: mavsdk`) on the real PX4, as the pymavlink one."""
+    pytest.importorskip("mavsdk")
+    with px4_sih(PX4_INSTANCE):
+        path = profile_for(tmp_path, Target("px4", "udpin:0:0"), goal=(3.0, 0.0))
+        data = yaml.safe_load(path.read_text())
+        data["vehicle"] = {"type": "mavsdk", "connection": f"udpin://127.0.0.1:{PX4_API_PORT}",
+                           "ready_timeout_s": 90, "connect_timeout_s": 30}  # fmt: skip
+        data["operator"] = {"mavlink": {"enabled": False}}  # no command desk on MAVSDK
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        with companion(tmp_path, path) as comp:
+            code = comp.wait(150)
+        report = comp.report()
+    assert code == 0 and report["outcome"] == "reached", comp.output
+    assert report["arrival_distance_m"] <= 0.5
+    assert report["failsafe"]["end"] == "landed"
+    assert report["setpoint_rate_hz"] > 18
+
+
 def test_px4_gcs_mode_change_is_never_overridden(tmp_path):
     with px4_sih(PX4_INSTANCE), px4_gcs() as gcs:
         assert gcs.wait_heartbeat(10) is not None
