@@ -18,6 +18,7 @@ BENCHES = (
     "bench_supervisor.py",
     "bench_geofence.py",
     "bench_operator.py",
+    "bench_tello.py",
 )
 
 

@@ -384,10 +384,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=0.0, help="0 = until killed")
     parser.add_argument("--pattern", choices=["moving"], default="moving")
     parser.add_argument("--start-index", type=int, default=0)
+    parser.add_argument(
+        "--raw", action="store_true", help="raw H.264 in Tello-sized datagrams instead of RTP"
+    )
     args = parser.parse_args(argv)
 
     period_s = 1.0 / args.fps
-    with RtpH264Streamer(args.host, args.port, args.width, args.height, args.fps, args.sdp) as s:
+    if args.raw:
+        streamer = RawH264UdpStreamer(args.host, args.port, args.width, args.height, args.fps)
+    else:
+        streamer = RtpH264Streamer(
+            args.host, args.port, args.width, args.height, args.fps, args.sdp
+        )
+    with streamer as s:
         start = time.monotonic()
         index = args.start_index
         try:
