@@ -230,8 +230,19 @@ def _cmd_route(argv: list[str]) -> int:
     return 2
 
 
+def _cmd_tello(argv: list[str]) -> int:
+    if argv[:1] == ["calibrate"]:
+        from companion.vehicle.tello_calibrate import main as calibrate_main
+
+        return calibrate_main(argv[1:])
+    print("usage: vlfly tello calibrate [--host 192.168.10.1] [--command-port 8889] "
+          "[--state-port 8890] [--hold 2.0]", file=sys.stderr)  # fmt: skip
+    return 2
+
+
 # Sub-commands that hand their arguments to a tool's own parser.
-PASSTHROUGH = {"sim": _cmd_sim, "eval": _cmd_eval, "train": _cmd_train, "route": _cmd_route}
+PASSTHROUGH = {"sim": _cmd_sim, "eval": _cmd_eval, "train": _cmd_train, "route": _cmd_route,
+               "tello": _cmd_tello}  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -289,6 +300,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("train", help="expert demonstrations (train data) and ViNT training "
                    "(train model), weight averaging (train average)", add_help=False)  # fmt: skip
     sub.add_parser("route", help="record a topological route (vlfly route record --help)",
+                   add_help=False)  # fmt: skip
+    sub.add_parser("tello", help="measure a Tello's stick response (vlfly tello calibrate)",
                    add_help=False)  # fmt: skip
     return parser
 

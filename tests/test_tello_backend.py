@@ -194,3 +194,34 @@ def test_return_lands_where_it_is_and_hold_hovers_on_stop():
         stats = rig.emulator.stop()
     assert (hold_mode, landing_mode) == ("HOVER", "LANDING")
     assert stats["flying"] is False
+
+
+def test_the_stick_fit_finds_the_dead_band_and_the_gain():
+    from companion.vehicle.tello_calibrate import fit_axis
+
+    # A drone at 0.5 m/s full stick, dead band 10, a little noise; both directions.
+    samples = [(s, 0.0 if abs(s) <= 10 else s / 200 + 0.004 * (-1) ** s) for s in
+               (4, -4, 8, -8, 10, -10, 15, -15, 30, -30, 50, -50)]  # fmt: skip
+    fit = fit_axis(samples, moving=0.03)
+    assert fit.dead_band == 10 and fit.gain == pytest.approx(200, rel=0.03)
+    with pytest.raises(ValueError, match="too few moving samples"):
+        fit_axis([(5, 0.0), (10, 0.0), (20, 0.1)], moving=0.03)
+
+
+@pytest.mark.sitl
+def test_calibrate_measures_the_emulators_stick_response():
+    from companion.vehicle.tello_calibrate import calibrate
+
+    async def go(rig: TelloRig) -> dict:
+        async with rig.vehicle() as vehicle:
+            return await calibrate(vehicle, hold_s=1.5, sticks=(8, 12, 50, 100))
+
+    # Not the defaults: 0.5 m/s at full stick (200 rc per m/s), a dead band of 10.
+    with TelloRig("--stick-max-m-s", "0.5", "--stick-dead-band", "10") as rig:
+        fits = run(go(rig), timeout_s=120)
+        stats = rig.emulator.stop()
+    assert fits["horizontal"].gain == pytest.approx(200, rel=0.1)
+    assert fits["vertical"].gain == pytest.approx(200, rel=0.1)
+    assert fits["yaw"].gain == pytest.approx(57.3, rel=0.1)  # yaw is not changed
+    assert all(f.dead_band == 8 for f in fits.values())  # the largest still stick sampled
+    assert stats["flying"] is False

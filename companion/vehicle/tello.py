@@ -505,6 +505,13 @@ class TelloVehicle(Vehicle):
         if self._mode in ("LANDING", "TAKEOFF"):
             self._counts["setpoints_dropped"] += 1  # sticks would cancel the manoeuvre
             return
+        self.send_sticks(*sticks)
+
+    def send_sticks(self, a: int, b: int, c: int, d: int) -> None:
+        """`rc a b c d` as given (right, forward, up, clockwise; -100..100), for calibration:
+        the flight path goes through `send_velocity`."""
+        self._refuse_after_takeover()
+        sticks = tuple(max(-100, min(100, int(v))) for v in (a, b, c, d))
         self._send_text("rc {} {} {} {}".format(*sticks))
         self._last_rc_up = sticks[2]
         self._counts["setpoints_sent"] += 1

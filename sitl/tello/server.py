@@ -26,7 +26,7 @@ from companion.vehicle.tello_protocol import (
     STATE_PORT,
     format_state,
 )
-from sitl.tello.drone import EmulatedTello
+from sitl.tello.drone import EmulatedTello, StickResponse
 
 TICK_S = 0.005
 
@@ -91,9 +91,14 @@ class TelloServer:
 
 
 def serve(
-    host: str, command_port: int, state_port: int, battery_pct: float, auto_land_s: float
+    host: str,
+    command_port: int,
+    state_port: int,
+    battery_pct: float,
+    auto_land_s: float,
+    sticks: StickResponse,
 ) -> dict[str, object]:
-    drone = EmulatedTello(battery_pct=battery_pct, auto_land_s=auto_land_s)
+    drone = EmulatedTello(sticks=sticks, battery_pct=battery_pct, auto_land_s=auto_land_s)
     server = TelloServer(drone, host, command_port, state_port)
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
@@ -118,8 +123,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--auto-land-s", type=float, default=AUTO_LAND_S, help="quiet time before it lands itself"
     )
+    parser.add_argument("--stick-max-m-s", type=float, default=1.0, help="speed at full stick")
+    parser.add_argument("--stick-dead-band", type=int, default=5)
     args = parser.parse_args(argv)
-    stats = serve(args.host, args.command_port, args.state_port, args.battery, args.auto_land_s)
+    sticks = StickResponse(
+        max_horizontal_m_s=args.stick_max_m_s,
+        max_vertical_m_s=args.stick_max_m_s,
+        dead_band=args.stick_dead_band,
+    )
+    stats = serve(
+        args.host, args.command_port, args.state_port, args.battery, args.auto_land_s, sticks
+    )
     print("STATS " + json.dumps(stats), flush=True)
     return 0
 
