@@ -7,11 +7,13 @@ emulator as its own process on loopback UDP, as the Tello backend will meet it.
 from __future__ import annotations
 
 import json
+import math
 import socket
 import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from companion.vehicle.tello_protocol import (
@@ -143,3 +145,14 @@ def test_the_emulator_process_speaks_the_protocol_over_udp():
         state_sock.close()
     stats = json.loads(out.strip().splitlines()[-1].removeprefix("STATS "))
     assert stats["errors"] == 1 and stats["replies"] == 3
+
+
+def test_lockstep_tello_commands_pass_through_the_stick_chain():
+    from sitl.eval.runner import tello_action
+
+    forward, right, down, yaw_rate = tello_action(np.array([0.3, -0.2, 0.0, 0.5]))
+    assert (forward, right, down) == pytest.approx((0.3, -0.2, 0.0))
+    assert yaw_rate == pytest.approx(math.radians(29))  # 0.5 rad/s -> rc 29 -> 29 deg/s
+    # Below the dead band the companion sends the smallest stick that moves (6 -> 6 cm/s).
+    assert tello_action(np.array([0.02, 0.0, 0.0, 0.0]))[0] == pytest.approx(0.06)
+    assert tello_action(np.array([3.0, 0.0, 0.0, 0.0]))[0] == pytest.approx(1.0)  # full stick

@@ -142,6 +142,13 @@ def main(argv: list[str] | None = None) -> int:
         help="override a mission profile `planner:` field for the vlfly methods (repeatable), "
         "e.g. takeoff_scan=false",
     )
+    ap.add_argument(
+        "--vehicle",
+        choices=("mavlink", "tello"),
+        default="mavlink",
+        help="tello: commands flown through the Tello stick mapping and response (whole rc "
+        "units, dead band) instead of an autopilot's velocity loop",
+    )
     ap.add_argument("--json", help="write all summaries to this file")
     ap.add_argument("--plots", help="write top-down trajectory plots to this folder")
     ap.add_argument("--n-plots", type=int, default=4)
@@ -165,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         max_episode_s=args.max_episode_s,
         end_on_collision=not args.continue_on_collision,
         stop_at_goal=not args.self_stop,
+        vehicle=args.vehicle,
     )
     summaries = []
     for scenario in args.scenario:
@@ -178,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
                 workers=args.workers,
                 options=options,
                 keep_trajectories=args.n_plots if args.plots else 0,
-                name=method,
+                name=method if args.vehicle == "mavlink" else f"{method} ({args.vehicle})",
             )
             if planner and method in PLANNER_METHODS:
                 s["planner"] = planner

@@ -112,6 +112,21 @@ class EpisodeOptions:
     max_episode_s: float = 60.0
     end_on_collision: bool = True
     stop_at_goal: bool = True
+    # "tello": every command goes through the Tello backend's stick mapping (whole rc units,
+    # the dead band) and the emulated Tello's stick response before it reaches the body.
+    vehicle: str = "mavlink"
+
+
+def tello_action(action: np.ndarray) -> np.ndarray:
+    """A body-velocity command as a Tello flies it: companion calibration -> `rc` -> stick
+    response of the emulated drone (`sitl.tello`), the chain `vlfly sim --vehicle tello` has."""
+    from companion.types import VelocityCommand
+    from companion.vehicle.tello import StickCalibration
+    from sitl.tello.drone import StickResponse, stick_velocity
+
+    forward, right, down, yaw_rate = (float(v) for v in action)
+    sticks = StickCalibration().to_rc(VelocityCommand(forward, right, down, yaw_rate, 0.0))
+    return np.array(stick_velocity(sticks, StickResponse()))
 
 
 def _label(method: str | MethodSpec, name: str | None = None) -> str:
@@ -154,7 +169,10 @@ def run_episode(
         traj = [info["position_ned"].copy()]
         crashed = timeout = stopped = False
         while True:
-            obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+            action = policy.act(obs, info)
+            if options.vehicle == "tello":
+                action = tello_action(action)
+            obs, _, terminated, truncated, info = env.step(action)
             traj.append(info["position_ned"].copy())
             if terminated:
                 break
@@ -262,6 +280,7 @@ def run_eval(
     results = run_episodes(method, scenario, episodes, seed, workers, options, name)
     summary = summarize(results, name, scenario, keep_trajectories)
     summary["stop_at_goal"] = options.stop_at_goal
+    summary["vehicle"] = options.vehicle
     return summary
 
 

@@ -62,6 +62,19 @@ class StickResponse:
     dead_band: int = 5  # sticks inside +-dead_band do nothing
 
 
+def stick_velocity(
+    sticks: tuple[int, int, int, int], response: StickResponse
+) -> tuple[float, float, float, float]:
+    """What `rc a b c d` makes the drone fly: (forward, right, down m/s, yaw rate rad/s)."""
+    a, b, c, d = (0 if abs(v) <= response.dead_band else v for v in sticks)
+    return (
+        b / 100 * response.max_horizontal_m_s,
+        a / 100 * response.max_horizontal_m_s,
+        -c / 100 * response.max_vertical_m_s,
+        math.radians(d / 100 * response.max_yaw_rate_deg_s),
+    )
+
+
 TAKEOFF_HEIGHT_M = 0.8
 MOVE_SPEED_M_S = 0.6  # `forward 100` and the like, and take-off / landing climb rates
 FLYING_DRAIN_PCT_S = 0.13  # about 13 minutes of flight
@@ -270,16 +283,8 @@ class EmulatedTello:
     def _steer(self) -> None:
         st = self.body.state
         if self._task is None:
-            a, b, c, d = (0 if abs(v) <= self.sticks.dead_band else v for v in self._rc)
-            if not self.flying:
-                a = b = c = d = 0
-            s = self.sticks
-            self.body.set_velocity_target_body(
-                b / 100 * s.max_horizontal_m_s,
-                a / 100 * s.max_horizontal_m_s,
-                -c / 100 * s.max_vertical_m_s,
-                math.radians(d / 100 * s.max_yaw_rate_deg_s),
-            )
+            sticks = self._rc if self.flying else (0, 0, 0, 0)
+            self.body.set_velocity_target_body(*stick_velocity(sticks, self.sticks))
             return
         what, target = self._task
         if what == "takeoff":  # slowing into the take-off height, as the drone does
