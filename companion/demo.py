@@ -60,7 +60,11 @@ def sim_link_args(profile: MissionProfile, gcs_port: int = 14550) -> list[str]:
             "--tello-state-port", str(vehicle.state_port),
         ]  # fmt: skip
     url, port = profile.vehicle.connection, _port_of(profile.vehicle.connection)
-    if profile.vehicle.type == "px4":
+    if profile.vehicle.type == "mavsdk":
+        if not url.startswith("udpin://"):
+            raise ConfigError(f"vehicle.connection {url!r}: PX4 SITL needs udpin://0.0.0.0:PORT")
+        links = [f"udp:0:127.0.0.1:{port}@onboard", f"udp:0:127.0.0.1:{gcs_port}@normal"]
+    elif profile.vehicle.type == "px4":
         if not url.startswith("udpin:"):
             raise ConfigError(f"vehicle.connection {url!r}: PX4 SITL needs udpin:0.0.0.0:PORT")
         links = [f"udp:0:127.0.0.1:{port}@onboard", f"udp:0:127.0.0.1:{gcs_port}@normal"]
@@ -69,6 +73,11 @@ def sim_link_args(profile: MissionProfile, gcs_port: int = 14550) -> list[str]:
             raise ConfigError(f"vehicle.connection {url!r}: ArduPilot SITL needs tcp:HOST:PORT")
         links = [f"tcp:{port}@ardupilot", f"udp:0:127.0.0.1:{gcs_port}@ardupilot_gcs"]
     return [arg for link in links for arg in ("--link", link)]
+
+
+def sim_vehicle(profile: MissionProfile) -> str:
+    """What `vlfly sim --vehicle` emulates for the profile (MAVSDK flies PX4)."""
+    return "px4" if profile.vehicle.type == "mavsdk" else profile.vehicle.type
 
 
 class SimulatorProcess:
@@ -189,7 +198,7 @@ def run_demo(
     scene_path, summary_path = out_dir / "scene.json", out_dir / "sim_summary.json"
     sdp_path = out_dir / "camera.sdp"
     args = [
-        "--vehicle", profile.vehicle.type, "--scenario", scenario, "--seed", str(seed),
+        "--vehicle", sim_vehicle(profile), "--scenario", scenario, "--seed", str(seed),
         "--scene-json", str(scene_path), "--summary-json", str(summary_path),
         "--camera-width", str(sitl.camera_width), "--camera-height", str(sitl.camera_height),
         "--camera-fov", str(sitl.camera_fov_deg), "--camera-fps", str(sitl.camera_fps),

@@ -38,7 +38,10 @@ def test_unknown_vehicle_type_names_field_and_allowed_values(tmp_path):
     data = base()
     data["vehicle"]["type"] = "inav"
     message = error_for(tmp_path, data)
-    assert "field 'vehicle.type': must be one of 'px4', 'ardupilot', 'tello', got 'inav'" in message
+    assert (
+        "field 'vehicle.type': must be one of 'px4', 'ardupilot', 'tello', 'mavsdk', got 'inav'"
+        in message
+    )
 
 
 def test_misspelt_field_is_rejected_not_ignored(tmp_path):
