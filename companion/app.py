@@ -357,7 +357,14 @@ def _attach_mavlink_desk(
     profile: MissionProfile, vehicle: Vehicle, runner: MissionRunner
 ) -> MavlinkCommandDesk | None:
     """GCS commands addressed to the companion (operator.mavlink) go to the runner's desk."""
-    if not profile.operator.mavlink.enabled or not hasattr(vehicle, "on_command"):
+    if not profile.operator.mavlink.enabled:
+        return None
+    if not hasattr(vehicle, "on_command"):
+        log.warning(
+            "operator.mavlink: the %s backend reads no MAVLink commands addressed to the "
+            "companion; the operator's link is MQTT (operator.mqtt)",
+            profile.vehicle.type,
+        )
         return None
     from companion.operator.mavlink_desk import MavlinkCommandDesk
 

@@ -601,6 +601,11 @@ class MissionProfile(_Strict):
                 "operator.rc needs an autopilot's RC_CHANNELS; a Tello has no RC link "
                 "(use the MQTT operator link)"
             )
+        if self.vehicle.type == "mavsdk" and self.operator.rc.enabled:
+            raise ValueError(
+                "operator.rc reads RC_CHANNELS through the pymavlink backend; with vehicle.type "
+                "'mavsdk' use 'px4' for it, or the MQTT operator link"
+            )
         return self
 
 

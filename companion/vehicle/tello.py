@@ -380,8 +380,9 @@ class TelloVehicle(Vehicle):
             await asyncio.sleep(0.5)
             quiet = self._clock() - self._last_sent_s >= self.keepalive_s
             if quiet and not self._lock.locked() and self.is_connected:
+                # A short wait: a safety command (stop, land) queues behind it for the lock.
                 with contextlib.suppress(VehicleRejected, LinkLostError, TimeoutError):
-                    await self._exchange("battery?", attempts=1)
+                    await self._exchange("battery?", timeout_s=1.0, attempts=1)
 
     # --- sending ---------------------------------------------------------------------------
 
