@@ -103,14 +103,17 @@ def cut_to_fence(
     yaw_rad: float,
     stopping_time_s: float,
     buffer_m: float,
+    horizontal_uncertainty_m: float = 0.0,
 ) -> tuple[VelocityCommand, list[str]]:
     """Stop the horizontal (or vertical) motion that would bring the vehicle within `buffer_m`
-    of the fence within `stopping_time_s`; yaw is always allowed (turning never crosses)."""
+    of the fence within `stopping_time_s` (horizontally, `buffer_m` plus the position's
+    `horizontal_uncertainty_m`: a dead-reckoned vehicle may be that much nearer); yaw is
+    always allowed (turning never crosses)."""
     reasons: list[str] = []
     vn, ve = heading_frame_to_ned(command.forward_m_s, command.right_m_s, yaw_rad)
     now_margin = fence.horizontal_margin_m(north_m, east_m)
     ahead = fence.horizontal_margin_m(north_m + vn * stopping_time_s, east_m + ve * stopping_time_s)
-    if ahead < buffer_m and ahead < now_margin:
+    if ahead < buffer_m + horizontal_uncertainty_m and ahead < now_margin:
         command = replace(command, forward_m_s=0.0, right_m_s=0.0)
         reasons.append(
             f"fence ahead: {now_margin:.2f} m left, {ahead:.2f} m in {stopping_time_s} s"

@@ -135,8 +135,11 @@ def evaluate(
         found[Trigger.ESTIMATOR] = f"autopilot estimator not usable ({t.estimator_detail})"
     if problem is None and fence.enabled and inputs.home is not None:
         rel = position_relative_to_home(t.position_ned, inputs.home)
-        margin = fence.margin_m(rel.north_m, rel.east_m, -rel.down_m)
-        margin -= fence_inflation_m(t)
+        # The uncertainty is horizontal (dead reckoning); height is measured.
+        margin = min(
+            fence.horizontal_margin_m(rel.north_m, rel.east_m) - fence_inflation_m(t),
+            fence.vertical_margin_m(-rel.down_m),
+        )
         if margin < 0.0:
             found[Trigger.GEOFENCE] = f"outside the geofence by {-margin:.2f} m" + (
                 f" (position uncertain by {t.position_uncertainty_m:.2f} m)"

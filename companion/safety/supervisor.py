@@ -123,10 +123,13 @@ def filter_command(
     margin, cut = math.inf, []
     if config.fence.enabled and home is not None:
         rel = position_relative_to_home(position, home)
-        # An uncertain (dead-reckoned) position: the fence is that much nearer, and so is
-        # the point where commands towards it are cut.
+        # An uncertain (dead-reckoned) position: the fence is that much nearer horizontally,
+        # and so is the point where commands towards it are cut (height is measured).
         inflation = fence_inflation_m(telemetry)
-        margin = config.fence.margin_m(rel.north_m, rel.east_m, -rel.down_m) - inflation
+        margin = min(
+            config.fence.horizontal_margin_m(rel.north_m, rel.east_m) - inflation,
+            config.fence.vertical_margin_m(-rel.down_m),
+        )
         yaw = telemetry.attitude.yaw_rad if telemetry.attitude is not None else 0.0
         command, cut = cut_to_fence(
             command,
@@ -136,7 +139,8 @@ def filter_command(
             altitude_m=-rel.down_m,
             yaw_rad=yaw,
             stopping_time_s=stopping,
-            buffer_m=config.fence_buffer_m + inflation,
+            buffer_m=config.fence_buffer_m,
+            horizontal_uncertainty_m=inflation,
         )
         if cut:
             log.debug("fence: %s", "; ".join(cut))

@@ -50,7 +50,7 @@ class DeadReckoning:
         self, v_north_m_s: float, v_east_m_s: float, now_s: float, *, moving: bool = True
     ) -> None:
         """One velocity report at `now_s`. `moving=False` (on the ground, motors off) holds the
-        position and its uncertainty: a landed drone does not drift."""
+        position, and its uncertainty does not grow: a landed drone does not drift."""
         if self._time_s is not None:
             dt = now_s - self._time_s
             if dt > 0:

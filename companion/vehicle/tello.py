@@ -33,7 +33,13 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from companion.errors import LinkLostError, OperatorTookOver, VehicleRejected, VlflyError
+from companion.errors import (
+    LinkLostError,
+    NotReadyError,
+    OperatorTookOver,
+    VehicleRejected,
+    VlflyError,
+)
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
 from companion.vehicle.base import (
     CompanionHealth,
@@ -170,6 +176,7 @@ class TelloVehicle(Vehicle):
         self._state: asyncio.DatagramTransport | None = None
         self._lock = asyncio.Lock()
         self._reply: asyncio.Future[str] | None = None
+        self._reply_is_read = False
         self._tasks: list[asyncio.Task[None]] = []
         self._landing: asyncio.Task[None] | None = None
         self._last_sent_s = -math.inf
@@ -189,6 +196,13 @@ class TelloVehicle(Vehicle):
     # --- lifecycle -------------------------------------------------------------------------
 
     async def connect(self, timeout_s: float = 30) -> None:
+        try:
+            await self._connect(timeout_s)
+        except BaseException:
+            await self.close()  # `async with` runs no __aexit__ when __aenter__ raises
+            raise
+
+    async def _connect(self, timeout_s: float) -> None:
         loop = asyncio.get_running_loop()
         self._commands, _ = await loop.create_datagram_endpoint(
             lambda: _Endpoint(self._on_reply, self._on_socket_error),
@@ -277,9 +291,14 @@ class TelloVehicle(Vehicle):
             return
         text = data.decode("utf-8", "replace").strip()
         reply = self._reply
-        if reply is None or reply.done():
+        # A control command is answered `ok` or `error`; anything else (a value) is the late
+        # answer to an earlier read that timed out, not this command's.
+        value_for_control = not self._reply_is_read and not (
+            text == "ok" or text.startswith("error")
+        )
+        if reply is None or reply.done() or value_for_control:
             self._counts["late_replies"] += 1
-            log.debug("tello reply with no command waiting: %r", text)
+            log.debug("tello reply with no command waiting for it: %r", text)
             return
         reply.set_result(text)
 
@@ -339,9 +358,20 @@ class TelloVehicle(Vehicle):
         battery, another app's `land`). Seen as a descent our sticks never asked for, lasting
         `LANDED_AFTER_S`, or as sitting on the ground while we think it flies."""
         on_ground = height_m <= 0.0 and tof_cm <= GROUND_TOF_CM
-        if self._mode == "AUTO_LAND" and on_ground:
-            self._flying = self._armed = False  # down: the hub update that follows says so
-        if not self._flying or self._mode in ("TAKEOFF", "LANDING", "AUTO_LAND"):
+        if self._mode in ("LANDING", "AUTO_LAND") and self._flying:
+            # Down is what the state says, not the reply to `land` (which may be lost, or
+            # an earlier command's): on the ground for LANDED_AFTER_S.
+            if not on_ground:
+                self._ground_since_s = None
+            elif self._ground_since_s is None:
+                self._ground_since_s = now
+            elif now - self._ground_since_s >= LANDED_AFTER_S:
+                self._ground_since_s = None
+                self._flying = self._armed = False  # the hub update that follows says so
+                if self._mode == "LANDING":
+                    self._set_mode("GROUND")
+            return
+        if not self._flying or self._mode == "TAKEOFF":
             self._ground_since_s = None
             return
         sinking = self._mode == COMPANION_MODE and down_m_s >= 0.3 and self._last_rc_up >= 0
@@ -401,6 +431,7 @@ class TelloVehicle(Vehicle):
         tries = attempts or (self.attempts if text in RETRIED or text.endswith("?") else 1)
         loop = asyncio.get_running_loop()
         async with self._lock:
+            self._reply_is_read = text.endswith("?")
             for _ in range(tries):
                 self._reply = loop.create_future()
                 self._send_text(text)
@@ -445,7 +476,12 @@ class TelloVehicle(Vehicle):
                 and self._clock() - t.position_time_s <= max_age_s
             )
 
-        return await self._hub.wait_until(ready, timeout_s)
+        try:
+            return await self._hub.wait_until(ready, timeout_s)
+        except TimeoutError:
+            raise NotReadyError(
+                f"no fresh Tello state with a battery in {timeout_s:.0f} s"
+            ) from None
 
     async def arm(self, ready_timeout_s: float = 20.0) -> None:
         """The Tello has no arming: check what `takeoff` would refuse, and set the origin."""
@@ -477,6 +513,8 @@ class TelloVehicle(Vehicle):
             self._flying = False
             self._set_mode("GROUND")
             raise
+        if self._mode != "TAKEOFF":  # a failsafe began a landing meanwhile: that stands
+            return
         self._set_mode("HOVER")
         height = -(self._hub.latest.position_ned or PositionNed(0, 0, 0)).down_m
         climb_cm = round((altitude_m - height) * 100)
@@ -540,31 +578,35 @@ class TelloVehicle(Vehicle):
             return
         self._set_mode("LANDING")
         self._landing = asyncio.create_task(self._land_and_confirm(), name="tello-land")
+        self._landing.add_done_callback(lambda task: task.cancelled() or task.exception())
 
     async def _land_and_confirm(self) -> None:
-        try:
-            await self._exchange("land", timeout_s=self.takeoff_timeout_s, attempts=1)
-        except (TelloTimeout, LinkLostError):
-            t = self._hub.latest
-            if t.position_ned is not None and -t.position_ned.down_m > 0.05:
-                raise
-        self._flying = self._armed = False
-        self._set_mode("GROUND")
+        """Send `land` (once more if refused); touchdown itself is read from the state."""
+        for attempt in (1, 2):
+            try:
+                await self._exchange("land", timeout_s=self.takeoff_timeout_s, attempts=1)
+                return
+            except TelloRejected as error:
+                log.warning("the Tello refused land (%s), attempt %d", error.reply, attempt)
+                await asyncio.sleep(0.5)
+            except (TelloTimeout, LinkLostError) as error:
+                log.warning("no answer to land: %s (touchdown is read from the state)", error)
+                return
 
     def send_safe_mode_blind(self, mode: SafeMode) -> None:
         with contextlib.suppress(LinkLostError, OSError):
             self._send_text("stop" if mode is SafeMode.HOLD else "land")
             self._counts["commands_sent"] += 1
+            if mode is not SafeMode.HOLD and self._flying:
+                self._set_mode("LANDING")  # our descent: never read as landing by itself
+            elif self._mode == COMPANION_MODE:
+                self._set_mode("HOVER")
 
     async def wait_landed(self, timeout_s: float) -> None:
         try:
             await self._hub.wait_until(lambda t: not t.in_air, timeout_s)
         except TimeoutError:
             raise TimeoutError(f"still in the air after {timeout_s:.0f} s") from None
-        if self._landing is not None and self._landing.done() and not self._landing.cancelled():
-            error = self._landing.exception()
-            if error is not None:
-                raise error
 
     async def land(self) -> None:
         await self.enter_safe_mode(SafeMode.LAND)
