@@ -253,8 +253,9 @@ class Vehicle(ABC):
     async def start_velocity_control(self) -> None:
         """Enter the companion's mode (PX4 OFFBOARD after pre-streaming, ArduPilot GUIDED).
 
-        Clears a previous operator takeover: calling this is the explicit decision to command
-        again. Start streaming setpoints (SetpointStreamer) before or right after this call.
+        Raises OperatorTookOver after a take-over: the vehicle is the pilot's until a new
+        mission arms it. Start streaming setpoints (SetpointStreamer) before or right after
+        this call.
         """
 
     @abstractmethod

@@ -125,6 +125,13 @@ class MavsdkVehicle(Vehicle):
     # --- lifecycle -------------------------------------------------------------------------
 
     async def connect(self, timeout_s: float = 30) -> None:
+        try:
+            await self._connect(timeout_s)
+        except BaseException:
+            await self.close()  # `async with` runs no __aexit__ when __aenter__ raises
+            raise
+
+    async def _connect(self, timeout_s: float) -> None:
         mavsdk = _import_mavsdk()
         self._loop = asyncio.get_running_loop()
         config = mavsdk.Configuration.create_with_component_type(
@@ -142,8 +149,10 @@ class MavsdkVehicle(Vehicle):
             )
         self._system = system
         self._open_plugins()
+        await asyncio.to_thread(self._set_rates)
         self._subscribe()
-        self._hub.update(autopilot_connected=True, last_heartbeat_s=self._clock())
+        now = self._clock()
+        self._hub.update(autopilot_connected=True, last_heartbeat_s=now, time_s=now)
         self._tasks = [asyncio.create_task(self._watch_link_forever(), name="mavsdk-link")]
         self._watchdog = threading.Thread(target=self._watchdog_main, name="mavsdk-watchdog")
         self._watchdog.daemon = True
@@ -211,18 +220,34 @@ class MavsdkVehicle(Vehicle):
             loop.call_soon_threadsafe(self._apply, changes)
 
     def _apply(self, changes: dict[str, Any]) -> None:
+        """On the loop thread: readings that build on the latest snapshot are combined here,
+        never on MAVSDK's threads (where a newer queued update could be rolled back)."""
         now = self._clock()
+        latest = self._hub.latest
+        if "_euler" in changes or "_yaw_rate" in changes:
+            old = latest.attitude or Attitude(0.0, 0.0, 0.0, 0.0)
+            roll, pitch, yaw = changes.pop("_euler", (old.roll_rad, old.pitch_rad, old.yaw_rad))
+            rate = changes.pop("_yaw_rate", old.yaw_rate_rad_s)
+            changes["attitude"] = Attitude(roll, pitch, yaw, rate)
+        if "_status_text" in changes:
+            changes["status_texts"] = (*latest.status_texts[-19:], changes.pop("_status_text"))
+        if changes.get("armed") is False and latest.armed:
+            self._commanding = False  # disarmed: mode changes on the ground are no take-over
         mode = changes.get("mode")
         if mode is not None and mode != self._hub.latest.mode:
             self._on_mode(self._hub.latest.mode, mode, now)
         self._counts["messages_received"] += 1
         self._hub.update(time_s=now, **changes)
 
-    def _subscribe(self) -> None:
+    def _set_rates(self) -> None:
+        """Blocking (each waits for the autopilot's answer): called in a worker thread."""
         tel = self._plugins["telemetry"]
         with contextlib.suppress(Exception):  # the autopilot may refuse a rate: keep its own
             tel.set_rate_position_velocity_ned(self.telemetry_hz)
             tel.set_rate_attitude_euler(self.telemetry_hz)
+
+    def _subscribe(self) -> None:
+        tel = self._plugins["telemetry"]
 
         def position(pv: Any, _: Any) -> None:
             p, v = pv.position, pv.velocity
@@ -238,18 +263,11 @@ class MavsdkVehicle(Vehicle):
 
         def attitude(e: Any, _: Any) -> None:
             rad = math.radians
-            previous = self._hub.latest.attitude
-            rate = previous.yaw_rate_rad_s if previous is not None else 0.0
-            self._post(
-                attitude=Attitude(rad(e.roll_deg), rad(e.pitch_deg), rad(e.yaw_deg), rate),
-                attitude_time_s=self._clock(),
-            )
+            self._post(_euler=(rad(e.roll_deg), rad(e.pitch_deg), rad(e.yaw_deg)),
+                       attitude_time_s=self._clock())  # fmt: skip
 
         def angular(a: Any, _: Any) -> None:
-            t = self._hub.latest.attitude
-            if t is not None:
-                yaw_rate = a.yaw_rad_s
-                self._post(attitude=Attitude(t.roll_rad, t.pitch_rad, t.yaw_rad, yaw_rate))
+            self._post(_yaw_rate=a.yaw_rad_s)
 
         def flight_mode(mode: Any, _: Any) -> None:
             self._post(mode=PX4_MODE_NAMES.get(mode.name, mode.name))
@@ -275,11 +293,7 @@ class MavsdkVehicle(Vehicle):
         tel.subscribe_in_air(lambda in_air, _: self._post(in_air=bool(in_air)))
         tel.subscribe_health(health)
         tel.subscribe_battery(battery)
-        tel.subscribe_status_text(
-            lambda st, _: self._post(
-                status_texts=(*self._hub.latest.status_texts[-19:], str(st.text))
-            )
-        )
+        tel.subscribe_status_text(lambda st, _: self._post(_status_text=str(st.text)))
 
     def _on_mode(self, old: str, new: str, now: float) -> None:
         ours = new in self._pending_modes
@@ -325,9 +339,13 @@ class MavsdkVehicle(Vehicle):
                 if quiet >= self.hand_back_after_s:
                     log.error("no setpoint for %.1f s: ending offboard (PX4 holds)", quiet)
                     self._has_control = False
-                    self._pending_modes.add("AUTO.LOITER")
                     self.watchdog_hand_backs += 1
                     offboard.stop()
+                    # The companion is no longer flying the mission: as after a take-over,
+                    # nothing it sends moves the vehicle again (told on the loop's thread).
+                    loop = self._loop
+                    if loop is not None:
+                        loop.call_soon_threadsafe(self._flag_takeover, "AUTO.LOITER (watchdog)")
                 elif quiet >= self.stale_setpoint_s and not hovered:
                     self._set_velocity(VelocityCommand.hover(self._clock()))
                     self.watchdog_hovers += 1
@@ -396,7 +414,11 @@ class MavsdkVehicle(Vehicle):
         action = self._plugins["action"]
         await self._call("set_takeoff_altitude", action.set_takeoff_altitude, altitude_m)
         self._pending_modes.add("AUTO.TAKEOFF")
-        await self._call("takeoff", action.takeoff)
+        try:
+            await self._call("takeoff", action.takeoff)
+        except BaseException:
+            self._pending_modes.discard("AUTO.TAKEOFF")
+            raise
         home_down = self._home.down_m if self._home is not None else 0.0
         limit = timeout_s if timeout_s is not None else 30.0 + altitude_m / 0.5
 
@@ -416,6 +438,13 @@ class MavsdkVehicle(Vehicle):
             # of the altitude and climbs the rest there.
             await self._hub.wait_until(checked(lambda t: t.mode == "AUTO.TAKEOFF"), 10.0)
             await self._hub.wait_until(checked(lambda t: t.mode != "AUTO.TAKEOFF"), limit)
+            t = self._hub.latest
+            if height(t) < altitude_m - 1.0:
+                # Out of AUTO.TAKEOFF further below than PX4 ends it itself (NAV_MC_ALT_RAD):
+                # a pilot's or GCS's Hold, taken during the climb.
+                self._has_control = False
+                self._flag_takeover(t.mode)
+                raise OperatorTookOver(t.mode)
             with contextlib.suppress(TimeoutError):
                 await self._hub.wait_until(checked(lambda t: height(t) >= altitude_m - 0.15), 5.0)
         except TimeoutError:
@@ -435,7 +464,12 @@ class MavsdkVehicle(Vehicle):
         self._set_velocity(VelocityCommand.hover(self._clock()))
         await asyncio.sleep(1.0)
         self._pending_modes.add("OFFBOARD")
-        await self._call("offboard start", self._plugins["offboard"].start)
+        try:
+            await self._call("offboard start", self._plugins["offboard"].start)
+        except BaseException:
+            self._pending_modes.discard("OFFBOARD")
+            raise
+        self._last_setpoint_s = self._clock()  # the watchdog counts from here
         self._has_control = True
         await self._hub.wait_until(lambda t: t.mode == "OFFBOARD", 5.0)
 
@@ -474,7 +508,11 @@ class MavsdkVehicle(Vehicle):
         if self._hub.latest.mode == name:
             return
         self._pending_modes.add(name)
-        await self._call(f"{mode.value}", self._safe_mode_call(mode))
+        try:
+            await self._call(f"{mode.value}", self._safe_mode_call(mode))
+        except BaseException:
+            self._pending_modes.discard(name)
+            raise
         await self._hub.wait_until(lambda t: t.mode == name or not t.armed, 5.0)
 
     def send_safe_mode_blind(self, mode: SafeMode) -> None:
