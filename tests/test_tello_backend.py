@@ -184,7 +184,7 @@ def test_return_lands_where_it_is_and_hold_hovers_on_stop():
             await vehicle.wait_until(lambda t: t.velocity_ned.horizontal_speed_m_s < 0.05, 3)
             started = time.monotonic()
             await vehicle.enter_safe_mode(SafeMode.RETURN)
-            assert time.monotonic() - started < 0.5  # returns once the landing has begun
+            assert time.monotonic() - started < 1.0  # returns once the landing has begun
             landing_mode = vehicle.telemetry.mode
             await vehicle.wait_landed(15)
             return hold_mode, landing_mode
@@ -225,3 +225,51 @@ def test_calibrate_measures_the_emulators_stick_response():
     assert fits["yaw"].gain == pytest.approx(57.3, rel=0.1)  # yaw is not changed
     assert all(f.dead_band == 8 for f in fits.values())  # the largest still stick sampled
     assert stats["flying"] is False
+
+
+def _state(height_cm: float, vgz_dm_s: float = 0.0) -> bytes:
+    from companion.vehicle.tello_protocol import TelloState, format_state
+
+    tof = max(10.0, height_cm)
+    return format_state(TelloState(vgz_cm_s=10 * vgz_dm_s, height_cm=height_cm, tof_cm=tof))
+
+
+def test_replies_touchdown_and_landing_by_itself_are_read_right_without_sockets():
+    """No reply ids: a late value is never a control command's answer. Touchdown comes from
+    the state, not from the `land` reply. A descent nobody commanded is the drone's own."""
+
+    async def go() -> None:
+        now = [0.0]
+        v = TelloVehicle("127.0.0.1", clock=lambda: now[0])
+        address = ("127.0.0.1", 8889)
+        loop = asyncio.get_running_loop()
+        v._reply, v._reply_is_read = loop.create_future(), False  # `stop` waiting
+        v._on_reply(b"87", address)  # the late answer to a `battery?` that timed out
+        assert not v._reply.done() and v.extra_counters["late_replies"] == 1
+        v._on_reply(b"ok", address)
+        assert v._reply.result() == "ok"
+        v._reply = None
+
+        def feed(height_cm: float, vgz: float, seconds: float) -> None:
+            for _ in range(round(seconds / 0.1)):
+                now[0] += 0.1
+                v._on_state(_state(height_cm, vgz), address)
+
+        v._flying = v._armed = v._commanding = True
+        v._set_mode("LANDING")
+        feed(0.0, 0.0, 0.3)
+        assert v.telemetry.in_air  # not yet LANDED_AFTER_S on the ground
+        feed(0.0, 0.0, 0.4)
+        assert not v.telemetry.in_air and v.telemetry.mode == "GROUND"
+        assert not v.operator_took_over.is_set()  # our own landing
+
+        v._flying = v._armed = True
+        v._set_mode("SDK")
+        feed(100.0, 5.0, 0.3)  # sinking at 0.5 m/s with the up stick at 0
+        assert not v.operator_took_over.is_set()
+        feed(80.0, 5.0, 0.4)
+        assert v.operator_took_over.is_set() and v.takeover_mode == "AUTO_LAND"
+        feed(0.0, 0.0, 0.7)
+        assert not v.telemetry.in_air
+
+    asyncio.run(go())

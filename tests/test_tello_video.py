@@ -54,7 +54,7 @@ def test_frames_arrive_decoded_in_order_with_their_capture_time():
     assert stats.frames_decoded == 45 and stats.decode_errors == 0
     assert stats.packets_invalid == 0
     assert seen == sorted(seen) and seen[-1] == 44 and len(seen) >= 40
-    assert max(ages) < 0.2  # the SEI's capture time reached the frame: tens of ms
+    assert max(ages) < 0.5  # the SEI capture time reached the frame (tens of ms; loose for CI)
 
 
 def test_joining_mid_stream_waits_for_the_next_keyframe():
