@@ -39,8 +39,8 @@ test: $(STAMP)
 	# Both cores for everything but the real autopilots (real-time tests in one xdist group,
 	# never beside each other); then the real PX4 / ArduCopter SITL tests alone, since PX4's
 	# take-off was seen to stall low beside a busy core (they skip without the binaries).
-	$(PY) -m pytest -n 2 --dist loadgroup -m "not real_sitl"
-	$(PY) -m pytest -m real_sitl
+	$(PY) -m pytest -n 2 --dist loadgroup -m "not real_sitl" --durations=20
+	$(PY) -m pytest -m real_sitl --durations=10
 
 bench: $(STAMP)
 	$(PY) bench/run_all.py --out out/bench
