@@ -233,32 +233,48 @@ def main(argv: list[str] | None = None) -> int:
         run_forever(autopilot, vehicle, duration_s=args.duration, stop=stop, on_tick=on_tick)
     finally:
         stats = autopilot.stats
-        summary = {
-            "scenario": args.scenario,
-            "seed": args.seed,
-            "vehicle": args.vehicle,
-            "wall_time_s": time.monotonic() - started,
-            "sim_time_s": world.state.time_s,
-            "collisions": world.collisions,
-            "collision_points_world_ne": recorder.collision_points,
-            "track_world": recorder.track,
-            "final_world_ned": [float(v) for v in world.state.position_ned],
-            "autopilot_stats": stats.as_dict() if hasattr(stats, "as_dict") else vars(stats),
-            "video": None
-            if streamer is None
-            else {"frames_sent": streamer.frames_sent, "frames_dropped": streamer.frames_dropped},
-        }
+        video = None
+        if streamer is not None:
+            video = {"frames_sent": streamer.frames_sent, "frames_dropped": streamer.frames_dropped}
+        summary = _summary(args, world, recorder, started, video)
+        summary["autopilot_stats"] = stats.as_dict() if hasattr(stats, "as_dict") else vars(stats)
         if streamer is not None:
             streamer.close()
         autopilot.close()
         world.close()
-        if args.summary_json:
-            _write_json(args.summary_json, summary)
-        print(
-            "SUMMARY " + json.dumps({k: summary[k] for k in ("collisions", "sim_time_s")}),
-            flush=True,
-        )
+        _finish(args, summary)
     return 0
+
+
+def _summary(
+    args: argparse.Namespace,
+    world: World,
+    recorder: GroundTruthRecorder,
+    started: float,
+    video: dict[str, int] | None,
+) -> dict[str, Any]:
+    """The simulator's ground truth for the run summary (before the world closes)."""
+    return {
+        "scenario": args.scenario,
+        "seed": args.seed,
+        "vehicle": args.vehicle,
+        "wall_time_s": time.monotonic() - started,
+        "sim_time_s": world.state.time_s,
+        "collisions": world.collisions,
+        "collision_points_world_ne": recorder.collision_points,
+        "track_world": recorder.track,
+        "final_world_ned": [float(v) for v in world.state.position_ned],
+        "video": video,
+    }
+
+
+def _finish(args: argparse.Namespace, summary: dict[str, Any]) -> None:
+    if args.summary_json:
+        _write_json(args.summary_json, summary)
+    print(
+        "SUMMARY " + json.dumps({k: summary[k] for k in ("collisions", "sim_time_s")}),
+        flush=True,
+    )
 
 
 def _scene(
@@ -352,26 +368,11 @@ def _run_tello(
             frames_dropped += streamer.frames_dropped
             streamer.close()
         server.close()
-        summary = {
-            "scenario": args.scenario,
-            "seed": args.seed,
-            "vehicle": "tello",
-            "wall_time_s": time.monotonic() - started,
-            "sim_time_s": world.state.time_s,
-            "collisions": world.collisions,
-            "collision_points_world_ne": recorder.collision_points,
-            "track_world": recorder.track,
-            "final_world_ned": [float(v) for v in world.state.position_ned],
-            "tello_stats": server.summary(),
-            "video": {"frames_sent": frames_sent, "frames_dropped": frames_dropped},
-        }
+        video = {"frames_sent": frames_sent, "frames_dropped": frames_dropped}
+        summary = _summary(args, world, recorder, started, video)
+        summary["tello_stats"] = server.summary()
         world.close()
-        if args.summary_json:
-            _write_json(args.summary_json, summary)
-        print(
-            "SUMMARY " + json.dumps({k: summary[k] for k in ("collisions", "sim_time_s")}),
-            flush=True,
-        )
+        _finish(args, summary)
     return 0
 
 

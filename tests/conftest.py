@@ -24,5 +24,7 @@ _REALTIME_MARKS = ("sitl", "real_sitl", "network")
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
+        if item.get_closest_marker("loose_timing"):
+            continue  # deadlines of seconds: it may share the cores with anything
         if any(item.get_closest_marker(mark) for mark in _REALTIME_MARKS):
             item.add_marker(pytest.mark.xdist_group("realtime"))

@@ -294,7 +294,10 @@ def test_gps_loss_the_estimator_verdict_is_read(tmp_path):
 def test_low_battery_lands(tmp_path):
     def drain(rig_, comp):
         time.sleep(0.5)
-        rig_.gcs_set_param("SIM_BAT_MIN_PCT", 0, int_param=False)
+        # It drains to 12 %: under the companion's 20 %, over PX4's own critical 7 % (its hold).
+        # Draining to 0 at 25 %/s left 0.5 s between the two, and a loaded CI saw PX4's hold
+        # first (rightly a take-over).
+        rig_.gcs_set_param("SIM_BAT_MIN_PCT", 12, int_param=False)
         rig_.gcs_set_param("SIM_BAT_DRAIN", 4.0, int_param=False)  # 25 %/s from here
         return time.monotonic()
 

@@ -45,7 +45,14 @@ class RecordingVehicle(Vehicle):
     def is_connected(self) -> bool:
         return not self.closed
 
-    async def arm(self) -> None:
+    async def wait_ready(self, timeout_s: float):
+        return self.telemetry
+
+    @property
+    def home(self):
+        return None
+
+    async def arm(self, ready_timeout_s: float = 20.0) -> None:
         return None
 
     async def takeoff(self, altitude_m: float) -> None:

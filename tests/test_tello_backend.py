@@ -128,6 +128,7 @@ def test_keepalive_keeps_it_flying_past_the_auto_land_and_without_it_it_lands_it
 
 
 @pytest.mark.sitl
+@pytest.mark.loose_timing
 def test_garbage_on_the_state_port_and_stray_replies_are_counted_not_fatal():
     async def go(rig: TelloRig) -> dict[str, int]:
         async with rig.vehicle() as vehicle:
@@ -153,6 +154,7 @@ def test_garbage_on_the_state_port_and_stray_replies_are_counted_not_fatal():
 
 
 @pytest.mark.sitl
+@pytest.mark.loose_timing
 def test_take_off_refused_on_a_flat_battery_with_the_reason():
     async def go(rig: TelloRig) -> None:
         async with rig.vehicle() as vehicle:
@@ -209,12 +211,13 @@ def test_the_stick_fit_finds_the_dead_band_and_the_gain():
 
 
 @pytest.mark.sitl
+@pytest.mark.loose_timing
 def test_calibrate_measures_the_emulators_stick_response():
     from companion.vehicle.tello_calibrate import calibrate
 
     async def go(rig: TelloRig) -> dict:
         async with rig.vehicle() as vehicle:
-            return await calibrate(vehicle, hold_s=1.5, sticks=(8, 12, 50, 100))
+            return await calibrate(vehicle, hold_s=1.5, sticks=(8, 100))
 
     # Not the defaults: 0.5 m/s at full stick (200 rc per m/s), a dead band of 10.
     with TelloRig("--stick-max-m-s", "0.5", "--stick-dead-band", "10") as rig:

@@ -17,7 +17,7 @@ import pytest
 from companion.camera.tello_video import TELLO_VIDEO_DATAGRAM, TelloVideoSource
 from sitl.video import RawH264UdpStreamer, pattern_frame, read_pattern_index
 
-pytestmark = pytest.mark.network
+pytestmark = [pytest.mark.network, pytest.mark.loose_timing]
 
 W, H, FPS = 320, 240, 30
 

@@ -2,7 +2,8 @@
 
 The same checks run on pymavlink-PX4, pymavlink-ArduPilot and the Tello: connect, arm, take
 off, fly a velocity plan to a target, hover on stale commands, land, an operator take-over,
-link loss, and the safety supervisor's signal exit with `vlfly fly` as a separate process. Each
+link loss, and the safety supervisor's signal exit with `vlfly fly` as a separate process (here
+for MAVSDK and the Tello; the pymavlink backends' in `test_fault_injection.py`). Each
 emulator runs in its own process over real sockets. What a backend cannot do the same way is
 said where it differs: a Tello's position is dead-reckoned (checked against the emulator's truth),
 and its only take-over is landing by itself (here: another app sends it `land`).
@@ -267,7 +268,9 @@ def test_link_loss_is_seen_and_fails_whoever_waits(backend):
     assert lost_after <= 3.0  # the backend's link timeout (1-1.5 s here) plus a poll
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+# The pymavlink backends' signal exits are flown, with more checks (hover in time, the mode
+# the autopilot ends in, SIGTERM, a second SIGINT), by test_fault_injection.py.
+@pytest.mark.parametrize("backend", ["mavsdk-px4", "tello"])
 def test_sigint_in_flight_ends_landed_through_the_supervisor(backend, tmp_path: Path):
     with rig(backend) as r:
         data = {

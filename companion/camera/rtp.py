@@ -201,6 +201,17 @@ def read_sdp(sdp_path: str | Path) -> tuple[int, int]:
     return port, pt
 
 
+def open_video_socket(bind_host: str, port: int, recv_buffer_bytes: int) -> socket.socket:
+    """A bound UDP socket for a video stream, with a buffer for keyframe bursts and a short
+    timeout so that a worker blocked on it notices a stop promptly."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    with contextlib.suppress(OSError):
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, recv_buffer_bytes)
+    sock.bind((bind_host, port))
+    sock.settimeout(0.2)
+    return sock
+
+
 def make_decoder(threading_mode: DecoderThreading = "slice") -> av.codec.context.CodecContext:
     """An H.264 decoder set up for latency: output every frame as soon as it is decoded.
 
@@ -268,13 +279,8 @@ class RtpH264Source(FrameSource):
         return f"RTP/H.264 camera on udp://{self.bind_host}:{self.port}"
 
     def _open(self) -> None:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        with contextlib.suppress(OSError):  # bigger buffer: keyframes come as a burst
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self._recv_buffer_bytes)
-        sock.bind((self.bind_host, self.port))
-        sock.settimeout(0.2)  # lets the worker notice stop promptly
-        self.port = sock.getsockname()[1]
-        self._sock = sock
+        self._sock = open_video_socket(self.bind_host, self.port, self._recv_buffer_bytes)
+        self.port = self._sock.getsockname()[1]
 
     def _release(self) -> None:
         if self._sock is not None:
@@ -423,6 +429,7 @@ __all__ = [
     "capture_time_in",
     "has_parameter_sets",
     "make_decoder",
+    "open_video_socket",
     "parse_capture_time_sei",
     "parse_rtp",
     "read_sdp",

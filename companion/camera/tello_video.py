@@ -13,7 +13,6 @@ Tello sends none: capture time = decode time).
 
 from __future__ import annotations
 
-import contextlib
 import socket
 import threading
 
@@ -25,6 +24,7 @@ from companion.camera.rtp import (
     TimedDecoder,
     capture_time_in,
     has_parameter_sets,
+    open_video_socket,
 )
 from companion.vehicle.tello_protocol import VIDEO_PORT
 
@@ -57,13 +57,8 @@ class TelloVideoSource(FrameSource):
         return f"Tello H.264 camera on udp://{self.bind_host}:{self.port}"
 
     def _open(self) -> None:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        with contextlib.suppress(OSError):  # an I-frame arrives as a burst of ~70 datagrams
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self._recv_buffer_bytes)
-        sock.bind((self.bind_host, self.port))
-        sock.settimeout(0.2)  # lets the worker notice stop promptly
-        self.port = sock.getsockname()[1]
-        self._sock = sock
+        self._sock = open_video_socket(self.bind_host, self.port, self._recv_buffer_bytes)
+        self.port = self._sock.getsockname()[1]
 
     def _release(self) -> None:
         if self._sock is not None:
