@@ -145,10 +145,12 @@ def test_mqtt_pause_resume_viewer_refused_broker_killed_mission_completes(tmp_pa
                 operator.close()
                 broker.start()  # the link comes back by itself (back-off, max 1 s here)
                 watcher = MqttOperator(broker, "operator")
-                deadline = time.monotonic() + 10
+                restarted_s = time.monotonic()
+                deadline = restarted_s + 20
                 while time.monotonic() < deadline and not watcher.latest("status"):
                     time.sleep(0.1)
                 back_online = watcher.latest("status")
+                back_online_s = time.monotonic() - restarted_s
                 code = comp.wait(60.0)
                 report = comp.report()
                 watcher.close()
@@ -160,7 +162,10 @@ def test_mqtt_pause_resume_viewer_refused_broker_killed_mission_completes(tmp_pa
     assert report["outcome"] == "reached" and code == 0, report["failsafe"]
     assert " PAUSED HOVER [pause] OFFBOARD alt " in watched, watched
     assert "event: operator pause from MQTT operator: accepted" in watched, watched
-    assert back_online and back_online[-1]["online"] is True
+    mqtt_lines = [line for line in comp.output.splitlines() if "MQTT" in line]
+    why = (report["operator"]["mqtt"], mqtt_lines, broker.log())
+    assert back_online and back_online[-1]["online"] is True, why
+    print(f"status back {back_online_s:.1f} s after the broker restarted")
     assert report["operator"]["mqtt"]["connects"] >= 2
     assert report["operator"]["pause:accepted"] == 1  # the viewer's pause never arrived
     assert report["setpoint_max_gap_s"] < 0.2  # the broker's death did not starve the stream

@@ -199,6 +199,9 @@ class MqttOperatorLink:
             except aiomqtt.MqttError as error:
                 self.counts["connection_errors"] += 1
                 log.warning("MQTT operator link: %s; retrying in %.1f s", error, backoff)
+            except Exception:  # a bug here must cost the link one reconnect, never the link
+                self.counts["link_errors"] += 1
+                log.exception("MQTT operator link failed; retrying in %.1f s", backoff)
             finally:
                 self.connected.clear()
                 self._client = None
@@ -221,7 +224,11 @@ class MqttOperatorLink:
             async for message in client.messages:
                 payload = message.payload
                 data = bytes(payload) if isinstance(payload, bytes | bytearray) else b""
-                self._on_command(data)
+                try:
+                    self._on_command(data)
+                except Exception:  # one bad command must not take the link down
+                    self.counts["command_errors"] += 1
+                    log.exception("MQTT command handling failed")
         finally:
             for task in senders:
                 task.cancel()
