@@ -32,9 +32,9 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from stream_stats import interval_stats, numpy_work
 
 from companion.streamer import SetpointStreamer
 from companion.types import VelocityCommand
@@ -101,16 +101,6 @@ def calibrate(work: Any, target_s: float) -> int:
         n *= 2
 
 
-_A = np.random.default_rng(0).standard_normal((200, 200))
-
-
-def numpy_work(n: int) -> float:
-    x = _A
-    for _ in range(n):
-        x = np.tanh(x @ _A)  # matmul releases the GIL, like torch kernels
-    return float(x[0, 0])
-
-
 def python_work(n: int) -> int:
     total = 0
     for i in range(n):
@@ -119,20 +109,6 @@ def python_work(n: int) -> int:
 
 
 # --- one case --------------------------------------------------------------------------------
-
-
-def interval_stats(times: list[float], period_s: float) -> dict[str, float]:
-    if len(times) < 3:
-        return {"count": len(times)}
-    t = np.asarray(times)
-    errors = np.abs(np.diff(t) - period_s)
-    return {
-        "count": len(times),
-        "achieved_rate_hz": (len(t) - 1) / (t[-1] - t[0]),
-        "interval_error_p50_ms": float(np.percentile(errors, 50) * 1e3),
-        "interval_error_p99_ms": float(np.percentile(errors, 99) * 1e3),
-        "interval_error_max_ms": float(errors.max() * 1e3),
-    }
 
 
 async def run_case(rate_hz: float, planner: str, seconds: float) -> dict[str, Any]:

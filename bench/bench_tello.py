@@ -36,6 +36,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from stream_stats import interval_stats, numpy_work  # noqa: E402
+
 from companion.camera.tello_video import TelloVideoSource  # noqa: E402
 from companion.streamer import SetpointStreamer  # noqa: E402
 from companion.types import VelocityCommand  # noqa: E402
@@ -137,23 +139,8 @@ def drone_main(conn: Any, state_port: int, seconds_max: float) -> None:
 
 
 def _load(stop: threading.Event) -> None:
-    a = np.random.default_rng(0).standard_normal((200, 200))
     while not stop.is_set():
-        x = a
-        for _ in range(20):
-            x = np.tanh(x @ a)
-
-
-def interval_stats(times: list[float], period_s: float) -> dict[str, float]:
-    t = np.asarray(times)
-    errors = np.abs(np.diff(t) - period_s)
-    return {
-        "count": len(t),
-        "achieved_rate_hz": round((len(t) - 1) / (t[-1] - t[0]), 2),
-        "interval_error_p50_ms": round(float(np.percentile(errors, 50) * 1e3), 3),
-        "interval_error_p99_ms": round(float(np.percentile(errors, 99) * 1e3), 3),
-        "interval_error_max_ms": round(float(errors.max() * 1e3), 3),
-    }
+        numpy_work(20)
 
 
 async def rc_stream(load: bool, seconds: float, rate_hz: float = 20.0) -> dict:
@@ -195,7 +182,7 @@ async def rc_stream(load: bool, seconds: float, rate_hz: float = 20.0) -> dict:
     return {
         "load": "numpy worker" if load else "idle",
         "rate_hz": rate_hz,
-        **interval_stats(arrivals, 1.0 / rate_hz),
+        **interval_stats(arrivals, 1.0 / rate_hz, digits=3),
         # The same at the sender, to tell the companion's timing from the receiver's.
         "sender_interval_error_p99_ms": round(sender.interval_error_p99_s * 1e3, 3),
         "sender_achieved_rate_hz": round(sender.achieved_rate_hz, 2),

@@ -2,7 +2,9 @@
 
 Judged from observable MAVLink only: the report the companion writes and what a GCS on the
 autopilot's other link sees (heartbeat modes, arming, position). Skips, naming VLFLY_REAL_SITL_DIR,
-where the binaries are absent (see `tests/real_sitl.py`).
+where the binaries are absent (see `tests/real_sitl.py`). The backends' own contract (fly to a
+target, hover on stale commands, a GCS take-over, link loss, MAVSDK's SIGINT exit) runs on the
+same autopilots in `test_vehicle_conformance.py`; this file keeps what needs the whole app.
 """
 
 from __future__ import annotations
@@ -90,42 +92,6 @@ def test_px4_flies_to_a_goal_and_lands(tmp_path):
     assert report["link"]["foreign_datagrams"] == 0 and report["setpoint_rate_hz"] > 18
 
 
-def test_px4_through_mavsdk_flies_to_a_goal_and_lands(tmp_path):
-    """The MAVSDK backend (`vehicle.type: mavsdk`) on the real PX4, as the pymavlink one."""
-    pytest.importorskip("mavsdk")
-    with px4_sih(PX4_INSTANCE):
-        path = profile_for(tmp_path, Target("px4", "udpin:0:0"), goal=(3.0, 0.0))
-        data = yaml.safe_load(path.read_text())
-        data["vehicle"] = {"type": "mavsdk", "connection": f"udpin://127.0.0.1:{PX4_API_PORT}",
-                           "ready_timeout_s": 90, "connect_timeout_s": 30}  # fmt: skip
-        data["operator"] = {"mavlink": {"enabled": False}}  # no command desk on MAVSDK
-        path.write_text(yaml.safe_dump(data, sort_keys=False))
-        with companion(tmp_path, path) as comp:
-            code = comp.wait(150)
-        report = comp.report()
-    assert code == 0 and report["outcome"] == "reached", comp.output
-    assert report["arrival_distance_m"] <= 0.5
-    assert report["failsafe"]["end"] == "landed"
-    assert report["setpoint_rate_hz"] > 18
-
-
-def test_px4_gcs_mode_change_is_never_overridden(tmp_path):
-    with px4_sih(PX4_INSTANCE), px4_gcs() as gcs:
-        assert gcs.wait_heartbeat(10) is not None
-        target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
-        profile = profile_for(tmp_path, target, goal=(6.0, 0.0))
-        with companion(tmp_path, profile) as comp:
-            comp.wait_for("navigating", 60)
-            time.sleep(1.0)
-            hold = gcs.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3, target_system=PX4_INSTANCE + 1)
-            assert hold is not None  # QGC's "Hold"
-            comp.wait(30)
-        after = modes_seen(gcs, 4.0)
-    report = comp.report()
-    assert report["outcome"] == "operator_took_over", comp.output
-    assert after and all(m == PX4_LOITER for m in after), after  # never back to OFFBOARD
-
-
 def test_px4_sigint_hovers_then_lands(tmp_path):
     with px4_sih(PX4_INSTANCE), px4_gcs() as gcs:
         target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
@@ -189,24 +155,6 @@ def test_arducopter_with_stream_rates_zero_flies_to_a_goal_and_lands(tmp_path):
         report = comp.report()
     assert code == 0 and report["outcome"] == "reached", comp.output
     assert report["failsafe"]["end"] == "landed"
-
-
-def test_arducopter_gcs_mode_change_is_never_overridden(tmp_path):
-    with arducopter(APM_INSTANCE):
-        target = Target("ardupilot", f"tcp:127.0.0.1:{APM_SERIAL0}")
-        profile = profile_for(tmp_path, target, goal=(8.0, 0.0))
-        with companion(tmp_path, profile) as comp, MavPeer(
-            f"tcp:127.0.0.1:{APM_SERIAL1}", source_system=255, source_component=190,
-            heartbeat_as=M.MAV_TYPE_GCS,
-        ) as gcs:  # fmt: skip
-            comp.wait_for("navigating", 120)
-            time.sleep(0.5)
-            assert gcs.command(M.MAV_CMD_DO_SET_MODE, 1, APM_BRAKE) == 0
-            comp.wait(30)
-            after = modes_seen(gcs, 2.0)
-    report = comp.report()
-    assert report["outcome"] == "operator_took_over", comp.output
-    assert after and all(m == APM_BRAKE for m in after), after
 
 
 def test_px4_forwards_a_gcs_pause_and_resume_to_the_companion(tmp_path):

@@ -1,12 +1,15 @@
-"""One conformance suite for every `Vehicle` backend, each against its emulator in real time.
+"""One conformance suite for every `Vehicle` backend, each against its emulator in real time,
+and the MAVLink backends again against the real PX4 SIH and ArduCopter SITL (`real_sitl`).
 
-The same checks run on pymavlink-PX4, pymavlink-ArduPilot and the Tello: connect, arm, take
-off, fly a velocity plan to a target, hover on stale commands, land, an operator take-over,
-link loss, and the safety supervisor's signal exit with `vlfly fly` as a separate process (here
-for MAVSDK and the Tello; the pymavlink backends' in `test_fault_injection.py`). Each
-emulator runs in its own process over real sockets. What a backend cannot do the same way is
-said where it differs: a Tello's position is dead-reckoned (checked against the emulator's truth),
-and its only take-over is landing by itself (here: another app sends it `land`).
+The same checks run on pymavlink-PX4, pymavlink-ArduPilot, MAVSDK-PX4 and the Tello: connect,
+arm, take off, fly a velocity plan to a target, hover on stale commands, land, an operator
+take-over, link loss, and the safety supervisor's signal exit with `vlfly fly` as a separate
+process (here for MAVSDK and the Tello; the pymavlink backends' in `test_fault_injection.py`
+and, on the real autopilots, `test_real_sitl.py`). Each emulator or autopilot runs in its own
+process over real sockets. What a backend cannot do the same way is said where it differs: a
+Tello's position is dead-reckoned (checked against the emulator's truth), and its only take-over
+is landing by itself (here: another app sends it `land`); real PX4 takes off to 2 m, because it
+ends AUTO.TAKEOFF within 0.8 m of the asked height and a lower hold reads as a take-over.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from pathlib import Path
 import pytest
 import yaml
 from fault_harness import FAST_SAFETY, companion
+from real_sitl import arducopter, px4_sih
 
 from companion.control.goal_seeker import GoalSeeker, SeekerLimits
 from companion.errors import LinkLostError, OperatorTookOver
@@ -36,21 +40,40 @@ from sitl.autopilot.testing import EmulatorProcess, MavPeer, free_udp_port
 
 pytestmark = pytest.mark.sitl
 
-BACKENDS = ("pymavlink-px4", "pymavlink-ardupilot", "mavsdk-px4", "tello")
+EMULATED = ("pymavlink-px4", "pymavlink-ardupilot", "mavsdk-px4", "tello")
+REAL = ("pymavlink-px4-real", "mavsdk-px4-real", "pymavlink-ardupilot-real")
 HOLD_MODE = {"px4": (1, 4, 3), "ardupilot": (1, 5, 0)}  # DO_SET_MODE: AUTO.LOITER / LOITER
+PX4_INSTANCE = 7  # real PX4 SITL instance N: system N+1, API link on UDP 14540+N, GCS on 14550
+PX4_SYSTEM, PX4_API_PORT, PX4_GCS_PORT = PX4_INSTANCE + 1, 14540 + PX4_INSTANCE, 14550
+APM_INSTANCE = 7  # real ArduCopter instance N: SERIAL0 on TCP 5760+10N, SERIAL1 on 5762+10N
+APM_SERIAL0, APM_SERIAL1 = 5760 + 10 * APM_INSTANCE, 5762 + 10 * APM_INSTANCE
+
+
+def backends(*real: str) -> list:
+    """Every emulated backend, then the `real` ones (marked `real_sitl`: they run in the real
+    phase of `make test`, alone, and skip where ../shared/sitl-bin is absent)."""
+    return [*EMULATED, *(pytest.param(name, marks=pytest.mark.real_sitl) for name in real)]
 
 
 @dataclass
 class Rig:
     name: str
     make_vehicle: Callable[[], Vehicle]
-    emulator: EmulatorProcess
+    stop_aircraft: Callable[[], dict | None]  # silences the aircraft's side; its final stats
     take_over: Callable[[], None]  # what a pilot (or, for a Tello, another app) does
     profile_vehicle: dict  # the profile's `vehicle:` section for `vlfly fly`
+    lowest_takeoff_m: float = 0.0  # real PX4: see the module's docstring
+    # Real ArduCopter prints its boot progress ("Init Gyro***") as text on SERIAL0, the
+    # console, in between MAVLink frames: a few bad bytes before it is ready, none after.
+    junk_before_ready: bool = False
+    ready_timeout_s: float = 20.0  # a real autopilot's EKF and arming checks take longer
+
+    def altitude(self, wanted_m: float) -> float:
+        return max(wanted_m, self.lowest_takeoff_m)
 
     def truth_local(self) -> tuple[float, float, float] | None:
         """The emulator's own position in the vehicle's frame (Tello only; after stop)."""
-        stats = self.emulator.stop()
+        stats = self.stop_aircraft()
         return tuple(stats["position_local"]) if stats and "position_local" in stats else None
 
 
@@ -58,6 +81,9 @@ class Rig:
 def rig(name: str) -> Iterator[Rig]:
     if name == "tello":
         yield from _tello_rig()
+    elif name.endswith("-real"):
+        library, flavour, _ = name.split("-")
+        yield from _real_px4_rig(library) if flavour == "px4" else _real_arducopter_rig()
     else:
         library, flavour = name.split("-", 1)
         yield from _mavlink_rig(flavour, library)
@@ -88,7 +114,7 @@ def _mavlink_rig(flavour: str, library: str) -> Iterator[Rig]:
             yield Rig(
                 "mavsdk-px4",
                 lambda: MavsdkVehicle(sdk_url, link_timeout_s=1.5),
-                emulator,
+                emulator.stop,
                 take_over,
                 {"type": "mavsdk", "connection": sdk_url, "heartbeat_timeout_s": 2.0},
             )
@@ -96,9 +122,75 @@ def _mavlink_rig(flavour: str, library: str) -> Iterator[Rig]:
         yield Rig(
             f"pymavlink-{flavour}",
             lambda: MavlinkVehicle(url, flavour, link_timeout_s=1.5),
-            emulator,
+            emulator.stop,
             take_over,
             {"type": flavour, "connection": url, "heartbeat_timeout_s": 2.0},
+        )
+
+
+def _stopper(autopilot) -> Callable[[], None]:
+    return lambda: autopilot.stop()  # returns None: a real autopilot reports no truth here
+
+
+def _real_px4_rig(library: str) -> Iterator[Rig]:
+    with px4_sih(PX4_INSTANCE) as autopilot:
+        try:
+            gcs = MavPeer(f"udpin:127.0.0.1:{PX4_GCS_PORT}", source_system=255,
+                          source_component=190)  # fmt: skip
+        except OSError:
+            pytest.skip(f"UDP {PX4_GCS_PORT} (PX4 SITL's GCS port) is taken on this machine")
+        with gcs:
+            assert gcs.wait_heartbeat(20) is not None
+
+            def take_over() -> None:  # QGroundControl's "Hold"
+                result = gcs.command(176, *HOLD_MODE["px4"], target_system=PX4_SYSTEM)
+                assert result == 0
+
+            common = {"lowest_takeoff_m": 2.0, "ready_timeout_s": 90.0}
+            if library == "mavsdk":
+                pytest.importorskip("mavsdk")
+                from companion.vehicle.mavsdk_vehicle import MavsdkVehicle
+
+                sdk_url = f"udpin://127.0.0.1:{PX4_API_PORT}"
+                yield Rig(
+                    "mavsdk-px4-real",
+                    lambda: MavsdkVehicle(sdk_url, link_timeout_s=1.5),
+                    _stopper(autopilot),
+                    take_over,
+                    {"type": "mavsdk", "connection": sdk_url, "heartbeat_timeout_s": 2.0},
+                    **common,
+                )
+                return
+            url = f"udpin:127.0.0.1:{PX4_API_PORT}"
+            yield Rig(
+                "pymavlink-px4-real",
+                lambda: MavlinkVehicle(
+                    url, "px4", autopilot_system_id=PX4_SYSTEM, link_timeout_s=1.5
+                ),
+                _stopper(autopilot),
+                take_over,
+                {"type": "px4", "connection": url, "autopilot_system_id": PX4_SYSTEM},
+                **common,
+            )
+
+
+def _real_arducopter_rig() -> Iterator[Rig]:
+    with arducopter(APM_INSTANCE) as autopilot, MavPeer(
+        f"tcp:127.0.0.1:{APM_SERIAL1}", source_system=255, source_component=190
+    ) as gcs:  # fmt: skip
+
+        def take_over() -> None:  # Mission Planner's "Loiter"
+            assert gcs.command(176, *HOLD_MODE["ardupilot"]) == 0
+
+        url = f"tcp:127.0.0.1:{APM_SERIAL0}"
+        yield Rig(
+            "pymavlink-ardupilot-real",
+            lambda: MavlinkVehicle(url, "ardupilot", link_timeout_s=1.5),
+            _stopper(autopilot),
+            take_over,
+            {"type": "ardupilot", "connection": url},
+            ready_timeout_s=120.0,
+            junk_before_ready=True,
         )
 
 
@@ -125,7 +217,7 @@ def _tello_rig() -> Iterator[Rig]:
                 bind_host="127.0.0.1",
                 keepalive_s=2.0,
             ),
-            emulator,
+            emulator.stop,
             take_over,
             {
                 "type": "tello",
@@ -146,23 +238,28 @@ def horizontal(vehicle: Vehicle) -> tuple[float, float]:
     return p.north_m, p.east_m
 
 
-async def airborne(vehicle: Vehicle, altitude_m: float = 1.5) -> None:
-    await vehicle.wait_ready(20)
+async def airborne(r: Rig, vehicle: Vehicle, altitude_m: float = 1.5) -> float:
+    """Ready, armed and at `altitude_m` (or the rig's lowest take-off); returns the height."""
+    await vehicle.wait_ready(r.ready_timeout_s)
     await vehicle.arm()
+    altitude_m = r.altitude(altitude_m)
     await vehicle.takeoff(altitude_m)
+    return altitude_m
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", backends(*REAL))
 def test_connect_arm_take_off_fly_to_a_target_and_land(backend):
     target = (3.0, 2.0)
 
     async def mission(r: Rig) -> tuple[float, float]:
         async with r.make_vehicle() as vehicle:
             assert vehicle.is_connected and vehicle.telemetry.autopilot_connected
-            await airborne(vehicle, 1.5)
+            altitude = await airborne(r, vehicle, 1.5)
+            bad_before_flight = vehicle.counters.bad_packets
+            assert r.junk_before_ready or bad_before_flight == 0
             height = -vehicle.telemetry.position_ned.down_m
-            assert height == pytest.approx(1.5, abs=0.35)
-            seeker = GoalSeeker([target], 1.5, SeekerLimits(1.0, 0.5, 0.5, 0.8), 0.3)
+            assert height == pytest.approx(altitude, abs=0.35)
+            seeker = GoalSeeker([target], altitude, SeekerLimits(1.0, 0.5, 0.5, 0.8), 0.3)
             async with SetpointStreamer(vehicle, rate_hz=20) as streamer:
                 await vehicle.start_velocity_control()
                 assert vehicle.in_companion_mode
@@ -180,7 +277,7 @@ def test_connect_arm_take_off_fly_to_a_target_and_land(backend):
             await vehicle.land()
             assert not vehicle.telemetry.in_air and not vehicle.telemetry.armed
             assert -vehicle.telemetry.position_ned.down_m < 0.1
-            assert vehicle.counters.bad_packets == 0
+            assert vehicle.counters.bad_packets == bad_before_flight
             return north, east
 
     with rig(backend) as r:
@@ -192,11 +289,11 @@ def test_connect_arm_take_off_fly_to_a_target_and_land(backend):
         assert error <= 0.3
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", backends(*REAL))
 def test_stale_commands_make_it_hover(backend):
     async def mission(r: Rig) -> float:
         async with r.make_vehicle() as vehicle:
-            await airborne(vehicle, 1.2)
+            await airborne(r, vehicle, 1.2)
             async with SetpointStreamer(vehicle, rate_hz=20, stale_after_s=0.5) as streamer:
                 await vehicle.start_velocity_control()
                 for _ in range(20):
@@ -219,11 +316,11 @@ def test_stale_commands_make_it_hover(backend):
     assert stopped_after <= 2.5  # 0.5 s stale limit, then braking from 0.8 m/s
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", backends(*REAL))
 def test_an_operator_take_over_stops_the_companion_for_good(backend):
     async def mission(r: Rig) -> None:
         async with r.make_vehicle() as vehicle:
-            await airborne(vehicle, 1.2)
+            await airborne(r, vehicle, 1.2)
             async with SetpointStreamer(vehicle, rate_hz=20) as streamer:
                 await vehicle.start_velocity_control()
                 for _ in range(10):
@@ -247,13 +344,15 @@ def test_an_operator_take_over_stops_the_companion_for_good(backend):
         run(mission(r))
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+# pymavlink-px4 loses its link to the real PX4 in test_real_sitl.py (a cut relay,
+# then PX4's own failsafe).
+@pytest.mark.parametrize("backend", backends("mavsdk-px4-real", "pymavlink-ardupilot-real"))
 def test_link_loss_is_seen_and_fails_whoever_waits(backend):
     async def mission(r: Rig) -> float:
         async with r.make_vehicle() as vehicle:
-            await airborne(vehicle, 1.2)
+            await airborne(r, vehicle, 1.2)
             waiting = asyncio.ensure_future(vehicle.wait_until(lambda t: False, timeout_s=20))
-            await asyncio.to_thread(r.emulator.stop)  # the aircraft's side goes silent
+            await asyncio.to_thread(r.stop_aircraft)  # the aircraft's side goes silent
             gone = time.monotonic()
             with pytest.raises(LinkLostError):
                 await waiting
@@ -270,30 +369,41 @@ def test_link_loss_is_seen_and_fails_whoever_waits(backend):
 
 # The pymavlink backends' signal exits are flown, with more checks (hover in time, the mode
 # the autopilot ends in, SIGTERM, a second SIGINT), by test_fault_injection.py.
-@pytest.mark.parametrize("backend", ["mavsdk-px4", "tello"])
+@pytest.mark.parametrize(
+    "backend", ["mavsdk-px4", "tello", pytest.param("mavsdk-px4-real", marks=pytest.mark.real_sitl)]
+)
 def test_sigint_in_flight_ends_landed_through_the_supervisor(backend, tmp_path: Path):
     with rig(backend) as r:
+        altitude = r.altitude(1.2)
         data = {
             "name": f"conformance-{backend}",
-            "vehicle": {**r.profile_vehicle, "connect_timeout_s": 15, "ready_timeout_s": 20},
-            "limits": {"max_forward_m_s": 0.5, "takeoff_altitude_m": 1.2, "max_altitude_m": 2.5},
+            "vehicle": {
+                **r.profile_vehicle,
+                "connect_timeout_s": 15,
+                "ready_timeout_s": r.ready_timeout_s,
+            },
+            "limits": {
+                "max_forward_m_s": 0.5,
+                "takeoff_altitude_m": altitude,
+                "max_altitude_m": altitude + 1.3,
+            },
             "rates": {"setpoint_hz": 20, "control_hz": 20, "stale_command_s": 0.5},
             "mission": {"goal": {"north_m": 6.0, "east_m": 0.0}, "timeout_s": 60},
             "planner": {"type": "goal_seeker"},
-            "safety": FAST_SAFETY,
+            "safety": dict(FAST_SAFETY),
         }
-        if backend in ("tello", "mavsdk-px4"):  # no MAVLink command desk on these
-            data["operator"] = {"mavlink": {"enabled": False}}
+        data["safety"]["geofence"] = {**FAST_SAFETY["geofence"], "ceiling_m": altitude + 1.8}
+        data["operator"] = {"mavlink": {"enabled": False}}  # no MAVLink command desk on these
         profile = tmp_path / "profile.yaml"
-        profile.write_text(yaml.safe_dump(data, sort_keys=False))
+        profile.write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
         with companion(tmp_path, profile) as proc:
-            proc.wait_for("navigating", timeout_s=40)
+            proc.wait_for("navigating", timeout_s=40 + r.ready_timeout_s)
             time.sleep(1.0)
             proc.signal(signal.SIGINT)
             code = proc.wait(60)
             report = proc.report()
             time.sleep(0.5)
-        stats = r.emulator.stop()
+        stats = r.stop_aircraft()
     assert code == 130 and report["outcome"] == "stopped", proc.output
     failsafe = report["failsafe"]
     assert failsafe["end"] == "landed" and failsafe["deciding_trigger"] == "stop", failsafe

@@ -239,7 +239,43 @@ def make_decoder(threading_mode: DecoderThreading = "slice") -> av.codec.context
 # ---- the source -----------------------------------------------------------------------------
 
 
-class RtpH264Source(FrameSource):
+class UdpVideoSource(FrameSource):
+    """An H.264 stream that arrives on one UDP port, decoded by a worker thread: the socket's
+    life (`port` 0 binds any free one; read `.port` after `connect`) for each transport."""
+
+    transport = "H.264"  # how `describe` names it
+
+    def __init__(
+        self,
+        port: int,
+        *,
+        bind_host: str,
+        decoder_threading: DecoderThreading,
+        link_timeout_s: float,
+        recv_buffer_bytes: int,
+    ) -> None:
+        super().__init__(link_timeout_s=link_timeout_s)
+        self.port = port
+        self.bind_host = bind_host
+        self.decoder_threading: DecoderThreading = decoder_threading
+        self._recv_buffer_bytes = recv_buffer_bytes
+        self._sock: socket.socket | None = None
+        TimedDecoder(decoder_threading).close()  # validates the setting now
+
+    def describe(self) -> str:
+        return f"{self.transport} camera on udp://{self.bind_host}:{self.port}"
+
+    def _open(self) -> None:
+        self._sock = open_video_socket(self.bind_host, self.port, self._recv_buffer_bytes)
+        self.port = self._sock.getsockname()[1]
+
+    def _release(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+
+class RtpH264Source(UdpVideoSource):
     """Receive H.264/RTP on a UDP port and keep the newest decoded RGB frame.
 
     Give ``port`` (0 = any free port; read ``.port`` after ``connect``) or ``sdp_path`` (port
@@ -248,6 +284,8 @@ class RtpH264Source(FrameSource):
     ``ssrc_switch_silence_s``. ``decoder_threading``: "slice" (default) or "single" for low
     latency; "frame" (FFmpeg's usual default) only for comparison, it adds frames of delay.
     """
+
+    transport = "RTP/H.264"
 
     def __init__(
         self,
@@ -261,31 +299,20 @@ class RtpH264Source(FrameSource):
         recv_buffer_bytes: int = 4 * 1024 * 1024,
         ssrc_switch_silence_s: float = 0.5,
     ) -> None:
-        super().__init__(link_timeout_s=link_timeout_s)
         if sdp_path is not None:
             port, payload_type = read_sdp(sdp_path)
         if port is None:
             raise ValueError("RtpH264Source needs a port or an sdp_path")
-        self.port = port
-        self.bind_host = bind_host
+        super().__init__(
+            port,
+            bind_host=bind_host,
+            decoder_threading=decoder_threading,
+            link_timeout_s=link_timeout_s,
+            recv_buffer_bytes=recv_buffer_bytes,
+        )
         self.payload_type = payload_type
-        self.decoder_threading: DecoderThreading = decoder_threading
-        self._recv_buffer_bytes = recv_buffer_bytes
         self.ssrc_switch_silence_s = ssrc_switch_silence_s
-        self._sock: socket.socket | None = None
-        self._decoder = TimedDecoder(decoder_threading)  # validates the setting now
-
-    def describe(self) -> str:
-        return f"RTP/H.264 camera on udp://{self.bind_host}:{self.port}"
-
-    def _open(self) -> None:
-        self._sock = open_video_socket(self.bind_host, self.port, self._recv_buffer_bytes)
-        self.port = self._sock.getsockname()[1]
-
-    def _release(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        self._decoder = TimedDecoder(decoder_threading)
 
     def _run_worker(self, stop: threading.Event) -> None:
         sock = self._sock

@@ -13,18 +13,16 @@ Tello sends none: capture time = decode time).
 
 from __future__ import annotations
 
-import socket
 import threading
 
 import av
 
-from companion.camera.base import FrameSource
 from companion.camera.rtp import (
     DecoderThreading,
     TimedDecoder,
+    UdpVideoSource,
     capture_time_in,
     has_parameter_sets,
-    open_video_socket,
 )
 from companion.vehicle.tello_protocol import VIDEO_PORT
 
@@ -32,9 +30,11 @@ TELLO_VIDEO_DATAGRAM = 1460
 MAX_FRAME_BYTES = 4 * 1024 * 1024  # a 720p I-frame is ~100 KB: anything far beyond is garbage
 
 
-class TelloVideoSource(FrameSource):
+class TelloVideoSource(UdpVideoSource):
     """Listen on `port` (11111; 0 = any free, read `.port` after `connect`) for the Tello's
     raw H.264 and keep the newest decoded frame."""
+
+    transport = "Tello H.264"
 
     def __init__(
         self,
@@ -45,25 +45,13 @@ class TelloVideoSource(FrameSource):
         link_timeout_s: float = 2.0,
         recv_buffer_bytes: int = 4 * 1024 * 1024,
     ) -> None:
-        super().__init__(link_timeout_s=link_timeout_s)
-        self.port = port
-        self.bind_host = bind_host
-        self.decoder_threading: DecoderThreading = decoder_threading
-        self._recv_buffer_bytes = recv_buffer_bytes
-        self._sock: socket.socket | None = None
-        TimedDecoder(decoder_threading).close()  # validates the setting now
-
-    def describe(self) -> str:
-        return f"Tello H.264 camera on udp://{self.bind_host}:{self.port}"
-
-    def _open(self) -> None:
-        self._sock = open_video_socket(self.bind_host, self.port, self._recv_buffer_bytes)
-        self.port = self._sock.getsockname()[1]
-
-    def _release(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        super().__init__(
+            port,
+            bind_host=bind_host,
+            decoder_threading=decoder_threading,
+            link_timeout_s=link_timeout_s,
+            recv_buffer_bytes=recv_buffer_bytes,
+        )
 
     def _run_worker(self, stop: threading.Event) -> None:
         sock = self._sock

@@ -19,11 +19,11 @@ import contextlib
 import enum
 from abc import ABC, abstractmethod
 from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from types import TracebackType
 from typing import Self
 
-from companion.errors import LinkLostError, VehicleRejected
+from companion.errors import LinkLostError, OperatorTookOver, VehicleRejected
 from companion.types import PositionNed, Telemetry, VelocityCommand
 
 
@@ -89,6 +89,9 @@ class VehicleCounters:
     link_losses: int = 0
     inbound_commands: int = 0  # COMMAND_LONG / COMMAND_INT addressed to the companion, answered
     inbound_commands_refused: int = 0  # ... from a system not allowed to command it (dropped)
+
+
+VEHICLE_COUNTER_NAMES = tuple(f.name for f in fields(VehicleCounters))
 
 
 class TelemetryHub:
@@ -181,6 +184,8 @@ class Vehicle(ABC):
         self._operator_took_over = asyncio.Event()
         self._takeover_mode: str | None = None
         self._mode_callbacks: list[Callable[[ModeChange], None]] = []
+        # The link's bookkeeping, by VehicleCounters field name; a backend may add its own.
+        self._counts: dict[str, int] = asdict(VehicleCounters())
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -303,8 +308,8 @@ class Vehicle(ABC):
         """True while the vehicle is in the companion's mode (OFFBOARD / GUIDED)."""
 
     @property
-    @abstractmethod
-    def counters(self) -> VehicleCounters: ...
+    def counters(self) -> VehicleCounters:
+        return VehicleCounters(**{name: self._counts[name] for name in VEHICLE_COUNTER_NAMES})
 
     # --- operator takeover -----------------------------------------------------------------
 
@@ -339,3 +344,8 @@ class Vehicle(ABC):
     def _clear_takeover(self) -> None:
         self._takeover_mode = None
         self._operator_took_over.clear()
+
+    def _refuse_after_takeover(self, unknown_mode: str = "UNKNOWN") -> None:
+        """Every command path starts here: after a take-over the vehicle is the pilot's."""
+        if self._operator_took_over.is_set():
+            raise OperatorTookOver(self._takeover_mode or unknown_mode)

@@ -25,7 +25,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable
-from dataclasses import asdict, replace
+from dataclasses import replace
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -45,7 +45,6 @@ from companion.vehicle.base import (
     ModeChange,
     SafeMode,
     Vehicle,
-    VehicleCounters,
 )
 from companion.vehicle.flavours import AUTOPILOT_NAMES, CommandLong, Flavour, flavour_for
 from companion.vehicle.mavlink_inbound import CommandHandler, InboundCommand, InboundReply
@@ -172,7 +171,6 @@ class MavlinkVehicle(Vehicle):
         self._ack_in_progress = False
         self._pending_param: tuple[str, asyncio.Future[float]] | None = None
         self._statustext_id = 0
-        self._counts: dict[str, int] = asdict(VehicleCounters())
         self.telemetry_requests: dict[str, str] = {}  # message -> what the autopilot answered
         self._command_handler: CommandHandler | None = None
         self._command_senders: frozenset[int] = frozenset()
@@ -254,10 +252,6 @@ class MavlinkVehicle(Vehicle):
     @property
     def is_connected(self) -> bool:
         return self._transport is not None and self._hub.latest.autopilot_connected
-
-    @property
-    def counters(self) -> VehicleCounters:
-        return VehicleCounters(**self._counts)
 
     @property
     def in_companion_mode(self) -> bool:
@@ -854,8 +848,7 @@ class MavlinkVehicle(Vehicle):
 
     async def set_mode(self, custom_mode: int, *, confirm_timeout_s: float = 5.0) -> None:
         """Request a flight mode and wait until the heartbeat shows it."""
-        if self._operator_took_over.is_set():
-            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+        self._refuse_after_takeover()
         await self._request_mode(
             self.flavour.set_mode_command(custom_mode),
             custom_mode,
@@ -865,8 +858,7 @@ class MavlinkVehicle(Vehicle):
     async def _wait_or_takeover(
         self, predicate: Callable[[Telemetry], bool], timeout_s: float
     ) -> Telemetry:
-        if self._operator_took_over.is_set():
-            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+        self._refuse_after_takeover()
         wait = asyncio.ensure_future(self.wait_until(predicate, timeout_s))
         takeover = asyncio.ensure_future(self._operator_took_over.wait())
         try:
@@ -911,8 +903,7 @@ class MavlinkVehicle(Vehicle):
         ArduCopter is put in GUIDED first (its documented companion sequence); a refusal that
         outlasts `ready_timeout_s` raises `VehicleRejected` with the autopilot's last reason.
         """
-        if self._operator_took_over.is_set():
-            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+        self._refuse_after_takeover()
         deadline = self._clock() + ready_timeout_s
         t = self._hub.latest
         self._ground_position = t.position_ned
@@ -992,8 +983,7 @@ class MavlinkVehicle(Vehicle):
 
     async def start_velocity_control(self) -> None:
         """Enter OFFBOARD / GUIDED. Never after a takeover: that is the pilot's vehicle now."""
-        if self._operator_took_over.is_set():
-            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+        self._refuse_after_takeover()
         mode = self.flavour.companion_mode()
         if self.in_companion_mode:
             self._has_control = True
@@ -1020,8 +1010,7 @@ class MavlinkVehicle(Vehicle):
             await asyncio.sleep(0.05)
 
     async def send_velocity(self, command: VelocityCommand) -> None:
-        if self._operator_took_over.is_set():
-            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+        self._refuse_after_takeover()
         system, component = self._require_target()
         f = codec.velocity_setpoint_fields(command, self.flavour.velocity_frame)
         now = self._clock()
@@ -1056,8 +1045,7 @@ class MavlinkVehicle(Vehicle):
         await self.send_velocity(VelocityCommand.hover(self._clock()))
 
     async def enter_safe_mode(self, mode: SafeMode) -> None:
-        if self._operator_took_over.is_set():
-            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+        self._refuse_after_takeover()
         cmd, custom_mode = self.flavour.safe_mode_command(mode)
         if self._hub.latest.custom_mode == custom_mode and self._hub.latest.autopilot_connected:
             self._has_control = False

@@ -41,7 +41,6 @@ from companion.vehicle.base import (
     ModeChange,
     SafeMode,
     Vehicle,
-    VehicleCounters,
 )
 
 log = logging.getLogger(__name__)
@@ -105,7 +104,6 @@ class MavsdkVehicle(Vehicle):
         self.hand_back_after_s = hand_back_after_s
         self.telemetry_hz = telemetry_hz
         self._clock = clock
-        self._counts: dict[str, int] = dict.fromkeys(VehicleCounters.__dataclass_fields__, 0)
         self._sdk: Any = None
         self._system: Any = None
         self._plugins: dict[str, Any] = {}
@@ -197,10 +195,6 @@ class MavsdkVehicle(Vehicle):
     def is_connected(self) -> bool:
         t = self._hub.latest
         return t.autopilot_connected and self._clock() - t.last_heartbeat_s <= self.link_timeout_s
-
-    @property
-    def counters(self) -> VehicleCounters:
-        return VehicleCounters(**self._counts)
 
     @property
     def in_companion_mode(self) -> bool:
@@ -357,10 +351,6 @@ class MavsdkVehicle(Vehicle):
 
     # --- commands --------------------------------------------------------------------------
 
-    def _refuse_after_takeover(self) -> None:
-        if self._operator_took_over.is_set():
-            raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
-
     async def _call(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
         """One blocking MAVSDK call in a thread; its failure as MavsdkRejected."""
         self._counts["commands_sent"] += 1
@@ -427,8 +417,7 @@ class MavsdkVehicle(Vehicle):
 
         def checked(predicate: Callable[[Telemetry], bool]) -> Callable[[Telemetry], bool]:
             def check(t: Telemetry) -> bool:
-                if self._operator_took_over.is_set():
-                    raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+                self._refuse_after_takeover()
                 return predicate(t)
 
             return check
@@ -530,8 +519,7 @@ class MavsdkVehicle(Vehicle):
 
     async def wait_landed(self, timeout_s: float) -> None:
         def landed(t: Telemetry) -> bool:
-            if self._operator_took_over.is_set():
-                raise OperatorTookOver(self._takeover_mode or "UNKNOWN")
+            self._refuse_after_takeover()
             return not t.in_air
 
         try:

@@ -36,7 +36,6 @@ from typing import Any
 from companion.errors import (
     LinkLostError,
     NotReadyError,
-    OperatorTookOver,
     VehicleRejected,
     VlflyError,
 )
@@ -46,7 +45,6 @@ from companion.vehicle.base import (
     ModeChange,
     SafeMode,
     Vehicle,
-    VehicleCounters,
 )
 from companion.vehicle.dead_reckoning import DeadReckoning
 from companion.vehicle.tello_protocol import COMMAND_PORT, STATE_PORT, parse_state
@@ -170,7 +168,6 @@ class TelloVehicle(Vehicle):
         self.stream_video = stream_video
         self.estimator = dead_reckoning or DeadReckoning()
         self._clock = clock
-        self._counts: dict[str, int] = dict.fromkeys(VehicleCounters.__dataclass_fields__, 0)
         self._counts.update(late_replies=0, setpoints_dropped=0)
         self._commands: asyncio.DatagramTransport | None = None
         self._state: asyncio.DatagramTransport | None = None
@@ -259,11 +256,6 @@ class TelloVehicle(Vehicle):
     @property
     def is_connected(self) -> bool:
         return self._clock() - self._last_state_s <= self.link_timeout_s
-
-    @property
-    def counters(self) -> VehicleCounters:
-        known = VehicleCounters.__dataclass_fields__
-        return VehicleCounters(**{k: v for k, v in self._counts.items() if k in known})
 
     @property
     def extra_counters(self) -> dict[str, int]:
@@ -460,10 +452,6 @@ class TelloVehicle(Vehicle):
         self._hub.update(mode=mode, custom_mode=MODES[mode], armed=self._armed, in_air=self._flying)
         self._notify_mode_change(ModeChange(old, mode, MODES[mode], by_companion, now))
 
-    def _refuse_after_takeover(self) -> None:
-        if self._operator_took_over.is_set():
-            raise OperatorTookOver(self._takeover_mode or "AUTO_LAND")
-
     # --- commands --------------------------------------------------------------------------
 
     async def wait_ready(self, timeout_s: float, *, max_age_s: float = 1.0) -> Telemetry:
@@ -485,7 +473,7 @@ class TelloVehicle(Vehicle):
 
     async def arm(self, ready_timeout_s: float = 20.0) -> None:
         """The Tello has no arming: check what `takeoff` would refuse, and set the origin."""
-        self._refuse_after_takeover()
+        self._refuse_after_takeover("AUTO_LAND")
         battery = self._hub.latest.battery_remaining_pct
         if battery is not None and battery < MIN_TAKEOFF_BATTERY_PCT:
             raise TelloRejected("takeoff", f"battery {battery:.0f} % (needs 10 %)")
@@ -497,7 +485,7 @@ class TelloVehicle(Vehicle):
     async def takeoff(self, altitude_m: float, timeout_s: float | None = None) -> None:
         """`takeoff` (the drone climbs to about 0.8 m and answers `ok`), then `up` to the
         altitude when it is higher; returns once the height is within 0.15 m of it."""
-        self._refuse_after_takeover()
+        self._refuse_after_takeover("AUTO_LAND")
         self._set_mode("TAKEOFF")
         self._flying = True
         limit = timeout_s or self.takeoff_timeout_s
@@ -528,7 +516,7 @@ class TelloVehicle(Vehicle):
         )
 
     async def start_velocity_control(self) -> None:
-        self._refuse_after_takeover()
+        self._refuse_after_takeover("AUTO_LAND")
         self._clear_takeover()
         self._set_mode(COMPANION_MODE)
 
@@ -536,7 +524,7 @@ class TelloVehicle(Vehicle):
         """`rc a b c d` through the calibration. Outside SDK mode (hovering on `stop`,
         landing) a moving command is dropped, as an autopilot ignores offboard setpoints
         outside OFFBOARD; zero sticks still go out."""
-        self._refuse_after_takeover()
+        self._refuse_after_takeover("AUTO_LAND")
         sticks = self.calibration.to_rc(command)
         if not self.in_companion_mode and any(sticks):
             self._counts["setpoints_dropped"] += 1
@@ -549,7 +537,7 @@ class TelloVehicle(Vehicle):
     def send_sticks(self, a: int, b: int, c: int, d: int) -> None:
         """`rc a b c d` as given (right, forward, up, clockwise; -100..100), for calibration:
         the flight path goes through `send_velocity`."""
-        self._refuse_after_takeover()
+        self._refuse_after_takeover("AUTO_LAND")
         sticks = tuple(max(-100, min(100, int(v))) for v in (a, b, c, d))
         self._send_text("rc {} {} {} {}".format(*sticks))
         self._last_rc_up = sticks[2]
@@ -561,7 +549,7 @@ class TelloVehicle(Vehicle):
     async def enter_safe_mode(self, mode: SafeMode) -> None:
         """HOLD: `stop` (the drone hovers where it is). LAND, and RETURN (no Tello can fly
         home without a position): `land`, returning once the landing has begun."""
-        self._refuse_after_takeover()
+        self._refuse_after_takeover("AUTO_LAND")
         if mode is SafeMode.HOLD:
             if self._mode != "LANDING":
                 await self._exchange("stop")
