@@ -22,6 +22,28 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_doctor(args: argparse.Namespace) -> int:
+    import asyncio
+    import json
+
+    from companion.doctor import Doctor, results_json
+
+    print(f"vlfly doctor: {args.profile}", flush=True)
+    doctor = Doctor(
+        args.profile,
+        log_dir=args.log_dir,
+        listen_s=args.listen,
+        on_result=lambda result: print(result.line(), flush=True),
+    )
+    asyncio.run(doctor.run())
+    failed = [r.name for r in doctor.results if r.status == "fail"]
+    print("ready to fly" if not failed else f"not ready: {', '.join(failed)} failed")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results_json(doctor), indent=2))
+    return 0 if not failed else 1
+
+
 def _ground_for_flight(profile, instruction: str | None):
     """Ground the mission's instruction (CLI flag or profile) before anything flies."""
     from companion.grounding import Grounder, format_outcome
@@ -288,6 +310,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     operator_arguments(operator)
     operator.set_defaults(handler=_cmd_operator)
+
+    doctor = sub.add_parser("doctor", help="check this machine can fly the profile: link, "
+                            "telemetry rates, camera, models and their speed, disk")  # fmt: skip
+    doctor.add_argument("profile", type=Path)
+    doctor.add_argument("--log-dir", type=Path, default=Path("out"),
+                        help="where flights write their reports (checked for room)")  # fmt: skip
+    doctor.add_argument("--listen", type=float, default=3.0,
+                        help="seconds to measure telemetry and camera rates")  # fmt: skip
+    doctor.add_argument("--json", type=Path, default=None)
+    doctor.set_defaults(handler=_cmd_doctor)
 
     check = sub.add_parser("check", help="validate a mission profile")
     check.add_argument("profile", type=Path)
