@@ -37,6 +37,7 @@ from companion.vehicle.base import Vehicle
 
 log = logging.getLogger(__name__)
 
+STATUS_EVERY_S = 2.0  # the compact status line while navigating (terminal, journal, MQTT events)
 _ACTION = {"warn": Action.WARN, "hold": Action.HOLD, "return": Action.RETURN, "land": Action.LAND}
 _OUTCOME = {
     Trigger.ARRIVED: "reached",
@@ -315,13 +316,36 @@ class MissionRunner:
         self.progress(f"in {vehicle.telemetry.mode}: navigating")
         await self._navigate()
 
+    def status_line(self, telemetry: Any, elapsed_s: float) -> str:
+        """One compact line: where, how fast, how far to go, the route, the supervisor."""
+        parts = [f"t+{elapsed_s:.0f} s"]
+        position, velocity = telemetry.position_ned, telemetry.velocity_ned
+        if position is not None:
+            home = self.vehicle.home
+            height = (home.down_m if home is not None else 0.0) - position.down_m
+            parts.append(f"N {position.north_m:+.1f} E {position.east_m:+.1f} alt {height:.1f} m")
+            distance = self.navigator.distance_to_goal_m(position)
+            if math.isfinite(distance):
+                parts.append(f"goal {distance:.1f} m")
+        if velocity is not None:
+            parts.append(f"{velocity.horizontal_speed_m_s:.1f} m/s")
+        route = getattr(self.navigator, "progress_text", None)
+        if callable(route):
+            parts.append(route())
+        parts.append(self.supervisor.failsafe.state.name)
+        return " | ".join(parts)
+
     async def _navigate(self) -> None:
         sup = self.supervisor
         period = 1.0 / self.profile.rates.control_hz
-        deadline = self.clock()
+        deadline = started = self.clock()
+        next_status = started + STATUS_EVERY_S
         while not sup.failsafe.is_final:
             telemetry = self.vehicle.telemetry
             now = self.clock()
+            if now >= next_status:
+                next_status += STATUS_EVERY_S
+                self.progress(self.status_line(telemetry, now - started))
             position = telemetry.position_ned
             fresh = position_problem(telemetry, now, sup.config.thresholds.position_timeout_s)
             if fresh is None and self.navigator.reached(position):

@@ -55,6 +55,7 @@ def test_ambiguous_grounding_refuses_before_anything_flies(tmp_path):
     assert not (out / "sim.log").exists()  # the simulator was never started
 
 
+@pytest.mark.loose_timing  # refused before anything flies: no real-time deadline
 @pytest.mark.sitl
 def test_demo_refuses_an_instruction_for_another_goal(tmp_path):
     # The box scenario, seed 3, shows the coffee cup; the operator asks for the rocket.

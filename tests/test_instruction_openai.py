@@ -270,6 +270,7 @@ def llama_server(tmp_path_factory):
         log.close()
 
 
+@pytest.mark.loose_timing  # an LLM's reply within 120 s: no deadline a busy core breaks
 def test_real_llama_cpp_server_end_to_end(llama_server, embedding) -> None:
     base_url, model_id = llama_server
     bare = OpenAiEncoder(base_url, model_id, timeout_s=120.0, retries=0)

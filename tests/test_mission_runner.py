@@ -311,8 +311,14 @@ def test_vehicle_that_does_not_follow_the_command_trips_tracking():
 
 
 def test_a_navigator_steering_at_the_fence_is_held_inside_it():
-    result, vehicle = fly(profile(mission={"timeout_s": 6.0}), ScriptedNavigator(speed=1.0))
+    # A 3 m fence, reached about 3 s into the 8 s: time to spare on a busy machine (with the
+    # 6 m default the fence came 5 s into 6, and a loaded machine once never got there).
+    fence = {**FAST_SAFETY["geofence"], "radius_m": 3.0}
+    result, vehicle = fly(
+        profile(mission={"timeout_s": 8.0}, safety={"geofence": fence}),
+        ScriptedNavigator(speed=1.0),
+    )
     assert result.failsafe["closest_fence_margin_m"] > 0.0
     assert result.failsafe["counters"]["fence_cuts"] > 10
-    assert math.hypot(vehicle.north, vehicle.east) < 4.0
+    assert math.hypot(vehicle.north, vehicle.east) < 3.0
     assert result.outcome == "timeout"

@@ -42,6 +42,15 @@ pytestmark = pytest.mark.sitl
 
 EMULATED = ("pymavlink-px4", "pymavlink-ardupilot", "mavsdk-px4", "tello")
 REAL = ("pymavlink-px4-real", "mavsdk-px4-real", "pymavlink-ardupilot-real")
+# Which checks run on the real autopilots. Every backend hands over to a GCS on both; the rest
+# runs where nothing else covers it, to keep the real phase of `make test` (alone, one test at a
+# time) short: pymavlink-PX4 flies `vlfly fly` to a goal, stops on SIGINT and loses its link
+# (a cut relay, then PX4's own failsafe) on the real PX4 in test_real_sitl.py; MAVSDK's stale
+# commands matter most there (MAVSDK resends the last setpoint by itself); PX4 and ArduCopter
+# follow a zero velocity the same way whoever sends it; an ArduCopter TCP link ends unlike UDP.
+REAL_FLIGHT = ("mavsdk-px4-real", "pymavlink-ardupilot-real")
+REAL_STALE = ("mavsdk-px4-real",)
+REAL_LINK_LOSS = ("pymavlink-ardupilot-real",)
 HOLD_MODE = {"px4": (1, 4, 3), "ardupilot": (1, 5, 0)}  # DO_SET_MODE: AUTO.LOITER / LOITER
 PX4_INSTANCE = 7  # real PX4 SITL instance N: system N+1, API link on UDP 14540+N, GCS on 14550
 PX4_SYSTEM, PX4_API_PORT, PX4_GCS_PORT = PX4_INSTANCE + 1, 14540 + PX4_INSTANCE, 14550
@@ -247,7 +256,7 @@ async def airborne(r: Rig, vehicle: Vehicle, altitude_m: float = 1.5) -> float:
     return altitude_m
 
 
-@pytest.mark.parametrize("backend", backends(*REAL))
+@pytest.mark.parametrize("backend", backends(*REAL_FLIGHT))
 def test_connect_arm_take_off_fly_to_a_target_and_land(backend):
     target = (3.0, 2.0)
 
@@ -289,7 +298,7 @@ def test_connect_arm_take_off_fly_to_a_target_and_land(backend):
         assert error <= 0.3
 
 
-@pytest.mark.parametrize("backend", backends(*REAL))
+@pytest.mark.parametrize("backend", backends(*REAL_STALE))
 def test_stale_commands_make_it_hover(backend):
     async def mission(r: Rig) -> float:
         async with r.make_vehicle() as vehicle:
@@ -344,9 +353,7 @@ def test_an_operator_take_over_stops_the_companion_for_good(backend):
         run(mission(r))
 
 
-# pymavlink-px4 loses its link to the real PX4 in test_real_sitl.py (a cut relay,
-# then PX4's own failsafe).
-@pytest.mark.parametrize("backend", backends("mavsdk-px4-real", "pymavlink-ardupilot-real"))
+@pytest.mark.parametrize("backend", backends(*REAL_LINK_LOSS))
 def test_link_loss_is_seen_and_fails_whoever_waits(backend):
     async def mission(r: Rig) -> float:
         async with r.make_vehicle() as vehicle:

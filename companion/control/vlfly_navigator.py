@@ -400,6 +400,10 @@ class VlflyNavigator:
         """The route's arrival flag (vision-only: `position` is not used)."""
         return self.follower.arrived
 
+    def progress_text(self) -> str:
+        """Where along the route the planner believes it is (for the mission's status line)."""
+        return f"route node {self.follower.closest_node + 1}/{len(self.route)}"
+
     def distance_to_goal_m(self, position: PositionNed) -> float:
         """NaN: a vision-only navigator has no goal position, unless one was given (sim)."""
         if self.goal_position is None:
