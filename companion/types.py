@@ -20,6 +20,12 @@ def heading_frame_to_ned(
     return c * forward_m_s - s * right_m_s, s * forward_m_s + c * right_m_s
 
 
+def ned_to_heading_frame(north_m_s: float, east_m_s: float, yaw_rad: float) -> tuple[float, float]:
+    """The inverse of `heading_frame_to_ned`: a north/east vector as forward/right."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return c * north_m_s + s * east_m_s, -s * north_m_s + c * east_m_s
+
+
 @dataclass(frozen=True)
 class PositionNed:
     north_m: float

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from companion.mission import supervisor_config
 from companion.profile import parse_profile
-from companion.safety.geofence import Geofence
+from companion.safety.geofence import MAX_PUSH_M_S, Geofence, cut_to_fence
 from companion.safety.supervisor import filter_command
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
 from sitl.dynamics import Multirotor
@@ -127,3 +127,41 @@ def test_a_drifting_dead_reckoned_position_stays_inside_when_its_uncertainty_is_
     unstated = [fly_one(seed, drift_m_s=0.05)[0] for seed in range(25)]
     assert min(stated) > 0.0, sorted(stated)[:5]
     assert min(unstated) < 0.0
+
+
+def test_inside_the_buffer_the_outward_part_goes_and_an_inward_push_comes_back():
+    """Zero velocity is no position hold: at the buffer a command loses what runs at the fence
+    and gains a push inwards (the real PX4 once drifted 0.4 m past a fence on zero velocity)."""
+    fence = Geofence(radius_m=3.0, polygon_ne=((-2.0, -5.0), (2.0, -5.0), (2.0, 5.0), (-2.0, 5.0)))
+
+    def cut(north, east, forward, right, yaw=0.0):
+        command = VelocityCommand(forward, right, 0.0, 0.0, 0.0)
+        out, reasons = cut_to_fence(command, fence, north_m=north, east_m=east, altitude_m=1.0,
+                                    yaw_rad=yaw, stopping_time_s=1.0, buffer_m=0.3)  # fmt: skip
+        return out, reasons
+
+    # Well inside, along the polygon's north edge (2 m): untouched.
+    out, reasons = cut(1.0, 0.0, 0.0, 0.5)
+    assert (out.forward_m_s, out.right_m_s, reasons) == (0.0, 0.5, [])
+    # Within the push band, before the buffer (0.5 m from the edge): a gentle push only.
+    out, _ = cut(1.5, 0.0, 0.0, 0.0)
+    assert math.isclose(out.forward_m_s, -2.0 * (0.6 - 0.5)) and out.right_m_s == 0.0, out
+    # 0.1 m from the north edge, flying east along it: the east part stays, a full push south comes.
+    out, reasons = cut(1.9, 0.0, 0.0, 0.5)
+    assert out.right_m_s == 0.5 and math.isclose(out.forward_m_s, -MAX_PUSH_M_S), out
+    assert any("near the fence" in r for r in reasons)
+    # Heading east (yaw 90 deg) along that edge: the vehicle's right is south, so the push
+    # comes on its right and its forward speed stays.
+    out, _ = cut(1.9, 0.0, 1.0, 0.0, yaw=math.pi / 2)
+    assert math.isclose(out.forward_m_s, 1.0) and math.isclose(out.right_m_s, MAX_PUSH_M_S), out
+    # Heading north, at the edge: the outward command is gone, only the push is left.
+    out, _ = cut(1.9, 0.0, 1.0, 0.0)
+    assert math.isclose(out.forward_m_s, -MAX_PUSH_M_S) and math.isclose(
+        out.right_m_s, 0.0, abs_tol=1e-9
+    ), out
+    # Past the cylinder (3 m; the polygon reaches 5 m east): the full push back west.
+    out, _ = cut(0.0, 3.2, 0.0, 0.0)
+    assert math.isclose(out.right_m_s, -MAX_PUSH_M_S) and math.isclose(out.forward_m_s, 0.0)
+    # Moving inwards is never slowed.
+    out, _ = cut(1.9, 0.0, -1.0, 0.0)
+    assert out.forward_m_s < -1.0

@@ -348,7 +348,7 @@ class SafetySupervisor:
         if decision.action is Action.NONE:
             command = self._filtered(now_s, telemetry)
         else:
-            command = VelocityCommand.hover(now_s)
+            command = self._hover(now_s, telemetry)
         if command.is_hover:
             self.counters.hover_ticks += 1
         self._last_sent = command
@@ -404,6 +404,23 @@ class SafetySupervisor:
             return CameraStatus(None, 0.0)
         frozen = self._frozen.update(now_s, frame.image_rgb, frame.sequence, telemetry)
         return CameraStatus(max(0.0, time.time() - frame.receive_time_s), frozen)
+
+    def _hover(self, now_s: float, telemetry: Any) -> VelocityCommand:
+        """Zero velocity, except at or past the fence: there, the fence's inward push too (zero
+        velocity is no position hold; the real PX4 SIH drifted 0.5 m out in a 2 s hover)."""
+        hover = VelocityCommand.hover(now_s)
+        home = self.home or telemetry.home_ned
+        th = self.config.thresholds
+        if (
+            not self.config.fence.enabled
+            or home is None
+            or position_problem(
+                telemetry, now_s, th.position_timeout_s, th.position_max_uncertainty_m
+            )
+        ):
+            return hover
+        pushed = filter_command(hover, telemetry, home, self.config).command
+        return replace(hover, forward_m_s=pushed.forward_m_s, right_m_s=pushed.right_m_s)
 
     def _filtered(self, now_s: float, telemetry: Any) -> VelocityCommand:
         """The navigator's latest command through the limits, the band and the fence."""
