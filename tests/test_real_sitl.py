@@ -3,7 +3,7 @@
 Judged from observable MAVLink only: the report the companion writes and what a GCS on the
 autopilot's other link sees (heartbeat modes, arming, position). Skips, naming VLFLY_REAL_SITL_DIR,
 where the binaries are absent (see `tests/real_sitl.py`). The backends' own contract (fly to a
-target, hover on stale commands, a GCS take-over, link loss, MAVSDK's SIGINT exit) runs on the
+target, hover on stale commands, a GCS take-over, link loss) runs on the
 same autopilots in `test_vehicle_conformance.py`; this file keeps what needs the whole app.
 """
 

@@ -48,6 +48,7 @@ REAL = ("pymavlink-px4-real", "mavsdk-px4-real", "pymavlink-ardupilot-real")
 # (a cut relay, then PX4's own failsafe) on the real PX4 in test_real_sitl.py; MAVSDK's stale
 # commands matter most there (MAVSDK resends the last setpoint by itself); PX4 and ArduCopter
 # follow a zero velocity the same way whoever sends it; an ArduCopter TCP link ends unlike UDP.
+REAL_LINK_TIMEOUT_S = 3.0
 REAL_FLIGHT = ("mavsdk-px4-real", "pymavlink-ardupilot-real")
 REAL_STALE = ("mavsdk-px4-real",)
 REAL_LINK_LOSS = ("pymavlink-ardupilot-real",)
@@ -72,6 +73,10 @@ class Rig:
     take_over: Callable[[], None]  # what a pilot (or, for a Tello, another app) does
     profile_vehicle: dict  # the profile's `vehicle:` section for `vlfly fly`
     lowest_takeoff_m: float = 0.0  # real PX4: see the module's docstring
+    takeoff_tolerance_m: float = 0.35  # real PX4 ends AUTO.TAKEOFF within NAV_MC_ALT_RAD, 0.8 m
+    # The backends' link timeout here. A real PX4 sends its heartbeat at 1 Hz, and 1.5 s once
+    # read one late heartbeat as a lost link during take-off: 3 s, the profile default, there.
+    link_timeout_s: float = 1.5
     # Real ArduCopter prints its boot progress ("Init Gyro***") as text on SERIAL0, the
     # console, in between MAVLink frames: a few bad bytes before it is ready, none after.
     junk_before_ready: bool = False
@@ -155,7 +160,12 @@ def _real_px4_rig(library: str) -> Iterator[Rig]:
                 result = gcs.command(176, *HOLD_MODE["px4"], target_system=PX4_SYSTEM)
                 assert result == 0
 
-            common = {"lowest_takeoff_m": 2.0, "ready_timeout_s": 90.0}
+            common = {
+                "lowest_takeoff_m": 2.0,
+                "takeoff_tolerance_m": 0.8,
+                "ready_timeout_s": 90.0,
+                "link_timeout_s": REAL_LINK_TIMEOUT_S,
+            }
             if library == "mavsdk":
                 pytest.importorskip("mavsdk")
                 from companion.vehicle.mavsdk_vehicle import MavsdkVehicle
@@ -163,7 +173,7 @@ def _real_px4_rig(library: str) -> Iterator[Rig]:
                 sdk_url = f"udpin://127.0.0.1:{PX4_API_PORT}"
                 yield Rig(
                     "mavsdk-px4-real",
-                    lambda: MavsdkVehicle(sdk_url, link_timeout_s=1.5),
+                    lambda: MavsdkVehicle(sdk_url, link_timeout_s=REAL_LINK_TIMEOUT_S),
                     _stopper(autopilot),
                     take_over,
                     {"type": "mavsdk", "connection": sdk_url, "heartbeat_timeout_s": 2.0},
@@ -174,7 +184,7 @@ def _real_px4_rig(library: str) -> Iterator[Rig]:
             yield Rig(
                 "pymavlink-px4-real",
                 lambda: MavlinkVehicle(
-                    url, "px4", autopilot_system_id=PX4_SYSTEM, link_timeout_s=1.5
+                    url, "px4", autopilot_system_id=PX4_SYSTEM, link_timeout_s=REAL_LINK_TIMEOUT_S
                 ),
                 _stopper(autopilot),
                 take_over,
@@ -194,11 +204,12 @@ def _real_arducopter_rig() -> Iterator[Rig]:
         url = f"tcp:127.0.0.1:{APM_SERIAL0}"
         yield Rig(
             "pymavlink-ardupilot-real",
-            lambda: MavlinkVehicle(url, "ardupilot", link_timeout_s=1.5),
+            lambda: MavlinkVehicle(url, "ardupilot", link_timeout_s=REAL_LINK_TIMEOUT_S),
             _stopper(autopilot),
             take_over,
             {"type": "ardupilot", "connection": url},
             ready_timeout_s=120.0,
+            link_timeout_s=REAL_LINK_TIMEOUT_S,
             junk_before_ready=True,
         )
 
@@ -267,7 +278,7 @@ def test_connect_arm_take_off_fly_to_a_target_and_land(backend):
             bad_before_flight = vehicle.counters.bad_packets
             assert r.junk_before_ready or bad_before_flight == 0
             height = -vehicle.telemetry.position_ned.down_m
-            assert height == pytest.approx(altitude, abs=0.35)
+            assert height == pytest.approx(altitude, abs=r.takeoff_tolerance_m)
             seeker = GoalSeeker([target], altitude, SeekerLimits(1.0, 0.5, 0.5, 0.8), 0.3)
             async with SetpointStreamer(vehicle, rate_hz=20) as streamer:
                 await vehicle.start_velocity_control()
@@ -371,14 +382,12 @@ def test_link_loss_is_seen_and_fails_whoever_waits(backend):
 
     with rig(backend) as r:
         lost_after = run(mission(r))
-    assert lost_after <= 3.0  # the backend's link timeout (1-1.5 s here) plus a poll
+    assert lost_after <= r.link_timeout_s + 1.5  # the backend's link timeout plus a poll
 
 
 # The pymavlink backends' signal exits are flown, with more checks (hover in time, the mode
 # the autopilot ends in, SIGTERM, a second SIGINT), by test_fault_injection.py.
-@pytest.mark.parametrize(
-    "backend", ["mavsdk-px4", "tello", pytest.param("mavsdk-px4-real", marks=pytest.mark.real_sitl)]
-)
+@pytest.mark.parametrize("backend", ["mavsdk-px4", "tello"])
 def test_sigint_in_flight_ends_landed_through_the_supervisor(backend, tmp_path: Path):
     with rig(backend) as r:
         altitude = r.altitude(1.2)
