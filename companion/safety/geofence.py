@@ -119,8 +119,9 @@ def cut_to_fence(
 ) -> tuple[VelocityCommand, list[str]]:
     """Stop the horizontal (or vertical) motion that would bring the vehicle within `buffer_m`
     of the fence within `stopping_time_s` (horizontally, `buffer_m` plus the position's
-    `horizontal_uncertainty_m`: a dead-reckoned vehicle may be that much nearer); yaw is
-    always allowed (turning never crosses)."""
+    `horizontal_uncertainty_m`: a dead-reckoned vehicle may be that much nearer); within
+    `PUSH_BAND_M` of that, also drop what runs outwards and push back in (see the module
+    docstring). Yaw is always allowed (turning never crosses)."""
     reasons: list[str] = []
     vn, ve = heading_frame_to_ned(command.forward_m_s, command.right_m_s, yaw_rad)
     now_margin = fence.horizontal_margin_m(north_m, east_m)
