@@ -12,7 +12,7 @@ import signal
 import statistics
 from collections.abc import Callable, Sequence
 from contextlib import AsyncExitStack
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -405,15 +405,64 @@ async def fly_mission(
     progress: Callable[[str], None] | None = None,
     handle_signals: bool = True,
     goal: dict[str, Any] | None = None,
+    recording: Path | None = None,
 ) -> tuple[MissionResult, CameraLog | None]:
     """Connect, fly the mission and close everything, whatever happens. With `handle_signals`,
     SIGINT / SIGTERM stop the mission through the safety supervisor (see `StopSignals`).
-    `goal`: the grounded goal, shown to an MQTT operator."""
+    `goal`: the grounded goal, shown to an MQTT operator. `recording`: the flight's MCAP file
+    (None: none)."""
     signals = StopSignals()
     with signals if handle_signals else contextlib.nullcontext():
         return await _fly_mission(
-            profile, navigator, sdp_path, camera_wait_s, progress, signals, goal
+            profile, navigator, sdp_path, camera_wait_s, progress, signals, goal, recording
         )
+
+
+def recording_path(profile: MissionProfile, when: float | None = None) -> Path:
+    """Where `vlfly fly` records: ``recorder.dir/<profile name>-<UTC time>.mcap``."""
+    import time
+
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(when))
+    name = "".join(c if c.isalnum() or c in "-_" else "_" for c in profile.name)
+    return profile.recorder.dir / f"{name}-{stamp}.mcap"
+
+
+def start_recorder(
+    profile: MissionProfile, navigator: Navigator, path: Path, goal: dict[str, Any] | None
+) -> Any:
+    """A `FlightRecorder` for this flight, with the profile, the planner and the goal on it."""
+    import yaml
+
+    from companion.recorder import FlightRecorder
+    from companion.recorder.planner_tap import tap_navigator
+
+    config = profile.recorder
+    recorder = FlightRecorder(
+        path, camera_hz=config.camera_hz, max_bytes=int(config.max_mb * 2**20)
+    )
+    recorder.profile(yaml.safe_dump(profile.model_dump(mode="json"), sort_keys=False))
+    if isinstance(profile.planner, VintPlannerConfig):
+        tap_navigator(navigator, recorder, planner_record(profile.planner))
+        route = getattr(navigator, "route", None)
+        if route is not None and len(route):
+            recorder.image("/goal/image", route.images[-1], "goal")
+    if goal is not None:
+        recorder.metadata("grounding", goal)
+    return recorder
+
+
+def planner_record(config: VintPlannerConfig) -> dict[str, Any]:
+    """What `vlfly replay` needs to rebuild the planner: the checkpoint file and settings."""
+    import hashlib
+
+    from models.planner.checkpoint import DEFAULT_CHECKPOINT
+
+    checkpoint = Path(config.checkpoint or DEFAULT_CHECKPOINT)
+    try:
+        digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    except OSError:
+        digest = ""
+    return {"checkpoint": str(checkpoint), "checkpoint_sha256": digest, "threads": config.threads}
 
 
 async def _fly_mission(
@@ -424,9 +473,38 @@ async def _fly_mission(
     progress: Callable[[str], None] | None,
     signals: StopSignals,
     goal: dict[str, Any] | None = None,
+    recording: Path | None = None,
 ) -> tuple[MissionResult, CameraLog | None]:
     printer = progress or (lambda text: log.info("%s", text))
     listeners: list[Callable[[str], None]] = [printer]
+    recorder = None
+    if recording is not None and profile.recorder.enabled:
+        recorder = start_recorder(profile, navigator, recording, goal)
+        listeners.append(recorder.log)
+    try:
+        result, camera_log = await _fly_connected(
+            profile, navigator, sdp_path, camera_wait_s, signals, goal, listeners, recorder
+        )
+        if recorder is not None:
+            recorder.result(result.summary())
+    finally:
+        if recorder is not None:
+            recorder.close()
+    if recorder is not None:
+        result.mcap, result.recorder = str(recording), asdict(recorder.stats)
+    return result, camera_log
+
+
+async def _fly_connected(
+    profile: MissionProfile,
+    navigator: Navigator,
+    sdp_path: Path | None,
+    camera_wait_s: float,
+    signals: StopSignals,
+    goal: dict[str, Any] | None,
+    listeners: list[Callable[[str], None]],
+    recorder: Any,
+) -> tuple[MissionResult, CameraLog | None]:
 
     def say(text: str) -> None:
         for listener in listeners:
@@ -463,6 +541,7 @@ async def _fly_mission(
             camera=camera,
             uses_camera=uses_camera,
             progress=say,
+            recorder=recorder,
         )
         signals.runner = runner
         desk = _attach_mavlink_desk(profile, vehicle, runner)

@@ -117,13 +117,14 @@ def exit_code(outcome: str) -> int:
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
-    from companion.app import build_navigator, fly_mission
+    from companion.app import build_navigator, fly_mission, recording_path
     from companion.profile import load_profile
     from companion.report import write_json
 
     profile = load_profile(args.profile)
     navigator = build_navigator(profile)
     grounding = _ground_for_flight(profile, args.instruction)  # refuses when ambiguous
+    recording = None if args.no_record else args.record or recording_path(profile)
     try:
         result, camera_log = asyncio.run(
             fly_mission(
@@ -131,6 +132,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
                 navigator,
                 progress=progress_printer(),
                 goal=grounding.goal_summary() if grounding else None,
+                recording=recording,
             )
         )
     except (VlflyError, asyncio.CancelledError, KeyboardInterrupt) as error:
@@ -262,9 +264,21 @@ def _cmd_tello(argv: list[str]) -> int:
     return 2
 
 
+def _cmd_replay(argv: list[str]) -> int:
+    from companion.recorder.replay import main as replay_main
+
+    return replay_main(argv)
+
+
+def _cmd_report(argv: list[str]) -> int:
+    from companion.recorder.plots import main as report_main
+
+    return report_main(argv)
+
+
 # Sub-commands that hand their arguments to a tool's own parser.
 PASSTHROUGH = {"sim": _cmd_sim, "eval": _cmd_eval, "train": _cmd_train, "route": _cmd_route,
-               "tello": _cmd_tello}  # fmt: skip
+               "tello": _cmd_tello, "replay": _cmd_replay, "report": _cmd_report}  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -296,6 +310,13 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--profile", type=Path, required=True)
     fly.add_argument("--json", type=Path, default=None)
     fly.add_argument("--instruction", default=None, help="ground it first; refuse if ambiguous")
+    fly.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        help="the flight's MCAP file (default: recorder.dir/<name>-<UTC time>.mcap)",
+    )
+    fly.add_argument("--no-record", action="store_true", help="write no flight recording")
     fly.set_defaults(handler=_cmd_fly)
 
     ground = sub.add_parser("ground", help="instruction -> item -> ranked goal images")
@@ -335,23 +356,30 @@ def build_parser() -> argparse.ArgumentParser:
                    add_help=False)  # fmt: skip
     sub.add_parser("tello", help="measure a Tello's stick response (vlfly tello calibrate)",
                    add_help=False)  # fmt: skip
+    sub.add_parser("replay", help="re-run the planner on a flight recording (FLIGHT.mcap)",
+                   add_help=False)  # fmt: skip
+    sub.add_parser("report", help="plots of a flight recording (FLIGHT.mcap)",
+                   add_help=False)  # fmt: skip
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] in PASSTHROUGH:
-        return PASSTHROUGH[argv[0]](argv[1:])
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.WARNING - 10 * args.verbose,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+        command, rest = PASSTHROUGH[argv[0]], argv[1:]
+        handler = lambda: command(rest)  # noqa: E731
+    else:
+        args = build_parser().parse_args(argv)
+        logging.basicConfig(
+            level=logging.WARNING - 10 * args.verbose,
+            format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        )
+        handler = lambda: args.handler(args)  # noqa: E731
     # A planner that holds the GIL (pure Python) would otherwise delay the setpoint timer by up
     # to the default 5 ms switch interval (bench/bench_setpoint_stream.py measures this).
     sys.setswitchinterval(0.001)
     try:
-        return args.handler(args)
+        return handler()
     except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -240,6 +240,8 @@ def run_demo(
                 navigator,
                 sdp_path=sdp_path if scene.get("video") and profile.camera.type == "rtp" else None,
                 progress=progress,
+                goal=grounding.goal_summary() if grounding else None,
+                recording=out_dir / "flight.mcap",
             )
         )
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
@@ -336,5 +338,7 @@ def format_report(report: dict[str, Any], out_dir: Path) -> str:
         ("plot", out_dir / "trajectory.png"),
         ("report", out_dir / "report.json"),
     ]  # fmt: skip
+    if report.get("mcap"):
+        rows.append(("recording", f"{report['mcap']} (vlfly replay / vlfly report; Foxglove)"))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)

@@ -20,7 +20,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion.control import Navigator
 from companion.control.worker import NavigatorWorker
@@ -34,6 +34,9 @@ from companion.safety.limits import SafetyLimits
 from companion.safety.monitors import MonitorThresholds, position_problem
 from companion.safety.supervisor import Phase, SafetySupervisor, SupervisorConfig
 from companion.vehicle.base import Vehicle
+
+if TYPE_CHECKING:
+    from companion.recorder import FlightRecorder
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +81,8 @@ class MissionResult:
     link: dict[str, int] = field(default_factory=dict)
     operator: dict[str, Any] = field(default_factory=dict)  # commands asked and answered
     error: str | None = None
+    mcap: str | None = None  # the flight recording, when one was written
+    recorder: dict[str, Any] = field(default_factory=dict)  # what the recorder wrote / dropped
     track: list[TrackPoint] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
@@ -191,6 +196,7 @@ class MissionRunner:
         uses_camera: bool = False,
         progress: Callable[[str], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        recorder: FlightRecorder | None = None,
     ) -> None:
         self.profile = profile
         self.vehicle = vehicle
@@ -198,9 +204,10 @@ class MissionRunner:
         self.frame_provider = frame_provider or (lambda: None)
         self.clock = clock
         self.progress = progress or (lambda text: log.info("%s", text))
+        self.recorder = recorder
         config = supervisor_config(profile, uses_camera=uses_camera)
         self.supervisor = SafetySupervisor(
-            vehicle, config, camera=camera, clock=clock, announce=self.progress
+            vehicle, config, camera=camera, clock=clock, announce=self.progress, recorder=recorder
         )
         self.operator = OperatorControl(self.supervisor)
         self.track: list[TrackPoint] = []
@@ -226,11 +233,13 @@ class MissionRunner:
                 last = tel.position_time_s
                 p = tel.position_ned
                 self.track.append(TrackPoint(tel.position_time_s, p.north_m, p.east_m, p.down_m))
+                if self.recorder is not None:
+                    self.recorder.telemetry(tel)
 
     async def run(self) -> MissionResult:
         started = self.clock()
-        recorder = asyncio.create_task(self._record_track(), name="track-recorder")
-        background = [recorder]
+        tracker = asyncio.create_task(self._record_track(), name="track-recorder")
+        background = [tracker]
         if self.profile.operator.rc.enabled:
             background.append(asyncio.create_task(self._watch_sticks(), name="rc-sticks"))
         sup = self.supervisor
@@ -354,6 +363,8 @@ class MissionRunner:
                 self.progress(f"arrived ({self.arrival_distance_m:.2f} m from the goal)")
                 return
             frame = self.frame_provider()
+            if self.recorder is not None and frame is not None:
+                self.recorder.camera_frame(frame, now)
             sup.planner_started()
             try:
                 command = await self._worker.submit(self.navigator.command, telemetry, now, frame)
@@ -362,6 +373,8 @@ class MissionRunner:
                 sup.planner_failed(error)
             else:
                 sup.planner_returned(command)
+                if self.recorder is not None:
+                    self.recorder.command("navigator", command)
             deadline += period
             await asyncio.sleep(max(0.0, deadline - self.clock()))
 

@@ -576,6 +576,15 @@ class OperatorConfig(_Strict):
     )
 
 
+class RecorderConfig(_Strict):
+    """The flight recorder: one MCAP file per flight (`vlfly replay`, `vlfly report`, Foxglove)."""
+
+    enabled: bool = True
+    dir: Path = Field(default=Path("out/flights"), description="where `vlfly fly` writes flights")
+    camera_hz: float = Field(default=2.0, ge=0, le=60, description="camera frames kept per second")
+    max_mb: float = Field(default=500.0, gt=0, description="images stop here, everything at 1.1x")
+
+
 class MissionProfile(_Strict):
     name: str
     vehicle: VehicleConfig
@@ -588,6 +597,7 @@ class MissionProfile(_Strict):
     planner: PlannerConfig = GoalSeekerPlannerConfig(type="goal_seeker")
     safety: SafetyConfig = SafetyConfig()
     operator: OperatorConfig = OperatorConfig()
+    recorder: RecorderConfig = RecorderConfig()
 
     @model_validator(mode="after")
     def _check_tello(self) -> MissionProfile:

@@ -174,6 +174,11 @@ class CompanionProcess:
     lines: list[tuple[float, str]] = field(default_factory=list)
     _reader: threading.Thread | None = None
 
+    @property
+    def recording(self) -> Path:
+        """The flight's MCAP file, beside the report."""
+        return self.report_path.with_suffix(".mcap")
+
     def __enter__(self) -> CompanionProcess:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(REPO), str(REPO / "tests")])
@@ -187,6 +192,8 @@ class CompanionProcess:
                 str(self.profile),
                 "--json",
                 str(self.report_path),
+                "--record",
+                str(self.recording),
             ],
             cwd=REPO,
             env=env,

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.recorder.reader import read_flight
 from tests.fault_harness import (
     SETPOINT_PERIOD_S,
     Reaction,
@@ -178,11 +179,18 @@ def test_sigkill_leaves_it_to_the_autopilots_own_failsafe(tmp_path):
         with companion(tmp_path, profile) as comp:
             comp.wait_for("navigating", 40.0)
             fault_s = kill(r, comp)
+            killed_wall_s = time.time()
             comp.wait(10)
             time.sleep(2.5)
         after = [(t, m) for t, m in modes(r) if t > fault_s]
     # PX4: offboard setpoint loss for COM_OF_LOSS_T (1 s) -> failsafe Hold, then its action.
     assert after and after[0][1] == "AUTO.LOITER" and 0.8 < after[0][0] - fault_s < 1.5, after
+    # The flight recording stays readable up to its last flushed chunk (1 s) before the kill.
+    flight = read_flight(comp.recording)
+    assert not flight.complete and flight.profile_yaml() is not None
+    assert flight.count("/vehicle/telemetry") > 20 and flight.count("/command/sent") > 5
+    last_ns = flight.messages["/command/sent"][-1].log_time_ns
+    assert killed_wall_s - last_ns / 1e9 < 2.0
     save_reaction(
         Reaction(
             "SIGKILL",

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from companion.recorder.reader import read_flight
 from sitl.autopilot.testing import free_udp_port
 
 pytestmark = [pytest.mark.sitl, pytest.mark.render]
@@ -108,6 +109,16 @@ def test_demo_with_the_vlfly_planner_flies_by_camera_at_the_plan_rate(tmp_path, 
     if planner["takeoff_scan_s"] is not None:  # the profile scans: the summary says how long
         assert f"take-off scan {planner['takeoff_scan_s']:.1f} s" in done.stdout
     assert report["setpoint_rate_hz"] == pytest.approx(20, rel=0.1)
+    # The flight recording: complete, and every planner call on it with its frame.
+    flight = read_flight(report["mcap"])
+    assert flight.complete and report["recorder"]["dropped_queue_full"] == 0
+    predictions = [c for c in flight.topic("/planner/call") if c["kind"] == "predict"]
+    assert len(predictions) >= planner["plans"] and flight.count("/planner/frame") == len(
+        predictions
+    )
+    assert flight.count("/route/image") == planner["route_nodes"] and flight.count("/camera") > 5
+    assert flight.count("/command/sent") > 100 and flight.count("/supervisor/transition") >= 1
+    assert flight.topic("/mission/result")[0]["report"]["outcome"] == report["outcome"]
     # Judged on the simulator's truth, not on the navigator's own arrival flag.
     assert report["reached_goal"] == (
         report["outcome"] == "reached" and report["arrival_distance_m"] <= 0.5
@@ -131,8 +142,13 @@ def test_dead_link_is_reported_clearly(tmp_path):
     data["vehicle"]["connect_timeout_s"] = 2
     data["camera"] = {"type": "none"}
     data["mission"]["goal"] = {"north_m": 1.0, "east_m": 0.0}
+    data["recorder"] = {"dir": str(tmp_path / "flights")}
     path = tmp_path / "dead.yaml"
     path.write_text(yaml.safe_dump(data))
     done = vlfly("fly", "--profile", str(path), timeout_s=60)
     assert done.returncode == 1
     assert "error:" in done.stderr and "heartbeat" in done.stderr.lower()
+    # Even a flight that never connected leaves its record: the profile it tried to fly.
+    (recording,) = (tmp_path / "flights").glob("*.mcap")
+    flight = read_flight(recording)
+    assert flight.complete and "udpin:127.0.0.1" in flight.profile_yaml()

@@ -51,6 +51,7 @@ class OperatorControl:
 
     def __init__(self, supervisor: SafetySupervisor) -> None:
         self.supervisor = supervisor
+        self.recorder = supervisor.recorder  # every command and answer goes on the record
         self.counts: Counter[str] = Counter()  # "<command>:<outcome>", plus refusals by reason
 
     def handle(self, command: OperatorCommand, source: str) -> OperatorReply:
@@ -68,6 +69,8 @@ class OperatorControl:
         log.log(level, "operator %s from %s: %s (%s)", command, source, outcome, reason)
         if command is not OperatorCommand.STATUS:
             self.supervisor.announce(f"operator {command} from {source}: {outcome} ({reason})")
+            if self.recorder is not None:
+                self.recorder.operator(str(command), source, str(outcome), reason)
         return OperatorReply(str(command), outcome, reason, self.status())
 
     def status(self) -> dict[str, Any]:

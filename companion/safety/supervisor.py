@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from types import TracebackType
-from typing import Any, Self
+from typing import TYPE_CHECKING, Any, Self
 
 from companion.errors import LinkLostError, OperatorTookOver, VehicleRejected
 from companion.safety.failsafe import Action, Decision, Failsafe, State, Trigger, TriggerPolicy
@@ -48,6 +48,9 @@ from companion.safety.monitors import (
 from companion.streamer import SetpointStreamer
 from companion.types import PositionNed, VelocityCommand
 from companion.vehicle.base import CompanionHealth, SafeMode, Vehicle
+
+if TYPE_CHECKING:
+    from companion.recorder import FlightRecorder
 
 log = logging.getLogger(__name__)
 
@@ -158,8 +161,10 @@ class SafetySupervisor:
         camera: Any = None,
         clock: Callable[[], float] = time.monotonic,
         announce: Callable[[str], None] | None = None,
+        recorder: FlightRecorder | None = None,
     ) -> None:
         self.vehicle = vehicle
+        self.recorder = recorder  # the flight recorder: every command sent, every transition
         # Where transitions and hand-overs are told (the CLI's progress lines); always logged.
         self.announce = announce or (lambda text: None)
         self.config = config
@@ -352,6 +357,8 @@ class SafetySupervisor:
         if command.is_hover:
             self.counters.hover_ticks += 1
         self._last_sent = command
+        if self.recorder is not None:
+            self.recorder.command("sent", command)
         return command
 
     def _decide(self, now_s: float, telemetry: Any) -> Decision:
@@ -451,6 +458,8 @@ class SafetySupervisor:
         text = f"{transition.state} {transition.action.name}{trigger}: {transition.reason}"
         log.info("failsafe: %s", text)
         self.announce(f"failsafe: {text}")
+        if self.recorder is not None:
+            self.recorder.transition(transition)
         health = CompanionHealth.ACTIVE
         if transition.action >= Action.HOVER:
             health = CompanionHealth.CRITICAL
