@@ -6,7 +6,8 @@ committed trained checkpoint (256-d tokens), with a fixed torch thread count. Go
 with the cache (camera rate). Also the cost of one route-following plan with the committed
 checkpoint: one observation encoding plus the goal fusion of every node in the window
 (radius 2: 5 nodes), which is what `VlflyNavigator` runs per plan, alone and with
-`mirror_average` (the frame and its mirror image, batched). The machine is shared, so
+`mirror_average` (the frame and its mirror image, batched). And the same calls on PyTorch and
+on ONNX Runtime (`planner.backend: onnxruntime`), as a ratio. The machine is shared, so
 numbers are upper bounds on what an idle machine does.
 
     python bench/bench_planner.py [--json out.json] [--steps 60] [--warmup 8] [--threads 2]
@@ -75,12 +76,56 @@ def measure_route_plan(
     return {**stats, "nodes": nodes, "mirror_average": mirror_average}
 
 
+def measure_backends(model: ViNT, steps: int, warmup: int, threads: int, cache: Path) -> list:
+    """The same scorer calls on PyTorch and on ONNX Runtime, interleaved call by call (so load
+    on the machine hits both alike): 1 node (a plain step), 5 nodes, 5 nodes mirrored."""
+    from companion.control.vlfly_navigator import VintGoalScorer
+    from models.planner.checkpoint import DEFAULT_CHECKPOINT
+    from models.planner.onnx_backend import onnx_planner
+
+    rng = np.random.default_rng(2)
+    frames = rng.integers(0, 256, size=(16, 120, 160, 3), dtype=np.uint8)
+    backends = {
+        "torch": VintPlanner(model, threads=threads),
+        "onnxruntime": onnx_planner(model, DEFAULT_CHECKPOINT, threads, cache),
+    }
+    rows = []
+    for nodes, mirror in ((1, False), (5, False), (5, True)):
+        scorers = {
+            name: VintGoalScorer(planner, list(frames[:nodes]), mirror_average=mirror)
+            for name, planner in backends.items()
+        }
+        times: dict[str, list[float]] = {name: [] for name in scorers}
+        for i in range(warmup + steps):
+            for name, scorer in scorers.items():
+                start = time.perf_counter()
+                scorer(frames[i % len(frames)], list(range(nodes)))
+                if i >= warmup:
+                    times[name].append((time.perf_counter() - start) * 1e3)
+        p50 = {name: float(np.median(t)) for name, t in times.items()}
+        rows.append(
+            {
+                "nodes": nodes,
+                "mirror_average": mirror,
+                "torch_p50_ms": p50["torch"],
+                "onnxruntime_p50_ms": p50["onnxruntime"],
+                "speedup": p50["torch"] / p50["onnxruntime"],
+                "steps": steps,
+            }
+        )
+        print(f"  {nodes} node(s) mirror={mirror}: torch {p50['torch']:.1f} ms, onnxruntime "
+              f"{p50['onnxruntime']:.1f} ms ({rows[-1]['speedup']:.2f}x)", flush=True)  # fmt: skip
+    return rows
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", type=Path)
     parser.add_argument("--steps", type=int, default=60)
     parser.add_argument("--warmup", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--onnx-cache", type=Path, default=REPO / "out" / "onnx",
+                        help="where the ONNX graphs go (exported once per checkpoint)")  # fmt: skip
     args = parser.parse_args()
 
     from models.planner.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
@@ -105,6 +150,11 @@ def main() -> int:
             plan = measure_route_plan(trained, 5, args.steps, args.warmup, args.threads, mirror)
             route_plans.append(plan)
             print(f"  route plan, 5 nodes, mirror={mirror}: p50 {plan['p50_ms']:.1f} ms")
+
+    backends = []
+    if trained is not None:
+        print("PyTorch vs ONNX Runtime, the committed checkpoint, same calls interleaved:")
+        backends = measure_backends(trained, args.steps, args.warmup, args.threads, args.onnx_cache)
 
     print(f"\nplanner step latency, {args.threads} torch threads, {os.cpu_count()} CPUs")
     print(f"{'model':12s} {'cache':6s} {'p50 ms':>8s} {'p99 ms':>8s} {'mean ms':>8s}  goal")
@@ -131,6 +181,7 @@ def main() -> int:
             "rows": rows,
             "route_plan_5_nodes": route_plans[0] if route_plans else None,
             "route_plan_5_nodes_mirrored": route_plans[1] if route_plans else None,
+            "torch_vs_onnxruntime": backends,
         }
         args.json.write_text(json.dumps(report, indent=2))
     return 0

@@ -236,8 +236,17 @@ def vint_navigator(
         max_vertical_m_s=max_vertical_m_s,
         slow_in_turns=config.slow_in_turns,
     )
+    if config.backend == "onnxruntime":
+        from models.planner.checkpoint import DEFAULT_CHECKPOINT
+        from models.planner.onnx_backend import onnx_planner
+
+        planner: Any = onnx_planner(
+            model, config.checkpoint or DEFAULT_CHECKPOINT, threads, config.onnx_cache
+        )
+    else:
+        planner = VintPlanner(model, model.context_size, threads=threads)
     return VlflyNavigator(
-        VintPlanner(model, model.context_size, threads=threads),
+        planner,
         route,
         controller,
         plan_period_s=1.0 / plan_hz,
@@ -462,7 +471,12 @@ def planner_record(config: VintPlannerConfig) -> dict[str, Any]:
         digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
     except OSError:
         digest = ""
-    return {"checkpoint": str(checkpoint), "checkpoint_sha256": digest, "threads": config.threads}
+    return {
+        "checkpoint": str(checkpoint),
+        "checkpoint_sha256": digest,
+        "threads": config.threads,
+        "backend": config.backend,
+    }
 
 
 async def _fly_mission(

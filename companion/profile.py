@@ -335,6 +335,10 @@ class VintPlannerConfig(_Strict):
     plan_hz: float | None = Field(default=None, gt=0, le=30)
     max_frame_age_s: float = Field(default=0.5, gt=0, le=10)
     threads: int = Field(default=2, ge=1, le=64)
+    # ONNX Runtime: the same three ViNT graphs, exported once per checkpoint into onnx_cache
+    # (default ~/.cache/vlfly/onnx); outputs within 1e-3 of PyTorch (bench_planner.py: speed).
+    backend: Literal["torch", "onnxruntime"] = "torch"
+    onnx_cache: Path | None = None
     heading_kp_per_s: float | None = Field(default=None, gt=0)
     heading_ki_per_s2: float = Field(default=0.0, ge=0)
     heading_kd: float = Field(default=0.0, ge=0)

@@ -87,7 +87,12 @@ def replay(
     except Exception as exc:
         raise ConfigError(f"--checkpoint {path}: {exc}") from None
     threads = int(settings.get("threads") or 2)
-    planner = VintPlanner(model, model.context_size, threads=threads)
+    if settings.get("backend") == "onnxruntime":
+        from models.planner.onnx_backend import onnx_planner
+
+        planner: Any = onnx_planner(model, path, threads)
+    else:
+        planner = VintPlanner(model, model.context_size, threads=threads)
     route = _route_images(flight, int(settings["nodes"]))
     scorer = VintGoalScorer(planner, route, settings.get("mirror_average") == "True")
     report = ReplayReport(
