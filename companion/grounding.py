@@ -10,13 +10,16 @@ instructions come from exactly this case, so we never guess.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from companion.errors import VlflyError
 from companion.profile import GroundingConfig
 from models.instruction import DEFAULT_ITEMS, EncodeResult, Item, build_encoder
+from models.instruction.base import photo_prompt
 from models.retrieval import (
     DEFAULT_POOL_DIR,
     EmbeddingCache,
@@ -103,6 +106,7 @@ class Grounder:
         self.ranker = GoalRanker(self.retriever, self.pool, EmbeddingCache(config.cache_dir))
         loaded = time.perf_counter()
         self.ranker.prepare()  # embeds new pool images once; cached on disk after that
+        self._nearest_item = self._image_items() if config.cycle_check else None
         self.setup_ms = {
             "load_models": 1000 * (loaded - started),
             "prepare_pool": 1000 * (time.perf_counter() - loaded),
@@ -111,6 +115,27 @@ class Grounder:
     @property
     def pool_dir(self) -> Path:
         return self.pool.root
+
+    def _image_items(self) -> dict[str, str]:
+        """Each pool image's nearest item (its embedding against every item's prompt)."""
+        prompts = self.retriever.embed_text([photo_prompt(item.name) for item in self.items])
+        nearest = np.argmax(self.ranker.pool_embeddings @ prompts.T, axis=1)
+        return {
+            str(entry.path): self.items[int(k)].name
+            for entry, k in zip(self.pool.entries, nearest, strict=True)
+        }
+
+    def _cycle_check(self, item: str | None, ranking: Ranking) -> Ranking:
+        """Refuse a best image that, matched back against the items, is not the chosen item:
+        the softmax is relative to the pool, so a pool without the item still has a "best"
+        image (the gate's operating curve: `models/retrieval/gate_curve.py`)."""
+        if self._nearest_item is None or item is None or ranking.ambiguous:
+            return ranking
+        looks_like = self._nearest_item.get(str(ranking.best.path), item)
+        if looks_like == item:
+            return ranking
+        reason = f"the best image looks more like {looks_like!r} than {item!r}"
+        return replace(ranking, ambiguous=True, reason=reason)
 
     def ground(self, instruction: str) -> GroundingOutcome:
         if not instruction.strip():
@@ -123,6 +148,7 @@ class Grounder:
             min_top1_p=self.config.min_top1_p,
             min_margin=self.config.min_margin,
         )
+        ranking = self._cycle_check(encoded.item, ranking)
         done = time.perf_counter()
         latency = {
             "encode": 1000 * (encoded_at - started),

@@ -257,8 +257,9 @@ class GroundingConfig(_Strict):
 
     `encoder` and `retriever` are the typed backend configs of `models.instruction` and
     `models.retrieval` (chosen by their `type:` key). When the ranking is ambiguous (top-1
-    probability below `min_top1_p` or top-1/top-2 margin below `min_margin`) the companion asks
-    the operator (`on_ambiguous: ask`) or refuses to fly (`refuse`), never guesses.
+    probability below `min_top1_p`, top-1/top-2 margin below `min_margin`, or with
+    `cycle_check` a best image that looks more like another item) the companion asks the
+    operator (`on_ambiguous: ask`) or refuses to fly (`refuse`), never guesses.
     """
 
     instruction: str | None = None
@@ -268,8 +269,14 @@ class GroundingConfig(_Strict):
     pool: Path | None = None  # None = the bundled goal pool (models/data/goal_pool)
     pool_layout: Literal["auto", "images", "routes"] = "auto"
     cache_dir: Path | None = None
-    min_top1_p: float = Field(default=0.5, ge=0, le=1)
+    # Chosen on the operating curve (models/retrieval/gate_curve.py, the bundled 80 instructions
+    # over the bundled and the SITL pools): the fewest refusals with wrong goals <= 5 % on both;
+    # the held-out 40 instructions: wrong goals 5.0 / 2.5 % (was 5.0 / 40 % with p 0.5 alone).
+    min_top1_p: float = Field(default=0.9, ge=0, le=1)
     min_margin: float = Field(default=0.2, ge=0, le=1)
+    cycle_check: bool = Field(
+        default=True, description="refuse a best image whose nearest item is not the chosen one"
+    )
     top_k: int = Field(default=5, ge=1)
     on_ambiguous: Literal["ask", "refuse"] = "refuse"
     confirm_always: bool = Field(

@@ -40,7 +40,7 @@ grounding:
     # model: ViT-B-32
     # pretrained: /path/to/open_clip_vit_b_32.pt
   # pool: /path/to/goal/images   # default: models/data/goal_pool
-  min_top1_p: 0.5
+  min_top1_p: 0.9          # the operating curve's choice (models/retrieval/MODEL_CARD.md)
   min_margin: 0.2
   on_ambiguous: refuse       # refuse | ask
 safety:

@@ -44,7 +44,7 @@ grounding:
     type: embedding
   retriever:
     type: imagenet_conse
-  min_top1_p: 0.5
+  min_top1_p: 0.9          # the operating curve's choice (models/retrieval/MODEL_CARD.md)
   min_margin: 0.2
   on_ambiguous: refuse
 planner:

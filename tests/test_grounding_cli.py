@@ -58,7 +58,7 @@ def test_ambiguous_grounding_refuses_before_anything_flies(tmp_path):
 @pytest.mark.loose_timing  # refused before anything flies: no real-time deadline
 @pytest.mark.sitl
 def test_demo_refuses_an_instruction_for_another_goal(tmp_path):
-    # The box scenario, seed 3, shows the coffee cup; the operator asks for the rocket.
+    # The box scenario, seed 3, shows the coffee cup; the operator asks for the cat.
     profile = profile_with(tmp_path)
     data = yaml.safe_load(profile.read_text())
     from sitl.autopilot.testing import free_udp_port
@@ -67,7 +67,7 @@ def test_demo_refuses_an_instruction_for_another_goal(tmp_path):
     data["camera"]["port"] = free_udp_port()
     profile.write_text(yaml.safe_dump(data))
     done = vlfly("demo", "--profile", str(profile), "--out", str(tmp_path / "out"),
-                 "--instruction", "fly to the thing that launches satellites",
+                 "--instruction", "go to the pet that chases mice",
                  "--gcs-port", str(free_udp_port()))  # fmt: skip
     assert done.returncode == 1
-    assert "grounds to 'rocket'" in done.stderr and "'coffee cup'" in done.stderr
+    assert "grounds to 'cat'" in done.stderr and "'coffee cup'" in done.stderr
