@@ -28,9 +28,14 @@ POOL = Path(__file__).resolve().parent.parent / "models" / "data" / "goal_pool_s
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
+    """The export, and a PyTorch model loaded on its own to compare with: the exporter once left
+    the model it was given in training mode and compared equal to that (BatchNorm on batch
+    statistics in both), while flights with it failed; the export must not touch its input."""
     model = load_checkpoint(DEFAULT_CHECKPOINT)
     cache = tmp_path_factory.mktemp("onnx")
-    return model, cache, onnx_planner(model, DEFAULT_CHECKPOINT, threads=2, cache_dir=cache)
+    planner = onnx_planner(model, DEFAULT_CHECKPOINT, threads=2, cache_dir=cache)
+    assert not any(module.training for module in model.modules())
+    return load_checkpoint(DEFAULT_CHECKPOINT), cache, planner
 
 
 def _images() -> list[np.ndarray]:
@@ -50,7 +55,7 @@ def test_onnxruntime_plans_match_pytorch_on_the_committed_checkpoint(exported, m
     worst = 0.0
     for k in range(8):  # the context fills up over the first frames: compare all of them
         frame = np.roll(images[k % len(images)], 11 * k, axis=1)
-        nodes = [0, 1, 2, 3] if k % 2 else [1, 2]
+        nodes = [[1], [0, 1, 2, 3], [1, 2]][k % 3]  # batches of 1-4 per view, as flown
         expected, got = torch_scorer(frame, nodes), ort_scorer(frame, nodes)
         for e, g in zip(expected, got, strict=True):
             worst = max(

@@ -11,9 +11,11 @@ within `TOLERANCE` (tests/test_planner_onnx.py compares them on the committed ch
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import logging
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +28,9 @@ log = logging.getLogger(__name__)
 
 GRAPHS = ("encode_obs", "encode_goal", "decode")
 OPSET = 17
+# Part of the cache key: graphs exported by an older exporter are never reused. 2: exported
+# in eval mode and with Lite0's ReLU6 kept (version 1 had neither).
+EXPORT_VERSION = 2
 # Largest |torch - onnxruntime| seen on the committed checkpoint is ~1e-5 (float32 kernels
 # differ in summation order); a waypoint unit is the training spacing (~0.25 m).
 TOLERANCE = 1e-3
@@ -63,14 +68,25 @@ def _examples(model: ViNT) -> dict[str, tuple[tuple[torch.Tensor, ...], list[str
     }  # fmt: skip
 
 
+def _plain_swish(model: torch.nn.Module) -> None:
+    """The memory-efficient swish (EfficientNet-B*) is a custom autograd op ONNX cannot trace:
+    swap in the library's plain one. Only there: the libraries' `set_swish` would also turn
+    EfficientNet-Lite's ReLU6 into a swish, another function."""
+    for module in model.modules():
+        activation = getattr(module, "_swish", None)
+        if type(activation).__name__ == "MemoryEfficientSwish":
+            module._swish = sys.modules[type(activation).__module__].Swish()
+
+
 def export(model: ViNT, out_dir: str | Path) -> dict[str, Path]:
     """Write the three graphs (``<name>.onnx``) into ``out_dir``; their paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    model = model.eval()
-    for encoder in (model.obs_encoder, model.goal_encoder):
-        if hasattr(encoder, "set_swish"):  # the memory-efficient swish is a custom autograd op
-            encoder.set_swish(memory_efficient=False)
+    # A copy: the exporter puts the module it is given back in that module's training mode,
+    # and a fresh wrapper module starts in training mode; the flying model must never be
+    # touched (in training mode its batch norms use the batch's statistics).
+    model = copy.deepcopy(model).eval()
+    _plain_swish(model)
     paths = {}
     # The transformer's inference fast path is one fused op ONNX has no symbol for.
     fastpath = torch.backends.mha.get_fastpath_enabled()
@@ -96,8 +112,9 @@ def _export_graph(
     axes = {n: {0: "batch"} for n in (*input_names, *output_names)}
     with torch.no_grad():
         torch.onnx.export(
-            _Graph(model, name), inputs, str(tmp), input_names=input_names,
+            _Graph(model, name).eval(), inputs, str(tmp), input_names=input_names,
             output_names=output_names, dynamic_axes=axes, opset_version=OPSET, dynamo=False,
+            training=torch.onnx.TrainingMode.EVAL,
         )  # fmt: skip
     tmp.replace(path)  # a half-written graph is never mistaken for a whole one
     return path
@@ -159,7 +176,9 @@ def onnx_planner(
     model: ViNT, checkpoint: str | Path, threads: int = 2, cache_dir: str | Path | None = None
 ) -> OnnxPlanner:
     """The checkpoint's graphs from the cache, exported first if they are not there yet."""
-    folder = Path(cache_dir or default_cache_dir()) / checkpoint_digest(checkpoint)
+    folder = Path(cache_dir or default_cache_dir()) / (
+        f"{checkpoint_digest(checkpoint)}-v{EXPORT_VERSION}"
+    )
     graphs = {name: folder / f"{name}.onnx" for name in GRAPHS}
     if not all(path.is_file() for path in graphs.values()):
         log.info("exporting %s to ONNX in %s", checkpoint, folder)
