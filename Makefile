@@ -7,6 +7,7 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+CORE_STAMP := $(VENV)/.installed-core
 OUT ?= out/demo
 INSTRUCTION ?= fly where I can get my morning caffeine
 # llama-cpp-python compiles from source: a native (-march=native) build crashed on these CPUs,
@@ -15,21 +16,29 @@ export CMAKE_ARGS ?= -DGGML_NATIVE=OFF -DGGML_AVX=ON -DGGML_AVX2=ON -DGGML_FMA=O
 
 .PHONY: demo test bench lint format setup clean
 
-$(STAMP): requirements.txt setup.cfg pyproject.toml scripts/ensure_system_deps.sh
+# The demo's set-up: everything but llama-cpp-python, which compiles from source for about 10
+# minutes and serves only the llama_cpp instruction backend (the demo grounds with the shipped
+# MiniLM encoder); `make test` adds it and tests it.
+$(CORE_STAMP): requirements.txt setup.cfg pyproject.toml scripts/ensure_system_deps.sh
 	bash scripts/ensure_system_deps.sh
 	bash scripts/check_free_space.sh $(VENV) 8
 	@$(PYTHON) -c 'import sys; assert sys.version_info[:2] == (3, 11), "Python 3.11 is required, found " + sys.version.split()[0] + ": run make PYTHON=/path/to/python3.11"'
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	grep -v '^llama_cpp_python==' requirements.txt > $(VENV)/requirements-core.txt
+	$(PY) -m pip install -q --disable-pip-version-check -r $(VENV)/requirements-core.txt
 	# MAVProxy, the tests' GCS: without its optional GUI dependencies (they pull a second,
 	# non-headless OpenCV and VTK); its console needs only what requirements.txt has.
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps MAVProxy==1.8.75
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $(CORE_STAMP)
+
+$(STAMP): $(CORE_STAMP)
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
 	touch $(STAMP)
 
 setup: $(STAMP)
 
-demo: $(STAMP)
+demo: $(CORE_STAMP)
 	$(PY) -m companion.cli demo --profile mission_profiles/px4_sitl_vlfly.yaml --out $(OUT) \
 		--instruction "$(INSTRUCTION)"
 
