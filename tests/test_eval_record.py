@@ -1,8 +1,8 @@
-"""The committed evaluation record (per-layout outcomes of the README's table) and the README.
+"""The committed evaluation record (per-layout outcomes of the evaluation table in docs/evaluation.md) and that page.
 
 The record is what `vlfly eval --json` wrote for the table's main rows, trajectories left
 out: it lets a new run be compared layout by layout (`vlfly eval compare new.json RECORD`)
-without flying the baselines again, and it keeps the README's numbers tied to a measurement.
+without flying the baselines again, and it keeps the page's numbers tied to a measurement.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from sitl.eval.record import compact_summary
 ROOT = Path(__file__).resolve().parents[1]
 RECORD = ROOT / "models" / "planner" / "checkpoints" / "vint_lite_sitl_eval_seed0.json"
 SCENARIOS = ("box", "furniture", "barrier", "partition")
-# README table rows (first cell, bold removed) -> the record's method.
+# docs/evaluation.md table rows (first cell, bold removed) -> the record's method.
 ROWS = {
     "apf (hybrid APF)": "apf",
     "apf_plain (no escape; 2026-12-14)": "apf_plain",
@@ -66,7 +66,7 @@ def _cell(summary: dict) -> str:
 def test_readme_table_rows_are_the_records_figures():
     record = summaries()
     table = {}
-    for line in (ROOT / "README.md").read_text().splitlines():
+    for line in (ROOT / "docs" / "evaluation.md").read_text().splitlines():
         cells = [c.strip().replace("**", "") for c in line.strip().strip("|").split("|")]
         if len(cells) == 5 and cells[0] in ROWS:
             table[ROWS[cells[0]]] = cells[1:]
@@ -76,8 +76,8 @@ def test_readme_table_rows_are_the_records_figures():
 
 
 def test_readme_paired_counts_against_our_apf_are_the_records():
-    """The README's layout-by-layout sentence (VLFly alone vs the APF alone, per scenario)."""
-    text = " ".join((ROOT / "README.md").read_text().split())
+    """The evaluation page's layout-by-layout sentence (VLFly alone vs the APF alone, per scenario)."""
+    text = " ".join((ROOT / "docs" / "evaluation.md").read_text().split())
     pairs = {
         c.scenario: c
         for c in compare_files(RECORD, RECORD)
