@@ -78,10 +78,21 @@ def _confirm_over_mqtt(mqtt, outcome, config):
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from companion.demo import format_report, run_demo
+    from companion.demo import format_report, record_scene_routes, run_demo
     from companion.profile import load_profile
 
-    grounding = _ground_for_flight(load_profile(args.profile), args.instruction)
+    profile = load_profile(args.profile)
+    wants = args.instruction or (profile.grounding and profile.grounding.instruction)
+    vint = (args.planner or profile.planner.type) == "vint"
+    pool = (
+        record_scene_routes(args.profile, args.out, args.scenario, args.seed)
+        if (wants and vint)
+        else None
+    )
+    if pool is not None:  # a multi-goal scene: ground over a route to each of its goals
+        print(f"recorded a route to each goal of the scene: {pool}", flush=True)
+        profile = with_route_pool(profile, pool)
+    grounding = _ground_for_flight(profile, args.instruction)
     report = run_demo(
         args.profile,
         args.out,
@@ -97,6 +108,31 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if report["outcome"] == "stopped":
         return exit_code("stopped")
     return 0 if report["reached_goal"] and report["collisions"] == 0 else 1
+
+
+def with_route_pool(profile, pool: Path):
+    """The profile grounding over the routes in ``pool`` (`pool_layout: routes`)."""
+    from companion.profile import GroundingConfig
+
+    grounding = (profile.grounding or GroundingConfig()).model_copy(
+        update={"pool": pool, "pool_layout": "routes"}
+    )
+    return profile.model_copy(update={"grounding": grounding})
+
+
+def with_grounded_route(profile, grounding):
+    """Over a route pool, the planner flies the route the grounding chose."""
+    from companion.profile import VintPlannerConfig
+
+    best = grounding.ranking.best if grounding is not None else None
+    if best is None or best.route is None:
+        return profile
+    if not isinstance(profile.planner, VintPlannerConfig):
+        raise ConfigError(
+            "grounding.pool_layout: routes chose a route, but planner.type is not 'vint'"
+        )
+    planner = profile.planner.model_copy(update={"route": best.path.parent, "goal_image": None})
+    return profile.model_copy(update={"planner": planner})
 
 
 def progress_printer(stream=sys.stderr):
@@ -122,8 +158,9 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     from companion.report import write_json
 
     profile = load_profile(args.profile)
-    navigator = build_navigator(profile)
     grounding = _ground_for_flight(profile, args.instruction)  # refuses when ambiguous
+    profile = with_grounded_route(profile, grounding)  # over a route pool: the chosen route
+    navigator = build_navigator(profile)
     recording = None if args.no_record else args.record or recording_path(profile)
     try:
         result, camera_log = asyncio.run(

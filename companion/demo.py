@@ -141,18 +141,67 @@ def _save_camera_samples(camera_log: CameraLog, path: Path) -> None:
 
 
 def _vlfly_navigator(
-    profile: MissionProfile, sitl: SitlConfig, scenario: str, seed: int, scene: dict[str, Any]
+    profile: MissionProfile,
+    sitl: SitlConfig,
+    scenario: str,
+    seed: int,
+    scene: dict[str, Any],
+    route: Path | None = None,
+    goal_item: str | None = None,
 ) -> Navigator:
-    """Record the route with the lockstep expert (same layout and camera), then build the
-    camera-only navigator; the goal position is given for the report only, never to steer."""
-    from sitl.eval.vlfly_method import record_route
-    from sitl.world import CameraConfig, generate_layout
+    """The camera-only navigator over ``route`` (a folder: the grounded one of a route pool),
+    or over a route recorded now with the lockstep expert (same layout and camera). The goal
+    position is given for the report only, never to steer."""
+    if route is not None:
+        from companion.control.route import load_route
 
-    camera = CameraConfig(sitl.camera_width, sitl.camera_height, sitl.camera_fov_deg)
-    images, _ = record_route(generate_layout(scenario, seed), camera)
+        images = load_route(route).images
+    else:
+        from sitl.eval.vlfly_method import record_route
+        from sitl.world import generate_layout
+
+        images, _ = record_route(generate_layout(scenario, seed, sitl.goals), sitl_camera(sitl))
     navigator = build_vlfly_navigator(profile, images)
-    navigator.goal_position = PositionNed(*scene["goal_local_ne"], 0.0)
+    goals = scene.get("goals_local_ne") or {}
+    goal_ne = goals.get(goal_item) or scene["goal_local_ne"]
+    navigator.goal_position = PositionNed(*goal_ne, 0.0)
     return navigator
+
+
+def _layout_for(layout: dict[str, Any], goal_item: str) -> dict[str, Any]:
+    """The scene's layout as flown to ``goal_item`` (one of a multi-goal layout's goals)."""
+    from sitl.world import Layout
+
+    return Layout.from_dict(layout).with_goal(goal_item).to_dict()
+
+
+def sitl_camera(sitl: SitlConfig) -> Any:
+    from sitl.world import CameraConfig
+
+    return CameraConfig(sitl.camera_width, sitl.camera_height, sitl.camera_fov_deg)
+
+
+def grounded_route(grounding: GroundingOutcome | None) -> Path | None:
+    """The route folder a grounding over a route pool chose (None: an image pool, or none)."""
+    if grounding is None or grounding.ranking.best.route is None:
+        return None
+    return grounding.ranking.best.path.parent
+
+
+def record_scene_routes(profile_path: Path, out_dir: Path, scenario: str | None,
+                        seed: int | None) -> Path | None:  # fmt: skip
+    """For a multi-goal scene (`sitl.goals` > 1): a route to every candidate goal, recorded by
+    the lockstep expert in the same layout and camera, as the pool grounding chooses from.
+    None for a single-goal scene (the demo grounds over the profile's pool)."""
+    from companion.route_record import record_pool_in_sim
+
+    profile = load_profile(profile_path)
+    sitl = profile.sitl or SitlConfig()
+    if sitl.goals <= 1:
+        return None
+    scenario, seed = scenario or sitl.scenario, sitl.seed if seed is None else seed
+    return record_pool_in_sim(scenario, seed, sitl.goals, out_dir / "routes",
+                              camera=sitl_camera(sitl))  # fmt: skip
 
 
 def _planner_report(navigator: Navigator) -> dict[str, Any]:
@@ -199,6 +248,7 @@ def run_demo(
     sdp_path = out_dir / "camera.sdp"
     args = [
         "--vehicle", sim_vehicle(profile), "--scenario", scenario, "--seed", str(seed),
+        "--goals", str(sitl.goals),
         "--scene-json", str(scene_path), "--summary-json", str(summary_path),
         "--camera-width", str(sitl.camera_width), "--camera-height", str(sitl.camera_height),
         "--camera-fov", str(sitl.camera_fov_deg), "--camera-fps", str(sitl.camera_fps),
@@ -214,24 +264,28 @@ def run_demo(
     with SimulatorProcess(args, out_dir / "sim.log") as sim:
         scene = sim.wait_for_file(scene_path, timeout_s=60)
         goal_item = scene["layout"]["goal_item"]
-        if grounding is not None and grounding.item != goal_item:
+        route = grounded_route(grounding)
+        if route is not None:  # grounded over the scene's route pool: fly the chosen route
+            goal_item = route.name.replace("_", " ")
+        elif grounding is not None and grounding.item != goal_item:
             raise VlflyError(
                 f"the instruction {grounding.instruction!r} grounds to {grounding.item!r}, but "
                 f"this scenario's goal shows {goal_item!r}: not flying (choose another --seed "
                 "or instruction)"
             )
         if profile.planner.type == "vint":
-            navigator = _vlfly_navigator(profile, sitl, scenario, seed, scene)
+            navigator = _vlfly_navigator(profile, sitl, scenario, seed, scene, route, goal_item)
             plan = f"following a recorded route of {len(navigator.route)} images by camera"
         else:
             waypoints = [tuple(p) for p in scene["reference_path_local_ne"][1:]]
             waypoints = waypoints or [tuple(scene["goal_local_ne"])]
             navigator = build_goal_seeker(profile, waypoints)
             plan = f"flying {len(waypoints)} waypoint(s)"
+        goal_ne = (scene.get("goals_local_ne") or {}).get(goal_item) or scene["goal_local_ne"]
+        among = f" (one of {sitl.goals} goals)" if sitl.goals > 1 else ""
         print(
             f"simulator up: {profile.vehicle.type} {scenario} seed {seed}, goal "
-            f"'{scene['layout']['goal_item']}' {math.hypot(*scene['goal_local_ne']):.1f} m "
-            f"away; {plan}",
+            f"'{goal_item}'{among} {math.hypot(*goal_ne):.1f} m away; {plan}",
             flush=True,
         )
         result, camera_log = asyncio.run(
@@ -245,18 +299,22 @@ def run_demo(
             )
         )
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-    layout, home = scene["layout"], scene["home_world_ned"]
+    home = scene["home_world_ned"]
+    layout = _layout_for(scene["layout"], goal_item)
     report: dict[str, Any] = {
         **result.summary(),
         "collisions": summary.get("collisions"),
         "scenario": scenario,
         "seed": seed,
         "vehicle": profile.vehicle.type,
-        "goal_item": layout["goal_item"],
+        "goal_item": goal_item,
         "shortest_path_m": layout["shortest_path_m"],
         "wall_time_s": time.monotonic() - started,
         "camera": camera_log.summary() if camera_log else None,
         "grounding": grounding.to_dict(top_k=5) if grounding else None,
+        "item": grounding.item if grounding else None,
+        "probability": grounding.ranking.best.p if grounding else None,
+        "goals": sitl.goals,
         "planner": _planner_report(navigator),
         "simulator": {k: summary.get(k) for k in ("sim_time_s", "autopilot_stats", "video")},
     }

@@ -9,6 +9,7 @@ instructions come from exactly this case, so we never guess.
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -115,6 +116,15 @@ class Grounder:
     @property
     def pool_dir(self) -> Path:
         return self.pool.root
+
+    def with_pool(self, folder: Path, layout: str = "routes") -> Grounder:
+        """The same loaded models over another pool (evaluation grounds over one per layout)."""
+        other = copy.copy(self)
+        other.pool = GoalPool.from_folder(folder, layout)
+        other.ranker = GoalRanker(self.retriever, other.pool, EmbeddingCache(self.config.cache_dir))
+        other.ranker.prepare()
+        other._nearest_item = other._image_items() if self.config.cycle_check else None
+        return other
 
     def _image_items(self) -> dict[str, str]:
         """Each pool image's nearest item (its embedding against every item's prompt)."""

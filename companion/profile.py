@@ -245,6 +245,9 @@ class SitlConfig(_Strict):
     camera_height: int = Field(default=120, gt=0, le=1080)
     camera_fov_deg: float = Field(default=82.6, gt=10, lt=170)
     camera_fps: float = Field(default=15.0, gt=0, le=60)
+    # Candidate goals in the room (1: the layout's own; more: `sitl.world.goals`): with an
+    # instruction, `vlfly demo` records a route to each and grounds over them.
+    goals: int = Field(default=1, ge=1, le=5)
 
 
 class GroundingItem(_Strict):

@@ -63,6 +63,11 @@ def plot_trajectory(
         panel = scene.get("goal_panel")
         if panel:
             ax.add_patch(Polygon(_footprint(panel), closed=True, color="tab:purple", alpha=0.8))
+        for other in scene.get("other_goals", ()):  # the goals not flown to, in a multi-goal room
+            ax.add_patch(Polygon(_footprint(other["panel"]), closed=True, color="tab:pink",
+                                 alpha=0.6))  # fmt: skip
+            n, e = other["panel"]["north_m"], other["panel"]["east_m"]
+            ax.annotate(other["item"], (e, n), fontsize=7, ha="center", va="bottom")
         ref = scene.get("reference_path_ned") or []
         if ref:
             ax.plot(

@@ -8,7 +8,8 @@ Two sources:
   kept (``sitl.eval.vlfly_method.record_route``, the evaluation protocol's recorder).
 
 Either way the route is written as ``0.jpg, 1.jpg, ...`` plus ``route.json`` (`save_route`),
-which `planner.route` in a mission profile and `load_route` read.
+which `planner.route` in a mission profile and `load_route` read. In a multi-goal layout
+(``--goals N``) one route per candidate goal is written, a folder each: a route pool.
 """
 
 from __future__ import annotations
@@ -84,6 +85,55 @@ def record_in_sim(scenario: str, seed: int, out: str | Path, period_s: float = 1
     return save_route(images, out, meta)
 
 
+def route_folder_name(item: str) -> str:
+    """A route pool's folder for an item: its name with underscores (the pool's label)."""
+    return item.replace(" ", "_")
+
+
+def record_pool_in_sim(
+    scenario: str,
+    seed: int,
+    goals: int,
+    out: str | Path,
+    period_s: float = 1.0,
+    camera: object | None = None,
+) -> Path:
+    """One route per candidate goal of a multi-goal layout: ``out/<item>/0.jpg, ...``, the pool
+    `grounding.pool` with `pool_layout: routes` grounds an instruction over (the goal image
+    of each is its route's last image)."""
+    from sitl.eval.vlfly_method import record_route
+    from sitl.world import DEFAULT_CAMERA, generate_layout
+
+    layout = generate_layout(scenario, seed, goals)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for goal in layout.goals:
+        images, goal_distance_m = record_route(
+            layout.with_goal(goal.item), camera or DEFAULT_CAMERA, image_period_s=period_s
+        )
+        meta = {
+            "source": f"sitl expert, {scenario} seed {seed}, goal {goal.item!r} of {goals}",
+            "period_s": period_s,
+            "item": goal.item,
+            "final_distance_to_goal_m": round(goal_distance_m, 3),
+        }
+        folder = save_route(images, out / route_folder_name(goal.item), meta)
+        save_goal_view(layout.with_goal(goal.item), folder / "goal.jpg")
+    return out
+
+
+def save_goal_view(layout: object, path: Path, width: int = 320, height: int = 240) -> None:
+    """What a user's photo of the goal would be: the camera at the goal facing its panel, at
+    twice the route's resolution (grounding ranks the route by it; ViNT never sees it)."""
+    from PIL import Image
+
+    from sitl.goal_views import render_layout_goal_view
+    from sitl.world import CameraConfig
+
+    image = render_layout_goal_view(layout, CameraConfig(width, height))
+    Image.fromarray(image).save(path, quality=90)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="vlfly route record", description=__doc__.split("\n")[0])
     source = ap.add_mutually_exclusive_group(required=True)
@@ -91,15 +141,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     source.add_argument("--scenario", choices=("box", "furniture", "barrier"),
                         help="fly the simulator's expert through this layout")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0, help="layout seed (with --scenario)")
+    ap.add_argument("--goals", type=int, default=1,
+                    help="with --scenario: that many goals, a route to each (a pool)")  # fmt: skip
     ap.add_argument("--out", type=Path, required=True, help="an empty folder")
     ap.add_argument("--period", type=float, default=1.0, help="seconds between route images")
     args = ap.parse_args(argv)
     try:
         if args.video is not None:
             folder = record_from_video(args.video, args.out, args.period)
+        elif args.goals > 1:
+            pool = record_pool_in_sim(args.scenario, args.seed, args.goals, args.out, args.period)
+            routes = sorted(p.name for p in pool.iterdir() if p.is_dir())
+            print(f"wrote {len(routes)} routes to {pool}: {', '.join(routes)} (a route pool: "
+                  "grounding.pool with pool_layout: routes)")  # fmt: skip
+            return 0
         else:
             folder = record_in_sim(args.scenario, args.seed, args.out, args.period)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RuntimeError) as exc:
         print(f"route record: {exc}", file=sys.stderr)
         return 2
     nodes = len([p for p in folder.iterdir() if p.suffix == ".jpg"])

@@ -29,6 +29,7 @@ mission:
 sitl:
   scenario: box
   seed: 3
+  goals: 3                 # candidate goals (coffee cup, cat, astronaut): grounding decides
 grounding:
   # instruction: "fly to the coffee cup"   # or pass --instruction on the command line
   encoder:

@@ -113,9 +113,25 @@ class NavigationEnv(gymnasium.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """``seed`` picks the layout (and seeds ``np_random``); without one a layout seed is
-        drawn from ``np_random``; ``options={"layout_seed": k}`` picks the layout directly."""
+        drawn from ``np_random``; ``options={"layout_seed": k}`` picks the layout directly,
+        ``options={"layout": L}`` is the layout itself (multi-goal, or flown to another goal)."""
         super().reset(seed=seed)
         options = options or {}
+        if "layout" in options:
+            layout = options["layout"]
+            if self.world is None:
+                self.world = World(
+                    self.scenario,
+                    layout.seed,
+                    self.camera,
+                    self.limits,
+                    self.physics_dt_s,
+                    layout=layout,
+                )
+            self.world.reset(start_altitude_m=self.flight_altitude_m, layout=layout)
+            self._distance_m = self._distance()
+            self._path_length_m = 0.0
+            return self._obs(), self._info()
         if "layout_seed" in options:
             layout_seed = int(options["layout_seed"])
         elif seed is not None:

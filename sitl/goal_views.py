@@ -33,7 +33,14 @@ def render_goal_view(
     item: str, camera: CameraConfig, scenario: str = "box", altitude_m: float = 1.2
 ) -> np.ndarray:
     """The forward camera at the goal, facing the goal panel."""
-    with World(scenario, seed_showing(item, scenario), camera=camera) as world:
+    return render_layout_goal_view(
+        generate_layout(scenario, seed_showing(item, scenario)), camera, altitude_m
+    )
+
+
+def render_layout_goal_view(layout, camera: CameraConfig, altitude_m: float = 1.2) -> np.ndarray:
+    """The forward camera at ``layout``'s goal, facing its panel (any layout, multi-goal too)."""
+    with World(layout.scenario, layout.seed, camera=camera, layout=layout) as world:
         lay = world.layout
         panel = lay.goal_panel
         yaw = math.atan2(panel.east_m - lay.goal_east_m, panel.north_m - lay.goal_north_m)

@@ -36,7 +36,7 @@ from sitl.autopilot.runner import (
 from sitl.autopilot.transport import LinkSpec
 from sitl.tello.drone import EmulatedTello
 from sitl.tello.server import TelloServer
-from sitl.world import SCENARIOS, CameraConfig, World
+from sitl.world import SCENARIOS, CameraConfig, World, generate_layout
 
 log = logging.getLogger("sitl.realtime")
 
@@ -102,6 +102,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--vehicle", choices=(*VEHICLES, "tello"), default="px4")
     ap.add_argument("--scenario", choices=SCENARIOS, default="box")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--goals", type=int, default=1, help="candidate goal panels in the room (1-5)")
     ap.add_argument(
         "--link",
         action="append",
@@ -157,7 +158,10 @@ def main(argv: list[str] | None = None) -> int:
         format="%(asctime)s sim %(levelname)s %(message)s",
     )
     camera = CameraConfig(args.camera_width, args.camera_height, args.camera_fov)
-    world = World(args.scenario, args.seed, camera=camera if args.video_port else None)
+    layout = generate_layout(args.scenario, args.seed, args.goals) if args.goals > 1 else None
+    world = World(
+        args.scenario, args.seed, camera=camera if args.video_port else None, layout=layout
+    )
     layout = world.layout
     # Start on the floor at the layout's start pose, facing its start yaw.
     recorder = GroundTruthRecorder(world)
@@ -299,6 +303,7 @@ def _scene(
         "home_world_ned": home,
         "local_frame_yaw_rad": local_frame_yaw_rad,
         "goal_local_ne": local(layout.goal_north_m, layout.goal_east_m),
+        "goals_local_ne": {g.item: local(g.north_m, g.east_m) for g in layout.goals},
         "reference_path_local_ne": [local(n, e) for n, e in layout.reference_path_ned],
         "video": video,
     }

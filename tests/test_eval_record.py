@@ -1,4 +1,4 @@
-"""The committed evaluation record (per-layout outcomes of the evaluation table in docs/evaluation.md) and that page.
+"""The committed evaluation record (per-layout outcomes of the table in docs/evaluation.md).
 
 The record is what `vlfly eval --json` wrote for the table's main rows, trajectories left
 out: it lets a new run be compared layout by layout (`vlfly eval compare new.json RECORD`)
@@ -76,7 +76,7 @@ def test_readme_table_rows_are_the_records_figures():
 
 
 def test_readme_paired_counts_against_our_apf_are_the_records():
-    """The evaluation page's layout-by-layout sentence (VLFly alone vs the APF alone, per scenario)."""
+    """docs/evaluation.md: the layout-by-layout sentence (VLFly alone vs the APF alone)."""
     text = " ".join((ROOT / "docs" / "evaluation.md").read_text().split())
     pairs = {
         c.scenario: c

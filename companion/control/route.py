@@ -51,6 +51,9 @@ class Prediction(Protocol):
 PredictNodes = Callable[[np.ndarray, Sequence[int]], Sequence[Prediction]]
 
 _IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+# goal.jpg in a route folder is a view of the goal for grounding (models.retrieval.pool), not a
+# route node.
+GOAL_VIEW_STEM = "goal"
 
 
 @dataclass(frozen=True)
@@ -141,10 +144,16 @@ def natural_key(path: Path) -> tuple[int, str]:
 
 
 def load_route(folder: str | Path, **params: float) -> TopologicalRoute:
-    """Read 0.jpg, 1.jpg, ..., 10.jpg (natural order) from `folder` as a route."""
+    """Read 0.jpg, 1.jpg, ..., 10.jpg (natural order) from `folder` as a route (a goal.jpg, the
+    route's goal view for grounding, is not a node)."""
     folder = Path(folder)
     paths = sorted(
-        (p for p in folder.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES), key=natural_key
+        (
+            p
+            for p in folder.iterdir()
+            if p.suffix.lower() in _IMAGE_SUFFIXES and p.stem != GOAL_VIEW_STEM
+        ),
+        key=natural_key,
     )
     if not paths:
         raise FileNotFoundError(f"no route images ({', '.join(_IMAGE_SUFFIXES)}) in {folder}")

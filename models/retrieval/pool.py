@@ -35,6 +35,12 @@ def natural_key(name: str) -> tuple[tuple[int, int | str], ...]:
     )
 
 
+# In a route folder: the route's metadata (`save_route`) and an optional goal view, neither a
+# route node: the view is what grounding ranks the route by, the nodes what ViNT follows.
+ROUTE_META = "route.json"
+GOAL_VIEW_STEM = "goal"
+
+
 @dataclass(frozen=True)
 class PoolEntry:
     """One goal image: its file, the route it ends (route pools only) and a readable label."""
@@ -110,14 +116,20 @@ class GoalPool:
                 if not child.is_dir():
                     skipped.append(child)
                     continue
-                images = [p for p in _list_dir(child) if p.is_file() and _is_readable_image(p)]
-                skipped.extend(p for p in _list_dir(child) if p.is_file() and p not in images)
-                if not images:
+                files = [p for p in _list_dir(child) if p.is_file() and p.name != ROUTE_META]
+                images = [p for p in files if _is_readable_image(p)]
+                skipped.extend(p for p in files if p not in images)
+                views = [p for p in images if p.stem == GOAL_VIEW_STEM]
+                nodes = [p for p in images if p.stem != GOAL_VIEW_STEM]
+                if not nodes:
                     log.warning("route %s has no readable image; skipped", child)
                     skipped.append(child)
                     continue
-                # _list_dir sorts naturally, so the goal is the last image of the route
-                entries.append(PoolEntry(path=images[-1], route=child.name, label=child.name))
+                # A goal view (goal.jpg: a photo of the goal) is what grounding ranks; else the
+                # route's last image (_list_dir sorts naturally), as the deploy code's goal.
+                label = child.name.replace("_", " ")  # as an image pool's file names
+                goal = views[0] if views else nodes[-1]
+                entries.append(PoolEntry(path=goal, route=child.name, label=label))
         else:
             raise ConfigError(f"goal pool layout must be auto, images or routes, not {layout!r}")
         for path in skipped:

@@ -98,12 +98,17 @@ def main(argv: list[str] | None = None) -> int:
         return compare_main(argv[1:])
     if argv and argv[0] == "record":
         return record_main(argv[1:])
+    if "--instructions" in argv:  # the whole pipeline from a sentence (sitl.eval.instructions)
+        from sitl.eval.instructions import main as instructions_main
+
+        return instructions_main(argv)
     ap = argparse.ArgumentParser(
         prog="python -m sitl.eval",
         description=__doc__,
         epilog="compare A.json B.json: two earlier runs on the same layouts, layout by layout "
         "(McNemar's exact test); record --out R.json A.json ...: runs merged without "
-        "trajectories",
+        "trajectories; --instructions direct|indirect ...: from a sentence in multi-goal "
+        "layouts (python -m sitl.eval --instructions direct --help)",
     )
     ap.add_argument(
         "--scenario",

@@ -148,8 +148,10 @@ def run_episode(
     layout_seed: int,
     options: EpisodeOptions = EpisodeOptions(),
     method_name: str | None = None,
+    layout: Layout | None = None,
 ) -> EpisodeResult:
-    """Fly one episode in lockstep and return its trajectory and outcome."""
+    """Fly one episode in lockstep and return its trajectory and outcome; ``layout`` flies that
+    layout (a multi-goal one, to one of its goals) instead of building it from the seed."""
     spec = resolve_method(method)
     name = _label(method, method_name)
     # The env terminates within its radius; 0 never triggers (distance is never exactly 0 m).
@@ -161,7 +163,8 @@ def run_episode(
         else _BlindNavigationEnv(scenario, **kwargs)
     )
     try:
-        obs, info = env.reset(seed=layout_seed)
+        reset_options = None if layout is None else {"layout": layout}
+        obs, info = env.reset(seed=layout_seed, options=reset_options)
         assert env.world is not None
         layout = env.world.layout
         policy = spec.factory()

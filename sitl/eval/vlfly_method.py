@@ -97,7 +97,8 @@ def record_route(
         success_radius_m=ROUTE_GOAL_RADIUS_M,
     )
     try:
-        obs, info = env.reset(seed=layout.seed)
+        # The layout itself: a multi-goal one, or one flown to another of its goals.
+        obs, info = env.reset(seed=layout.seed, options={"layout": layout})
         assert env.world is not None
         pilot = pilot_class()
         pilot.reset(env.world.layout)
@@ -162,6 +163,7 @@ class VlflyPolicy:
         self.route_expert = route_expert
         self.planner = config  # pydantic models pickle: spawned eval workers get it as is
         self.navigator: VlflyNavigator | None = None
+        self.fixed_route: list[np.ndarray] | None = None  # set: fly it instead of recording
         self.route_images: list[np.ndarray] = []
         self.route_goal_distance_m = float("nan")
 
@@ -170,9 +172,12 @@ class VlflyPolicy:
         from companion.control.route import TopologicalRoute
         from companion.profile import LimitsConfig
 
-        images, self.route_goal_distance_m = record_route(
-            layout, self.camera, expert=self.route_expert
-        )
+        if self.fixed_route is not None:  # recorded beforehand (a route pool's route)
+            images, self.route_goal_distance_m = list(self.fixed_route), float("nan")
+        else:
+            images, self.route_goal_distance_m = record_route(
+                layout, self.camera, expert=self.route_expert
+            )
         self.route_images = images[-1:] if self.single_goal else images
         route = TopologicalRoute(self.route_images, **self.planner.route_params())
         model, meta = load_model(self.checkpoint)

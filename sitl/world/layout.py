@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -112,6 +112,19 @@ class Obstacle:
 
 
 @dataclass(frozen=True)
+class GoalSpot:
+    """One candidate goal of a multi-goal layout: an item's panel and the way to it."""
+
+    item: str
+    image: str
+    north_m: float
+    east_m: float
+    panel: Obstacle
+    reference_path_ned: tuple[tuple[float, float], ...] = ()
+    shortest_path_m: float = 0.0
+
+
+@dataclass(frozen=True)
 class Layout:
     """One scenario instance. The room spans north in [-half_north, half_north], same for east."""
 
@@ -135,6 +148,9 @@ class Layout:
     reference_path_ned: tuple[tuple[float, float], ...] = ()
     shortest_path_m: float = 0.0
     attempt: int = 0
+    #: the other candidate goals of a multi-goal layout (`sitl.world.goals`); the goal fields
+    #: above are the one this layout flies to (`with_goal` picks another)
+    other_goals: tuple[GoalSpot, ...] = ()
 
     @property
     def start_ned(self) -> tuple[float, float, float]:
@@ -151,8 +167,35 @@ class Layout:
         )
 
     def all_obstacles(self) -> tuple[Obstacle, ...]:
-        """Obstacles including the goal panel (everything the vehicle can hit but the walls)."""
-        return (*self.obstacles, self.goal_panel)
+        """Obstacles including the goal panels (everything the vehicle can hit but the walls)."""
+        return (*self.obstacles, self.goal_panel, *(g.panel for g in self.other_goals))
+
+    @property
+    def goals(self) -> tuple[GoalSpot, ...]:
+        """Every candidate goal, this layout's own first."""
+        own = GoalSpot(
+            self.goal_item, self.goal_image, self.goal_north_m, self.goal_east_m,
+            self.goal_panel, self.reference_path_ned, self.shortest_path_m,
+        )  # fmt: skip
+        return (own, *self.other_goals)
+
+    def with_goal(self, item: str) -> Layout:
+        """The same room flown to another of its candidate goals (by item)."""
+        goals = self.goals
+        chosen = next((g for g in goals if g.item == item), None)
+        if chosen is None:
+            raise ValueError(f"no {item!r} goal in this layout ({[g.item for g in goals]})")
+        return replace(
+            self,
+            goal_item=chosen.item,
+            goal_image=chosen.image,
+            goal_north_m=chosen.north_m,
+            goal_east_m=chosen.east_m,
+            goal_panel=chosen.panel,
+            reference_path_ned=chosen.reference_path_ned,
+            shortest_path_m=chosen.shortest_path_m,
+            other_goals=tuple(g for g in goals if g.item != item),
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -170,6 +213,18 @@ class Layout:
                 "goal_panel": obstacle(data["goal_panel"]),
                 "posters": tuple(tuple(p) for p in data.get("posters", ())),
                 "reference_path_ned": tuple(tuple(p) for p in data.get("reference_path_ned", ())),
+                "other_goals": tuple(
+                    GoalSpot(
+                        **{
+                            **g,
+                            "panel": obstacle(g["panel"]),
+                            "reference_path_ned": tuple(
+                                tuple(p) for p in g.get("reference_path_ned", ())
+                            ),
+                        }
+                    )
+                    for g in data.get("other_goals", ())
+                ),
             }
         )
 
@@ -592,12 +647,17 @@ def _attempt(scenario: str, seed: int, attempt: int) -> Layout | None:
     )
 
 
-def generate_layout(scenario: str, seed: int) -> Layout:
-    """The layout for (scenario, seed); identical on every call and machine."""
+def generate_layout(scenario: str, seed: int, goals: int = 1) -> Layout:
+    """The layout for (scenario, seed); identical on every call and machine. With ``goals`` > 1
+    it has that many candidate goals (`sitl.world.goals`); one goal is the layout as always."""
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
     for attempt in range(200):
         layout = _attempt(scenario, int(seed), attempt)
         if layout is not None:
+            if goals > 1:
+                from sitl.world.goals import add_goals
+
+                return add_goals(layout, goals)
             return layout
     raise RuntimeError(f"no valid {scenario} layout for seed {seed} after 200 attempts")

@@ -132,29 +132,11 @@ def build_mjcf(layout: Layout, camera: CameraConfig | None = None) -> str:
         body.append(_obstacle_body(ob, f"mat_{ob.name}"))
 
     # Goal panel: a board (collides) with the goal photo on its face towards the start.
-    panel = layout.goal_panel
     assets.append(textures.builtin_texture(rng, "tex_panel"))
     assets.append(textures.material("mat_panel", "tex_panel", (2, 2)))
     assets.append(textures.image_texture("tex_goal", layout.goal_image))
     assets.append(textures.photo_material("mat_goal", "tex_goal"))
-    half_w = panel.half_y_m * 0.95
-    half_h = min(half_w * _aspect(layout.goal_image), 0.7)
-    px, py, _ = ned_to_mj(panel.north_m, panel.east_m, 0.0)
-    body.append(
-        f'<body name="goal" pos="{_f(px, py, 0)}" quat="{_f(*yaw_quat_mj(panel.yaw_rad))}">'
-        f'\n  <geom name="goal_board" type="box" pos="{_f(0, 0, panel.height_m / 2)}"'
-        f' size="{_f(panel.half_x_m, panel.half_y_m, panel.height_m / 2)}" material="mat_panel"/>'
-        f"\n  "
-        + _photo_plane(
-            "goal_photo",
-            "mat_goal",
-            (panel.half_x_m + 0.005, 0, 1.25),
-            (0, 1, 0, 0, 0, 1),
-            half_w,
-            half_h,
-        )
-        + "\n</body>"
-    )
+    body.append(_goal_body("goal", layout.goal_panel, "mat_goal", layout.goal_image))
 
     # Posters on the walls, facing into the room.
     for k, (photo_name, wall, offset) in enumerate(layout.posters):
@@ -172,6 +154,13 @@ def build_mjcf(layout: Layout, camera: CameraConfig | None = None) -> str:
             "w": ((offset, he - 0.01, z), (-1, 0, 0, 0, 0, 1)),
         }[wall]
         body.append(_photo_plane(f"poster_{k}", f"mat_poster_{k}", pos, xyaxes, half_w, half_h))
+
+    # The other candidate goals of a multi-goal layout (after the posters: a single-goal
+    # layout's scene, random textures included, is what it always was).
+    for k, goal in enumerate(layout.other_goals, start=1):
+        assets.append(textures.image_texture(f"tex_goal_{k}", goal.image))
+        assets.append(textures.photo_material(f"mat_goal_{k}", f"tex_goal_{k}"))
+        body.append(_goal_body(f"goal_{k}", goal.panel, f"mat_goal_{k}", goal.image))
 
     # The drone: a free body whose pose the kinematic model sets; its hull is hidden from its
     # own camera (geom group) and is the only geom that collides with the scene. The body
@@ -210,6 +199,28 @@ def build_mjcf(layout: Layout, camera: CameraConfig | None = None) -> str:
 </mujoco>
 """
     return xml
+
+
+def _goal_body(name: str, panel: Obstacle, material: str, image: str) -> str:
+    """A goal panel: a board (collides) with its photo on the face towards the start."""
+    half_w = panel.half_y_m * 0.95
+    half_h = min(half_w * _aspect(image), 0.7)
+    px, py, _ = ned_to_mj(panel.north_m, panel.east_m, 0.0)
+    return (
+        f'<body name="{name}" pos="{_f(px, py, 0)}" quat="{_f(*yaw_quat_mj(panel.yaw_rad))}">'
+        f'\n  <geom name="{name}_board" type="box" pos="{_f(0, 0, panel.height_m / 2)}"'
+        f' size="{_f(panel.half_x_m, panel.half_y_m, panel.height_m / 2)}" material="mat_panel"/>'
+        f"\n  "
+        + _photo_plane(
+            f"{name}_photo",
+            material,
+            (panel.half_x_m + 0.005, 0, 1.25),
+            (0, 1, 0, 0, 0, 1),
+            half_w,
+            half_h,
+        )
+        + "\n</body>"
+    )
 
 
 def fpv_geomgroup() -> tuple[int, ...]:

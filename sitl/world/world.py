@@ -182,6 +182,7 @@ class World:
         camera: CameraConfig | None = DEFAULT_CAMERA,
         limits: MultirotorLimits | None = None,
         physics_dt_s: float = 0.005,
+        layout: Layout | None = None,
     ) -> None:
         if physics_dt_s <= 0:
             raise ValueError("physics_dt_s must be positive")
@@ -193,7 +194,7 @@ class World:
         self._bound = False  # whether the renderer holds the current model
         self._fpv_option = mujoco.MjvOption()
         self._fpv_option.geomgroup[:] = fpv_geomgroup()
-        self._load(generate_layout(scenario, seed))
+        self._load(layout if layout is not None else generate_layout(scenario, seed))
         self.reset()
 
     # --- model ---------------------------------------------------------------------------
@@ -247,10 +248,16 @@ class World:
     def collisions(self) -> int:
         return self._collisions
 
-    def reset(self, seed: int | None = None, start_altitude_m: float = 0.0) -> MultirotorState:
-        """Back to the start pose (a new layout when ``seed`` differs from the current one);
+    def reset(
+        self, seed: int | None = None, start_altitude_m: float = 0.0, layout: Layout | None = None
+    ) -> MultirotorState:
+        """Back to the start pose (a new layout when ``seed`` differs from the current one, or
+        ``layout`` itself: a multi-goal layout, or one flown to another of its goals);
         ``start_altitude_m`` > 0 starts the vehicle hovering above the start."""
-        if seed is not None and int(seed) != self.layout.seed:
+        if layout is not None:
+            if layout != self.layout:
+                self._load(layout)
+        elif seed is not None and int(seed) != self.layout.seed:
             self._load(generate_layout(self.scenario, int(seed)))
         lay = self.layout
         self.vehicle.reset(

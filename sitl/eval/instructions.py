@@ -1,0 +1,244 @@
+"""`vlfly eval --instructions direct|indirect`: the whole VLFly pipeline, from a sentence.
+
+Per episode (evaluation layout seeds, never used to choose anything):
+
+1. a multi-goal layout (`--goals`, default 3: distinct items, `sitl.world.goals`);
+2. a route to every goal, recorded by the lockstep expert, and a goal view of each
+   (`companion.route_record.record_pool_in_sim`): the route pool a user would have;
+3. the VLFly navigator flies each route by camera (lockstep, the defaults of `vlfly fly`),
+   so every way grounding could choose has a measured flight;
+4. a target goal (drawn from the seed) and, per instruction kind, an instruction for it from
+   the instruction set (`--instruction-set held-out`, the default: written after the gate
+   was tuned, so it chose nothing; `tuning`: the bundled set the gate was tuned on);
+5. each grounding variant (`--encoder`: embedding, none, llama_cpp, ...) grounds the instruction
+   over the pool as `vlfly fly --instruction` does: refused, or a route. Its outcome is that
+   route's flight.
+
+Outcomes: `success` (the target reached), `wrong_goal` (another goal reached: never acceptable),
+`refused` (safe), `failed` (the right route, and its flight failed) and `lost` (a wrong route that
+was not reached either). SPL uses the target's shortest path. The flights are flown once per
+layout and shared by all variants and kinds, so those differ only where grounding does.
+
+    python -m sitl.eval --instructions direct --instructions indirect --scenario box \\
+        --episodes 100 --workers 2 [--encoder embedding --encoder none] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import json
+import multiprocessing
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sitl.eval.metrics import spl
+from sitl.eval.seeds import eval_seeds
+from sitl.world import GOAL_ITEMS
+
+REPO = Path(__file__).resolve().parents[2]
+INSTRUCTION_SETS = {
+    "held-out": REPO / "models" / "data" / "grounding_heldout.yaml",
+    "tuning": REPO / "models" / "data" / "grounding_set.yaml",
+}
+_SALT = 4241  # the target's generator, apart from the layout's
+
+
+@dataclass
+class Flight:
+    item: str
+    reached: bool
+    final_distance_m: float
+    path_length_m: float
+    shortest_path_m: float
+    collisions: int
+    crashed: bool
+    timeout: bool
+
+
+def fly_layout(scenario: str, seed: int, goals: int, workdir: str) -> dict[str, Any]:
+    """Routes and a flight to every goal of one multi-goal layout (runs in a worker)."""
+    from companion.control.route import load_route
+    from companion.route_record import record_pool_in_sim, route_folder_name
+    from sitl.eval.metrics import SUCCESS_RADIUS_M
+    from sitl.eval.runner import MethodSpec, run_episode
+    from sitl.eval.vlfly_method import VlflyPolicy
+    from sitl.world import generate_layout
+
+    layout = generate_layout(scenario, seed, goals)
+    pool = record_pool_in_sim(scenario, seed, goals, Path(workdir) / f"{scenario}_{seed}")
+    flights = []
+    for goal in layout.goals:
+        policy = VlflyPolicy()
+        policy.fixed_route = load_route(pool / route_folder_name(goal.item)).images
+        result = run_episode(MethodSpec(lambda p=policy: p, needs_camera=True), scenario, seed,
+                             layout=layout.with_goal(goal.item), method_name="vlfly")  # fmt: skip
+        traj = result.trajectory_ned[:, :2]
+        flights.append(
+            Flight(
+                goal.item,
+                bool(result.final_distance_m <= SUCCESS_RADIUS_M and not result.crashed),
+                result.final_distance_m,
+                float(np.sum(np.hypot(*np.diff(traj, axis=0).T))),
+                result.shortest_path_m,
+                result.collisions,
+                result.crashed,
+                result.timeout,
+            )
+        )
+    return {
+        "scenario": scenario,
+        "seed": seed,
+        "pool": str(pool),
+        "items": [g.item for g in layout.goals],
+        "flights": [asdict(f) for f in flights],
+    }
+
+
+def _fly_job(args: tuple) -> dict[str, Any]:
+    return fly_layout(*args)
+
+
+def pick_instructions(items: list[str], seed: int, examples) -> tuple[str, dict[str, str]]:
+    """The episode's target (one of the layout's goals) and an instruction per kind for it."""
+    rng = np.random.default_rng([seed, _SALT])
+    target = items[int(rng.integers(len(items)))]
+    chosen = {}
+    for kind in ("direct", "indirect"):
+        pool = [e.instruction for e in examples if e.item == target and e.kind == kind]
+        chosen[kind] = pool[int(rng.integers(len(pool)))]
+    return target, chosen
+
+
+def outcome_of(grounding, target: str, flights: dict[str, dict]) -> dict[str, Any]:
+    """What one grounding leads to, with the layout's measured flights."""
+    if grounding.ambiguous:
+        return {"outcome": "refused", "chosen": None, "p": grounding.ranking.best.p, "spl": 0.0}
+    chosen = grounding.ranking.best.label
+    flight = flights[chosen]
+    if chosen == target:
+        outcome = "success" if flight["reached"] else "failed"
+    else:
+        outcome = "wrong_goal" if flight["reached"] else "lost"
+    score = 0.0
+    if outcome == "success":
+        score = spl(True, flight["shortest_path_m"], flight["path_length_m"])
+    return {"outcome": outcome, "chosen": chosen, "p": grounding.ranking.best.p, "spl": score}
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(rows)
+    share = lambda k: 100.0 * sum(r["outcome"] == k for r in rows) / max(1, n)  # noqa: E731
+    return {
+        "episodes": n,
+        "success_pct": share("success"),
+        "wrong_goal_pct": share("wrong_goal"),
+        "refused_pct": share("refused"),
+        "failed_pct": share("failed"),
+        "lost_pct": share("lost"),
+        "spl": float(np.mean([r["spl"] for r in rows])) if rows else 0.0,
+    }
+
+
+def encoder_config(name: str):
+    from models.instruction import (
+        EmbeddingEncoderConfig,
+        LlamaCppEncoderConfig,
+        PassthroughEncoderConfig,
+    )
+
+    return {
+        "embedding": EmbeddingEncoderConfig(),
+        "none": PassthroughEncoderConfig(),
+        "llama_cpp": LlamaCppEncoderConfig(few_shot=True),
+        "llama_cpp_constrained": LlamaCppEncoderConfig(few_shot=True, constrain=True),
+    }[name]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from companion.grounding import Grounder
+    from companion.profile import GroundingConfig
+    from models.instruction import load_grounding_set
+
+    ap = argparse.ArgumentParser(
+        prog="vlfly eval --instructions", description=__doc__.split("\n")[0]
+    )
+    ap.add_argument("--instructions", action="append", choices=("direct", "indirect"),
+                    required=True)  # fmt: skip
+    ap.add_argument("--scenario", action="append", default=None)
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0, help="offset into the evaluation seeds")
+    ap.add_argument("--goals", type=int, default=3)
+    ap.add_argument("--workers", type=int, default=1)
+    encoders = ("embedding", "none", "llama_cpp", "llama_cpp_constrained")
+    ap.add_argument("--encoder", action="append", default=None, choices=encoders)
+    ap.add_argument("--instruction-set", choices=tuple(INSTRUCTION_SETS), default="held-out")
+    ap.add_argument("--workdir", type=Path, default=None, help="keep the route pools here")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    scenarios = args.scenario or ["box"]
+    chosen_encoders = args.encoder or ["embedding"]
+    examples = [e for e in load_grounding_set(INSTRUCTION_SETS[args.instruction_set])
+                if e.item in GOAL_ITEMS]  # fmt: skip
+    workdir = args.workdir or Path(tempfile.mkdtemp(prefix="vlfly-instructions-"))
+    jobs = [(sc, s, args.goals, str(workdir)) for sc in scenarios
+            for s in eval_seeds(sc, args.episodes, args.seed)]  # fmt: skip
+    started = time.monotonic()
+    if args.workers <= 1:
+        layouts = [_fly_job(j) for j in jobs]
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
+            layouts = list(pool.map(_fly_job, jobs))
+    flown_s = time.monotonic() - started
+    results: dict[str, Any] = {"flights_s": flown_s, "instruction_set": args.instruction_set,
+                               "goals": args.goals, "rows": [], "summary": {}}  # fmt: skip
+    for encoder in chosen_encoders:
+        # The bundled 10 items (as `vlfly fly` without grounding.items): half are not in the room.
+        base = Grounder(GroundingConfig(encoder=encoder_config(encoder)))
+        for layout in layouts:
+            grounder = base.with_pool(Path(layout["pool"]))
+            flights = {f["item"]: f for f in layout["flights"]}
+            target, chosen = pick_instructions(layout["items"], layout["seed"], examples)
+            for kind in args.instructions:
+                outcome = outcome_of(grounder.ground(chosen[kind]), target, flights)
+                results["rows"].append({"scenario": layout["scenario"], "seed": layout["seed"],
+                                        "encoder": encoder, "kind": kind, "target": target,
+                                        "instruction": chosen[kind], **outcome})  # fmt: skip
+    results["layouts"] = layouts
+    print(f"{len(layouts)} layouts x {args.goals} goals flown in {flown_s:.0f} s; instructions: "
+          f"{args.instruction_set}")  # fmt: skip
+    print("| scenario | encoder | instructions | episodes | success | wrong goal | refused | "
+          "failed flight | lost | SPL |")  # fmt: skip
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    for sc in scenarios:
+        for encoder in chosen_encoders:
+            for kind in args.instructions:
+                key = (sc, encoder, kind)
+                rows = [r for r in results["rows"]
+                        if (r["scenario"], r["encoder"], r["kind"]) == key]  # fmt: skip
+                summary = summarise(rows)
+                results["summary"][f"{sc}/{encoder}/{kind}"] = summary
+                print(f"| {sc} | {encoder} | {kind} | {summary['episodes']} | "
+                      f"{summary['success_pct']:.1f}% | {summary['wrong_goal_pct']:.1f}% | "
+                      f"{summary['refused_pct']:.1f}% | {summary['failed_pct']:.1f}% | "
+                      f"{summary['lost_pct']:.1f}% | {summary['spl']:.2f} |")  # fmt: skip
+    every_flight = [f for layout in layouts for f in layout["flights"]]
+    reached = sum(f["reached"] for f in every_flight)
+    print(f"flights: {reached} of {len(every_flight)} routes flown to their goal "
+          f"({100.0 * reached / max(1, len(every_flight)):.1f}%)")  # fmt: skip
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
