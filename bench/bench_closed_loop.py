@@ -36,6 +36,18 @@ PLANNER_FIELDS = (
 )
 
 
+def single_goal_profile(folder: Path) -> Path:
+    """The demo's profile with one goal per room, as these seeds were always flown (the demo's
+    own room has three since 2026-12-18)."""
+    import yaml
+
+    data = yaml.safe_load(PROFILE.read_text())
+    data["sitl"]["goals"] = 1
+    path = folder / "profile.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", type=Path)
@@ -46,8 +58,8 @@ def main() -> int:
     rows = []
     for seed in args.seeds:
         with tempfile.TemporaryDirectory() as out:
-            report = run_demo(PROFILE, Path(out), scenario="box", seed=seed,
-                              gcs_port=args.gcs_port, planner="vint")  # fmt: skip
+            report = run_demo(single_goal_profile(Path(out)), Path(out), scenario="box",
+                              seed=seed, gcs_port=args.gcs_port, planner="vint")  # fmt: skip
         planner = report["planner"]
         row = {
             "seed": seed,

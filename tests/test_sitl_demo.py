@@ -86,18 +86,37 @@ def test_demo_takes_off_flies_to_the_goal_lands_and_reports(tmp_path, profile, s
     assert summary["collisions"] == 0 and len(summary["track_world"]) > 50
 
 
-@pytest.mark.parametrize("name", ["px4_sitl_vlfly.yaml", "tello_sitl_vlfly.yaml"])
-def test_demo_with_the_vlfly_planner_flies_by_camera_at_the_plan_rate(tmp_path, name):
+MAKE_DEMO_INSTRUCTION = "fly where I can get my morning caffeine"  # the Makefile's default
+
+
+@pytest.mark.parametrize(
+    ("name", "scene"),
+    [
+        # `make demo`: a multi-goal room (the profile's box seed 5, 3 goals) and an indirect
+        # instruction, grounded over a route to each goal
+        ("px4_sitl_vlfly.yaml", ["--instruction", MAKE_DEMO_INSTRUCTION]),
+        ("tello_sitl_vlfly.yaml", ["--scenario", "box", "--seed", "3"]),
+    ],
+)
+def test_demo_with_the_vlfly_planner_flies_by_camera_at_the_plan_rate(tmp_path, name, scene):
     """`vlfly demo --planner vint`: route recorded by the expert, flown with the committed
     checkpoint over the real video stream (RTP from PX4's camera, raw H.264 from the Tello's);
     the planner keeps its rate and never faults."""
     report_path = tmp_path / "report.json"
     profile = profile_on_free_ports(tmp_path, name)
     done = vlfly("demo", "--profile", str(profile), "--out", str(tmp_path / "out"),
-                 "--json", str(report_path), "--scenario", "box", "--seed", "3",
+                 "--json", str(report_path), *scene,
                  "--gcs-port", str(free_udp_port()))  # fmt: skip
     report = json.loads(report_path.read_text())
     assert done.returncode in (0, 1), done.stdout + done.stderr
+    if "--instruction" in scene:  # `make demo`: the right one of three objects is flown to
+        assert report["goals"] == 3 and report["item"] == "coffee cup"
+        assert report["goal_item"] == "coffee cup" and report["probability"] > 0.9
+        assert "one of 3 goals" in done.stdout
+        # Whether a real-time flight by camera arrives depends on the machine's load (the
+        # planner's rate): measured by `make demo` and bench_closed_loop.py, not asserted here.
+        for key in ("reached_goal", "final_distance_m", "collisions", "mcap"):
+            assert key in report
     assert "following a recorded route" in done.stdout
     planner = report["planner"]
     assert planner["type"] == "vint" and planner["route_nodes"] >= 3
