@@ -216,3 +216,13 @@ def test_replay_of_a_flight_without_a_planner_says_so(tmp_path):
         recorder.command("sent", VelocityCommand.hover(0.0))
     with pytest.raises(RecordingError, match="no planner was recorded"):
         replay(path)
+
+
+def test_a_recording_call_that_fails_never_reaches_the_caller(tmp_path):
+    """The supervisor's tick and the telemetry task call the recorder: a bad value is counted."""
+    with FlightRecorder(tmp_path / "bad.mcap") as recorder:
+        recorder.telemetry(object())  # no position_time_s, no mode: not telemetry
+        recorder.command("sent", None)
+        recorder.command("sent", VelocityCommand.hover(1.0))
+    assert recorder.stats.write_errors == 2 and recorder.stats.closed_cleanly
+    assert read_flight(tmp_path / "bad.mcap").count("/command/sent") == 1

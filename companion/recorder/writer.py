@@ -26,6 +26,7 @@ Disk use is bounded: past `max_bytes` images stop (counted), past 1.1 times it e
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -227,10 +228,25 @@ def telemetry_message(telemetry: Any) -> dict[str, Any]:
     return message
 
 
+def _never_raises(method: Callable[..., None]) -> Callable[..., None]:
+    """A recording call made from the supervisor's tick or the navigator must not fail them:
+    an exception is counted (`write_errors`) and logged, and the flight goes on."""
+
+    @functools.wraps(method)
+    def guarded(self: FlightRecorder, *args: Any, **kwargs: Any) -> None:
+        try:
+            method(self, *args, **kwargs)
+        except Exception:
+            self.stats.write_errors += 1
+            log.exception("flight recorder: %s failed", method.__name__)
+
+    return guarded
+
+
 class FlightRecorder:
     """Records one flight into ``path`` (an ``.mcap``); use as a context manager or `close()`.
 
-    Every public method is safe to call from any thread and returns at once.
+    Every recording method is safe to call from any thread, returns at once and never raises.
     """
 
     def __init__(
@@ -268,21 +284,26 @@ class FlightRecorder:
 
     # --- what the companion records ------------------------------------------------------------
 
+    @_never_raises
     def profile(self, yaml_text: str) -> None:
         self._put("/mission/profile", {"yaml": yaml_text})
 
+    @_never_raises
     def metadata(self, name: str, data: dict[str, Any]) -> None:
         """An MCAP metadata record (what `vlfly replay` needs to rebuild the planner)."""
         self._put(_METADATA + name, {key: str(value) for key, value in data.items()})
 
+    @_never_raises
     def result(self, report: dict[str, Any]) -> None:
         # default=float and a round trip: NaN stays out of the file (strict JSON readers)
         self._put("/mission/result", {"report": json.loads(_dumps(report))})
 
+    @_never_raises
     def image(self, topic: str, image_rgb: np.ndarray, frame_id: str, fmt: str = "png") -> None:
         """An image to keep (goal, route nodes): encoded on the writer thread."""
         self._put(topic, _ImageJob(np.array(image_rgb, copy=True), frame_id, fmt))
 
+    @_never_raises
     def camera_frame(self, frame: Any, now_s: float) -> None:
         """A camera frame, kept at most every 1 / camera_hz s and once per sequence number."""
         image = getattr(frame, "image_rgb", None)
@@ -294,9 +315,11 @@ class FlightRecorder:
         self._last_camera_s, self._last_camera_sequence = now_s, sequence
         self._put("/camera", _ImageJob(image, f"camera {sequence}", "jpeg"))
 
+    @_never_raises
     def planner_reset(self, now_s: float | None = None) -> None:
         self._put("/planner/call", self._call("reset", now_s))
 
+    @_never_raises
     def planner_call(
         self,
         image_rgb: np.ndarray,
@@ -317,13 +340,16 @@ class FlightRecorder:
         self._put("/planner/frame", _ImageJob(np.array(image_rgb, copy=True), str(message["call"])))
         self._put("/planner/call", message)
 
+    @_never_raises
     def command(self, stage: str, command: Any) -> None:
         """A velocity command: ``stage`` "navigator" (asked) or "sent" (after the supervisor)."""
         self._put(f"/command/{stage}", command_message(command))
 
+    @_never_raises
     def telemetry(self, telemetry: Any) -> None:
         self._put("/vehicle/telemetry", telemetry_message(telemetry))
 
+    @_never_raises
     def transition(self, transition: Any) -> None:
         self._put(
             "/supervisor/transition",
@@ -336,12 +362,14 @@ class FlightRecorder:
             },
         )
 
+    @_never_raises
     def operator(self, command: str, source: str, outcome: str, reason: str) -> None:
         self._put(
             "/operator/command",
             {"command": command, "source": source, "outcome": outcome, "reason": reason},
         )
 
+    @_never_raises
     def log(self, text: str, level: int = 2) -> None:
         """A progress line (Foxglove levels: 1 debug, 2 info, 3 warning, 4 error)."""
         self._put("/log", {"level": level, "message": text, "name": "vlfly", "file": "", "line": 0})
