@@ -372,8 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
     doctor = sub.add_parser("doctor", help="check this machine can fly the profile: link, "
                             "telemetry rates, camera, models and their speed, disk")  # fmt: skip
     doctor.add_argument("profile", type=Path)
-    doctor.add_argument("--log-dir", type=Path, default=Path("out"),
-                        help="where flights write their reports (checked for room)")  # fmt: skip
+    doctor.add_argument("--log-dir", type=Path, default=None,
+                        help="check this folder for room (default: recorder.dir)")  # fmt: skip
     doctor.add_argument("--listen", type=float, default=3.0,
                         help="seconds to measure telemetry and camera rates")  # fmt: skip
     doctor.add_argument("--json", type=Path, default=None)

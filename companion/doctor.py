@@ -66,7 +66,7 @@ class Doctor:
         self,
         profile_path: Path,
         *,
-        log_dir: Path,
+        log_dir: Path | None = None,
         listen_s: float = 3.0,
         on_result: Callable[[CheckResult], None] | None = None,
     ) -> None:
@@ -420,7 +420,10 @@ class Doctor:
     # --- the disk ----------------------------------------------------------------------------
 
     def check_disk(self) -> None:
+        # Where flights are recorded (the profile's recorder.dir) unless --log-dir says.
         folder = self.log_dir
+        if folder is None:
+            folder = self.profile.recorder.dir if self.profile is not None else Path("out")
         try:
             folder.mkdir(parents=True, exist_ok=True)
             with tempfile.NamedTemporaryFile(dir=folder):
@@ -431,7 +434,7 @@ class Doctor:
                 "disk",
                 "fail",
                 f"cannot write in {folder}: {error}",
-                "give --log-dir a folder this user can write",
+                "set recorder.dir (or --log-dir) to a folder this user can write",
             )
             return
         detail = f"{folder}: {free_gib:.1f} GiB free"
@@ -440,7 +443,7 @@ class Doctor:
                 "disk",
                 "fail",
                 f"{detail}, under {MIN_FREE_GIB:g} GiB",
-                "free space or point --log-dir elsewhere",
+                "free space, or set recorder.dir (or --log-dir) elsewhere",
             )
         else:
             self._add("disk", "pass", detail)
