@@ -182,6 +182,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--instruction-set", choices=tuple(INSTRUCTION_SETS), default="held-out")
     ap.add_argument("--workdir", type=Path, default=None, help="keep the route pools here")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--flights", type=Path, default=None,
+                    help="an earlier run's --json: ground again over its pools and flights, "
+                    "fly nothing (another --encoder or instruction set)")  # fmt: skip
     args = ap.parse_args(argv)
     scenarios = args.scenario or ["box"]
     chosen_encoders = args.encoder or ["embedding"]
@@ -191,7 +194,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     jobs = [(sc, s, args.goals, str(workdir)) for sc in scenarios
             for s in eval_seeds(sc, args.episodes, args.seed)]  # fmt: skip
     started = time.monotonic()
-    if args.workers <= 1:
+    if args.flights is not None:
+        earlier = json.loads(args.flights.read_text())
+        layouts = [lay for lay in earlier["layouts"] if lay["scenario"] in scenarios]
+        missing = [lay["pool"] for lay in layouts if not Path(lay["pool"]).is_dir()]
+        if missing:
+            print(f"error: --flights: {len(missing)} route pools are gone ({missing[0]}, ...): "
+                  "run again with --workdir", file=sys.stderr)  # fmt: skip
+            return 2
+    elif args.workers <= 1:
         layouts = [_fly_job(j) for j in jobs]
     else:
         ctx = multiprocessing.get_context("spawn")
