@@ -163,6 +163,12 @@ def contact_sheet(flight: Flight, path: Path, count: int = 12, columns: int = 4)
     return len(tiles)
 
 
+def _transition_text(row: dict[str, Any]) -> str:
+    text = f"{row['state']} {row['action']}"
+    text += f" [{row['trigger']}]" if row["trigger"] else ""
+    return text + (f": {row['reason']}" if row["reason"] else "")
+
+
 def summarise(flight: Flight) -> dict[str, Any]:
     result = flight.topic("/mission/result")
     return {
@@ -173,10 +179,7 @@ def summarise(flight: Flight) -> dict[str, Any]:
         "duration_s": max(
             (flight.times_s(t)[-1] for t in flight.messages if flight.count(t)), default=0.0
         ),
-        "transitions": [
-            f"{row['state']} {row['action']} [{row['trigger']}]: {row['reason']}"
-            for row in flight.topic("/supervisor/transition")
-        ],
+        "transitions": [_transition_text(row) for row in flight.topic("/supervisor/transition")],
         "outcome": result[0]["report"].get("outcome") if result else None,
     }
 
