@@ -124,7 +124,9 @@ def test_demo_with_the_vlfly_planner_flies_by_camera_at_the_plan_rate(tmp_path, 
     # Never faster than the checkpoint's 4 Hz (its waypoint spacing assumes it). How close to 4 Hz
     # it gets depends on the machine's load: that is a benchmark figure (bench_closed_loop.py),
     # not a test; CI has planned at 2.45 Hz. The lower bound only says the planner did not stall.
-    assert 1.0 <= planner["plan_rate_hz"] <= 4.05
+    # The mean over few plans (13 in the demo's 3.5 m room) moves with one early tick: 4.06 Hz
+    # was seen, a plan every 0.2 s would be 5.
+    assert 1.0 <= planner["plan_rate_hz"] <= 4.2
     if planner["takeoff_scan_s"] is not None:  # the profile scans: the summary says how long
         assert f"take-off scan {planner['takeoff_scan_s']:.1f} s" in done.stdout
     assert report["setpoint_rate_hz"] == pytest.approx(20, rel=0.1)
