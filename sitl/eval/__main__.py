@@ -98,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
         return compare_main(argv[1:])
     if argv and argv[0] == "record":
         return record_main(argv[1:])
-    if "--instructions" in argv:  # the whole pipeline from a sentence (sitl.eval.instructions)
+    if any(a == "--instructions" or a.startswith("--instructions=") for a in argv):
+        # the whole pipeline from a sentence (sitl.eval.instructions)
         from sitl.eval.instructions import main as instructions_main
 
         return instructions_main(argv)
