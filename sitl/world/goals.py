@@ -5,8 +5,10 @@ different item of `GOAL_ITEMS`, facing the start, at the family's start-goal dis
 spread out so that each is its own direction from the start (`MIN_BEARING_SEPARATION_RAD`) and
 its own place (`MIN_GOAL_SPACING_M`), none touches an obstacle or another panel, and every goal
 keeps a collision-free path with all panels as obstacles (the reference paths and shortest
-paths are planned again with them). Deterministic: the placement's generator is seeded from
-(seed, family, number of goals), apart from the single-goal layout's, which is unchanged.
+paths are planned again with them). A crowded room that leaves no such place gets a second
+pass: nearer goals (from 2 m), at 0.7 times the spacing and separation. Deterministic: the
+placement's generator is seeded from (seed, family, number of goals), apart from the
+single-goal layout's, which is unchanged.
 """
 
 from __future__ import annotations
