@@ -462,13 +462,11 @@ def start_recorder(
 
 def planner_record(config: VintPlannerConfig) -> dict[str, Any]:
     """What `vlfly replay` needs to rebuild the planner: the checkpoint file and settings."""
-    import hashlib
-
-    from models.planner.checkpoint import DEFAULT_CHECKPOINT
+    from models.planner.checkpoint import DEFAULT_CHECKPOINT, file_sha256
 
     checkpoint = Path(config.checkpoint or DEFAULT_CHECKPOINT)
     try:
-        digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+        digest = file_sha256(checkpoint)
     except OSError:
         digest = ""
     return {

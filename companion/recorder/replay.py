@@ -65,18 +65,12 @@ def _route_images(flight: Flight, nodes: int) -> list[np.ndarray]:
     return [decode_image(images[f"node {k}"]) for k in range(nodes)]
 
 
-def _sha256(path: Path) -> str:
-    import hashlib
-
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def replay(
     recording: str | Path, checkpoint: str | Path | None = None, max_calls: int | None = None
 ) -> ReplayReport:
     """Replay the recorded planner calls (the first `max_calls` predictions, if given)."""
     from companion.control.vlfly_navigator import VintGoalScorer
-    from models.planner.checkpoint import load_checkpoint
+    from models.planner.checkpoint import file_sha256, load_checkpoint
     from models.planner.inference import VintPlanner
 
     flight = read_flight(recording)
@@ -96,7 +90,7 @@ def replay(
     route = _route_images(flight, int(settings["nodes"]))
     scorer = VintGoalScorer(planner, route, settings.get("mirror_average") == "True")
     report = ReplayReport(
-        str(recording), str(path), _sha256(path) == settings.get("checkpoint_sha256")
+        str(recording), str(path), file_sha256(path) == settings.get("checkpoint_sha256")
     )
     diffs: list[float] = []
     frames = {f["frame_id"]: f for f in flight.topic("/planner/frame")}

@@ -12,7 +12,6 @@ within `TOLERANCE` (tests/test_planner_onnx.py compares them on the committed ch
 from __future__ import annotations
 
 import copy
-import hashlib
 import logging
 import os
 import sys
@@ -42,7 +41,9 @@ def default_cache_dir() -> Path:
 
 
 def checkpoint_digest(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+    from models.planner.checkpoint import file_sha256
+
+    return file_sha256(path)[:16]
 
 
 class _Graph(torch.nn.Module):
