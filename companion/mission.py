@@ -24,16 +24,16 @@ from typing import TYPE_CHECKING, Any
 
 from companion.control import Navigator
 from companion.control.worker import NavigatorWorker
-from companion.errors import OperatorTookOver
+from companion.errors import OperatorTookOver, SafetyTrip
 from companion.operator.control import OperatorCommand, OperatorControl
 from companion.operator.rc import StickWatcher
 from companion.profile import FailsafeAction, MissionProfile
 from companion.safety.failsafe import Action, Clears, State, Trigger, TriggerPolicy
-from companion.safety.geofence import Geofence
+from companion.safety.geofence import Geofence, fastest_stoppable_m_s
 from companion.safety.limits import SafetyLimits
 from companion.safety.monitors import MonitorThresholds, position_problem
 from companion.safety.supervisor import Phase, SafetySupervisor, SupervisorConfig
-from companion.vehicle.base import Vehicle
+from companion.vehicle.base import AutopilotLimits, Vehicle
 
 if TYPE_CHECKING:
     from companion.recorder import FlightRecorder
@@ -99,24 +99,79 @@ def path_length_m(track: list[TrackPoint]) -> float:
     )
 
 
-def safety_limits_from(profile: MissionProfile) -> SafetyLimits:
+def safety_limits_from(
+    profile: MissionProfile, autopilot: AutopilotLimits | None = None
+) -> SafetyLimits:
+    """The profile's axis limits, capped at the autopilot's own speed limits where it has
+    stated them: it would clip a faster setpoint anyway, and the fence is sized for the speed
+    actually flown. Each cap is logged with both values."""
     lim = profile.limits
+    forward, lateral, vertical = lim.max_forward_m_s, lim.max_lateral_m_s, lim.max_vertical_m_s
+    if autopilot is not None:
+        source = ", ".join(autopilot.source) or "its parameters"
+        horizontal, up, down = (
+            autopilot.horizontal_speed_m_s,
+            autopilot.up_speed_m_s,
+            autopilot.down_speed_m_s,
+        )
+        forward = _capped("limits.max_forward_m_s", forward, "horizontal", horizontal, source)
+        lateral = _capped("limits.max_lateral_m_s", lateral, "horizontal", horizontal, source)
+        vertical = _capped("limits.max_vertical_m_s", vertical, "up", up, source)
+        vertical = _capped("limits.max_vertical_m_s", vertical, "down", down, source)
     return SafetyLimits(
-        max_forward_m_s=lim.max_forward_m_s,
-        max_lateral_m_s=lim.max_lateral_m_s,
-        max_vertical_m_s=lim.max_vertical_m_s,
+        max_forward_m_s=forward,
+        max_lateral_m_s=lateral,
+        max_vertical_m_s=vertical,
         max_yaw_rate_rad_s=lim.max_yaw_rate_rad_s,
         min_altitude_m=lim.min_altitude_m,
         max_altitude_m=lim.max_altitude_m,
     )
 
 
+def _capped(field: str, value: float, what: str, limit: float | None, source: str) -> float:
+    """`value`, or the autopilot's `limit` with a warning naming both when that is lower (an
+    unknown, zero or non-finite limit caps nothing)."""
+    if limit is None or not math.isfinite(limit) or limit <= 0 or value <= limit:
+        return value
+    log.warning(
+        "%s %.2f m/s is above the autopilot's %s speed limit %.2f m/s (%s): capped at %.2f m/s",
+        field, value, what, limit, source, limit,
+    )  # fmt: skip
+    return limit
+
+
 def _policy(action: FailsafeAction, delay_s: float, clears: Clears = Clears.ON_CLEAR):
     return TriggerPolicy(_ACTION[action], delay_s, clears)
 
 
-def supervisor_config(profile: MissionProfile, *, uses_camera: bool) -> SupervisorConfig:
-    """The supervisor's pure configuration from the profile's `safety:` section."""
+def _warn_if_fence_too_small(profile: MissionProfile, limits: SafetyLimits, brake: float) -> None:
+    """Validation checked the profile's speeds against its fence with its own brake_m_s2; a
+    slower-braking autopilot can undo that: then the cut keeps the vehicle slower near the
+    fence than the limits allow, and the operator should know why."""
+    fence = profile.safety.geofence
+    if fence.radius_m is None:
+        return
+    fastest = fastest_stoppable_m_s(
+        fence.radius_m - fence.buffer_m,
+        reaction_s=fence.stopping_time_s,
+        latency_s=1.0 / profile.rates.setpoint_hz,
+        brake_m_s2=brake,
+    )
+    speed = math.hypot(limits.max_forward_m_s, limits.max_lateral_m_s)
+    if speed > fastest:
+        log.warning(
+            "braking at %.2f m/s2 the %.1f m fence stops at most %.2f m/s, under the %.2f m/s "
+            "the limits allow: the fence cuts full-speed commands anywhere in it",
+            brake, fence.radius_m, fastest, speed,
+        )  # fmt: skip
+
+
+def supervisor_config(
+    profile: MissionProfile, *, uses_camera: bool, autopilot: AutopilotLimits | None = None
+) -> SupervisorConfig:
+    """The supervisor's pure configuration from the profile's `safety:` section; with the
+    autopilot's own limits (read at connect) the axis limits are capped at its speeds and the
+    fence brakes with the lower of the profile's and its acceleration."""
     s, mission = profile.safety, profile.mission
     end_action: FailsafeAction = "land" if mission.land_at_goal else "hold"
     never = Clears.NEVER
@@ -150,8 +205,19 @@ def supervisor_config(profile: MissionProfile, *, uses_camera: bool) -> Supervis
         policies[Trigger.CAMERA_FROZEN] = _policy(s.camera.action, s.camera.delay_s)
     fence = s.geofence
     ceiling = fence.ceiling_m if fence.ceiling_m is not None else profile.limits.max_altitude_m + 1
+    limits = safety_limits_from(profile, autopilot)
+    brake = fence.brake_m_s2
+    accel = autopilot.horizontal_accel_m_s2 if autopilot is not None else None
+    if accel is not None and math.isfinite(accel) and 0 < accel < brake:
+        log.warning(
+            "safety.geofence.brake_m_s2 %.2f m/s2 is above the autopilot's acceleration limit "
+            "%.2f m/s2 (%s): the fence brakes with %.2f",
+            brake, accel, ", ".join(autopilot.source) or "its parameters", accel,
+        )  # fmt: skip
+        brake = accel
+    _warn_if_fence_too_small(profile, limits, brake)
     return SupervisorConfig(
-        limits=safety_limits_from(profile),
+        limits=limits,
         fence=Geofence(
             radius_m=fence.radius_m,
             polygon_ne=tuple((p.north_m, p.east_m) for p in fence.polygon),
@@ -160,6 +226,7 @@ def supervisor_config(profile: MissionProfile, *, uses_camera: bool) -> Supervis
         ),
         fence_stopping_time_s=fence.stopping_time_s,
         fence_buffer_m=fence.buffer_m,
+        fence_brake_m_s2=brake,
         thresholds=MonitorThresholds(
             link_timeout_s=profile.vehicle.heartbeat_timeout_s,
             position_timeout_s=s.position.timeout_s,
@@ -205,7 +272,9 @@ class MissionRunner:
         self.clock = clock
         self.progress = progress or (lambda text: log.info("%s", text))
         self.recorder = recorder
-        config = supervisor_config(profile, uses_camera=uses_camera)
+        config = supervisor_config(
+            profile, uses_camera=uses_camera, autopilot=vehicle.autopilot_limits
+        )
         self.supervisor = SafetySupervisor(
             vehicle, config, camera=camera, clock=clock, announce=self.progress, recorder=recorder
         )
@@ -254,11 +323,14 @@ class MissionRunner:
                         fly.cancel()  # the supervisor ended the mission: stop sequencing
                     with contextlib.suppress(asyncio.CancelledError):
                         await fly
-                except OperatorTookOver:
-                    pass  # the supervisor's tick sees the takeover itself
+                except (OperatorTookOver, SafetyTrip):
+                    pass  # the supervisor's tick sees the take-over / runs its hand-over
                 except Exception as error:  # anything at all: the supervisor decides
                     self._error = error
-                    sup.report_error(error)
+                    if self.vehicle.hand_over_reason is None:
+                        sup.report_error(error)
+                    else:  # a step cut short by the hand-over (an arm undone by our disarm)
+                        log.info("after the hand-over: %r", error)
                 limit = sup.config.handover_timeout_s + sup.config.landing_timeout_s + 30
                 await asyncio.wait(
                     {final, abandon}, timeout=limit, return_when=asyncio.FIRST_COMPLETED
@@ -304,12 +376,25 @@ class MissionRunner:
         is in; with PX4 in OFFBOARD its own setpoint-loss failsafe then acts."""
         self._abandon.set()
 
+    def _ending(self) -> bool:
+        """The supervisor has decided (or begun) the end of the mission: no further step."""
+        sup = self.supervisor
+        return (
+            sup.failsafe.is_final
+            or self.vehicle.hand_over_reason is not None
+            or sup.final.is_set()
+        )
+
     async def _fly(self) -> None:
+        """Each step starts only while nothing has ended the mission: a stop, an abort or a
+        failsafe decided between two steps (arm, take-off, the companion's mode) ends the
+        sequence there, and the vehicle refuses the later steps by itself (its hand-over
+        latch) should one already be under way."""
         sup, vehicle, profile = self.supervisor, self.vehicle, self.profile
         ready = profile.vehicle.ready_timeout_s
         await vehicle.wait_ready(ready)
         self.progress("ready: position and estimator ok")
-        if sup.failsafe.state is not State.NOMINAL:
+        if self._ending() or sup.failsafe.state is not State.NOMINAL:
             return
         sup.enter_phase(Phase.TAKEOFF)
         await vehicle.arm(ready_timeout_s=ready)
@@ -317,10 +402,16 @@ class MissionRunner:
         if home is not None:
             sup.set_home(home)
         self.progress("armed")
+        if self._ending():
+            return
         await vehicle.takeoff(profile.limits.takeoff_altitude_m)
+        if self._ending():
+            return
         self.progress(f"airborne at {profile.limits.takeoff_altitude_m} m")
         sup.enter_phase(Phase.MISSION)  # the supervisor's hovers are the pre-stream
         await vehicle.start_velocity_control()
+        if self._ending():
+            return
         sup.navigation_started()
         self.progress(f"in {vehicle.telemetry.mode}: navigating")
         await self._navigate()

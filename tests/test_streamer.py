@@ -72,6 +72,9 @@ class RecordingVehicle(Vehicle):
     async def land(self) -> None:
         return None
 
+    async def disarm(self, timeout_s: float = 5.0) -> None:
+        return None
+
     async def hand_back(self) -> None:
         return None
 

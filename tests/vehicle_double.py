@@ -16,7 +16,7 @@ import math
 import time
 from dataclasses import dataclass, replace
 
-from companion.errors import LinkLostError, OperatorTookOver, VehicleRejected
+from companion.errors import LinkLostError, OperatorTookOver, SafetyTrip, VehicleRejected
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
 from companion.vehicle.base import CompanionHealth, SafeMode, Vehicle, VehicleCounters
 
@@ -34,6 +34,9 @@ class Knobs:
     takeoff_stalls: bool = False
     drop_setpoints: bool = False  # the setpoints never arrive (PX4's offboard loss follows)
     forced_velocity: tuple[float, float, float] | None = None  # flies this whatever it is told
+    arm_delay_s: float = 0.0  # between the arm request and the vehicle showing armed
+    return_alt_m: float = 0.0  # RETURN first climbs to this height (PX4 RTL_RETURN_ALT)
+    takeoff_param_s: float = 0.0  # the MIS_TAKEOFF_ALT round trip before the take-off command
 
 
 class VehicleDouble(Vehicle):
@@ -53,6 +56,9 @@ class VehicleDouble(Vehicle):
         self.setpoints: list[tuple[float, VelocityCommand]] = []
         self.mode_requests: list[tuple[float, str]] = []  # (loop time, mode) asked by the companion
         self.blind: list[tuple[float, SafeMode]] = []
+        self.arm_requests: list[float] = []
+        self.max_height = 0.0
+        self.disarm_requests: list[float] = []
         self.statustexts: list[tuple[str, str]] = []
         self.health = CompanionHealth.STANDBY
         self._task: asyncio.Task[None] | None = None
@@ -108,6 +114,7 @@ class VehicleDouble(Vehicle):
         self.east += ve * dt
         self.down = min(0.0, self.down + vd * dt)
         self.yaw = (self.yaw + yaw_rate * dt + math.pi) % (2 * math.pi) - math.pi
+        self.max_height = max(self.max_height, -self.down)
         if self.mode == "LAND" and self.down >= 0.0 and self.armed:
             self.armed = False
         if self.mode == "TAKEOFF" and -self.down >= self.takeoff_alt - 0.05:
@@ -153,6 +160,8 @@ class VehicleDouble(Vehicle):
         if self.mode == "LAND":
             return 0.0, 0.0, 1.0, 0.0
         if self.mode == "RETURN":
+            if -self.down < self.knobs.return_alt_m - 0.05:
+                return 0.0, 0.0, -1.0, 0.0
             d = math.hypot(self.north, self.east)
             if d < 0.1:
                 self.mode = "LAND"
@@ -187,21 +196,36 @@ class VehicleDouble(Vehicle):
         self.mode = mode
 
     async def arm(self, ready_timeout_s: float = 20.0) -> None:
-        self._check_takeover()
+        self._refuse_after_hand_over("arming")
+        self.arm_requests.append(self._now())
+        await asyncio.sleep(self.knobs.arm_delay_s)  # the ACK's round trip
         self.armed = True
 
+    async def disarm(self, timeout_s: float = 5.0) -> None:
+        self._check_takeover()
+        self.disarm_requests.append(self._now())
+        if self.down < -0.05:
+            raise VehicleRejected(400, 4, "double: not landed")
+        self.armed = False
+        self._hub.update(armed=False)
+
     async def takeoff(self, altitude_m: float) -> None:
+        self._refuse_after_hand_over("take-off")
         self.takeoff_alt = altitude_m
+        await asyncio.sleep(self.knobs.takeoff_param_s)
+        self._refuse_after_hand_over("take-off")  # as the MAVLink backend, after its PARAM_SET
         await self._set_mode("TAKEOFF")
         deadline = time.monotonic() + 3.0
         while self.mode == "TAKEOFF" or -self.down < altitude_m - 0.1:
             self._check_takeover()
+            if self.hand_over_reason is not None:
+                raise SafetyTrip(f"take-off ended: {self.hand_over_reason}")
             if time.monotonic() > deadline:
                 raise TimeoutError("double: take-off never completed")
             await asyncio.sleep(0.02)
 
     async def start_velocity_control(self) -> None:
-        self._check_takeover()
+        self._refuse_after_hand_over("the companion's mode")
         await self._set_mode(COMPANION_MODE)
 
     async def send_velocity(self, command: VelocityCommand) -> None:

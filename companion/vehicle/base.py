@@ -7,7 +7,10 @@ slows the reader). Commands either succeed or raise one of the errors in `compan
 From arming to disarming, when anyone other than the companion (pilot, GCS, an autopilot
 failsafe) changes the flight mode, `operator_took_over` is set and stays set; from then on every
 command that would move the vehicle or change its mode raises `OperatorTookOver`: the companion
-never takes control back by itself.
+never takes control back by itself. Likewise, once the safety supervisor has handed the vehicle
+to the autopilot (`latch_hand_over`: hold, return, land, or a stop decided on the ground),
+`arm`, `takeoff` and `start_velocity_control` raise `SafetyTrip` until the process ends: a
+hand-over is final in every phase, and nothing in the companion undoes its own safety decision.
 
 This module has no MAVLink in it, so a Tello backend can reuse the fan-out machinery below.
 """
@@ -23,7 +26,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from types import TracebackType
 from typing import Self
 
-from companion.errors import LinkLostError, OperatorTookOver, VehicleRejected
+from companion.errors import LinkLostError, OperatorTookOver, SafetyTrip, VehicleRejected
 from companion.types import PositionNed, Telemetry, VelocityCommand
 
 
@@ -53,6 +56,23 @@ class CompanionHealth(enum.StrEnum):
     STANDBY = "standby"  # not flying a mission (before take-off, after it, operator in charge)
     ACTIVE = "active"  # flying the mission
     CRITICAL = "critical"  # a failsafe is acting
+
+
+@dataclass(frozen=True)
+class AutopilotLimits:
+    """The autopilot's own motion limits, read from its parameters at connect (None: unknown).
+
+    The companion's axis limits are capped at the speeds (the autopilot would clip a faster
+    setpoint anyway, and a fence sized for the faster one would be sized wrongly), and the
+    predictive fence brakes with the acceleration (PX4 MPC_ACC_HOR, ArduCopter's position
+    controller). `source` names the parameters, for the warning that quotes them.
+    """
+
+    horizontal_speed_m_s: float | None = None  # PX4 MPC_XY_VEL_MAX, ArduCopter WPNAV_SPEED
+    up_speed_m_s: float | None = None  # PX4 MPC_Z_VEL_MAX_UP, ArduCopter PILOT_SPEED_UP
+    down_speed_m_s: float | None = None  # PX4 MPC_Z_VEL_MAX_DN, ArduCopter PILOT_SPEED_DN
+    horizontal_accel_m_s2: float | None = None  # PX4 MPC_ACC_HOR, ArduCopter WPNAV_ACCEL
+    source: tuple[str, ...] = ()  # the parameter names the values came from
 
 
 @dataclass(frozen=True)
@@ -183,6 +203,9 @@ class Vehicle(ABC):
         self._hub = TelemetryHub()
         self._operator_took_over = asyncio.Event()
         self._takeover_mode: str | None = None
+        self._hand_over_reason: str | None = None  # the supervisor's final decision, latched
+        # Filled by backends that can read the autopilot's parameters at connect.
+        self.autopilot_limits = AutopilotLimits()
         self._mode_callbacks: list[Callable[[ModeChange], None]] = []
         # The link's bookkeeping, by VehicleCounters field name; a backend may add its own.
         self._counts: dict[str, int] = asdict(VehicleCounters())
@@ -276,6 +299,11 @@ class Vehicle(ABC):
         """Land; returns once landed (and disarmed, if the autopilot disarms by itself)."""
 
     @abstractmethod
+    async def disarm(self, timeout_s: float = 5.0) -> None:
+        """Disarm on the ground, never forced (a stop decided before the climb); returns once
+        disarmed. VehicleRejected where the autopilot refuses (in the air)."""
+
+    @abstractmethod
     async def enter_safe_mode(self, mode: SafeMode) -> None:
         """Hand the vehicle to the autopilot's hold / return / land; returns once the vehicle
         shows that mode. Raises OperatorTookOver after a takeover (never overrides a pilot)."""
@@ -349,3 +377,24 @@ class Vehicle(ABC):
         """Every command path starts here: after a take-over the vehicle is the pilot's."""
         if self._operator_took_over.is_set():
             raise OperatorTookOver(self._takeover_mode or unknown_mode)
+
+    # --- the supervisor's hand-over ----------------------------------------------------------
+
+    def latch_hand_over(self, reason: str) -> None:
+        """The safety supervisor has decided to end the mission (hold, return, land, a stop on
+        the ground): from now on `arm`, `takeoff` and `start_velocity_control` refuse. Set once;
+        never cleared (a new mission is a new process)."""
+        if self._hand_over_reason is None:
+            self._hand_over_reason = reason
+
+    @property
+    def hand_over_reason(self) -> str | None:
+        """Why the supervisor ended the mission (None while it has not)."""
+        return self._hand_over_reason
+
+    def _refuse_after_hand_over(self, what: str) -> None:
+        """Arming, take-off and the companion's mode start here: after the supervisor's hand-over
+        (or a pilot's take-over) none of them may happen any more."""
+        self._refuse_after_takeover()
+        if self._hand_over_reason is not None:
+            raise SafetyTrip(f"{what} refused: the mission was ended ({self._hand_over_reason})")

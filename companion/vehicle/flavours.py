@@ -41,6 +41,25 @@ def _cmd(command: int, *params: float) -> CommandLong:
     return CommandLong(command, tuple(padded))  # type: ignore[arg-type]
 
 
+# What PX4's multicopter position controller clips OFFBOARD velocity setpoints to and brakes
+# with (mc_pos_control: MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, MPC_ACC_HOR): name -> (the
+# AutopilotLimits field, scale to SI units).
+PX4_LIMIT_PARAMS = {
+    "MPC_XY_VEL_MAX": ("horizontal_speed_m_s", 1.0),
+    "MPC_Z_VEL_MAX_UP": ("up_speed_m_s", 1.0),
+    "MPC_Z_VEL_MAX_DN": ("down_speed_m_s", 1.0),
+    "MPC_ACC_HOR": ("horizontal_accel_m_s2", 1.0),
+}
+# PX4's own end of a take-off (navigator Takeoff: the item's altitude reached within the
+# multicopter altitude acceptance radius NAV_MC_ALT_RAD, 0.8 m by default, read at connect) is
+# AUTO.TAKEOFF -> AUTO.LOITER at least `altitude - NAV_MC_ALT_RAD` above home.
+# TAKEOFF_END_MARGIN_M allows for PX4 measuring that on its global altitude while the companion
+# reads the local position from the arm point. Out of AUTO.TAKEOFF anywhere lower, or into any
+# other mode, is not PX4's end: a take-over (the safe error).
+PX4_DEFAULT_ALT_RAD_M = 0.8
+TAKEOFF_END_MARGIN_M = 0.2
+
+
 @dataclass(frozen=True)
 class Flavour:
     """Base of the per-autopilot strategies; subclasses fill in the facts."""
@@ -64,6 +83,10 @@ class Flavour:
     def automatic_successors(self, custom_mode: int) -> frozenset[int]:
         """Modes the autopilot moves on to by itself from `custom_mode` (not a takeover)."""
         return frozenset()
+
+    def limit_params(self) -> dict[str, tuple[str, float]]:
+        """Parameters read at connect: name -> (AutopilotLimits field, scale to SI units)."""
+        return {}
 
     def safe_mode_command(self, mode: SafeMode) -> tuple[CommandLong, int]:
         """(the command, the custom_mode the heartbeat then shows) for hold / return / land."""
@@ -141,6 +164,9 @@ class Px4Flavour(Flavour):
     def hold_mode(self) -> int:
         return codec.PX4_LOITER.custom_mode
 
+    def limit_params(self) -> dict[str, tuple[str, float]]:
+        return dict(PX4_LIMIT_PARAMS)
+
     def set_mode_command(self, custom_mode: int) -> CommandLong:
         # DO_SET_MODE: param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = main, param3 = sub.
         mode = codec.px4_decode_custom_mode(custom_mode)
@@ -194,6 +220,16 @@ class ArduCopterFlavour(Flavour):
         if flags & mavlink.EKF_UNINITIALIZED:
             return False, "EKF not initialised"
         return super().estimator_verdict(flags)
+
+    def limit_params(self) -> dict[str, tuple[str, float]]:
+        # GUIDED velocity control runs ArduCopter's position controller with the waypoint
+        # navigator's defaults (ModeGuided: WPNAV_SPEED, WPNAV_SPEED_UP/DN, WPNAV_ACCEL; cm).
+        return {
+            "WPNAV_SPEED": ("horizontal_speed_m_s", 0.01),
+            "WPNAV_SPEED_UP": ("up_speed_m_s", 0.01),
+            "WPNAV_SPEED_DN": ("down_speed_m_s", 0.01),
+            "WPNAV_ACCEL": ("horizontal_accel_m_s2", 0.01),
+        }
 
     def automatic_successors(self, custom_mode: int) -> frozenset[int]:
         # RTL lands within RTL; GUIDED takeoff stays GUIDED: nothing changes mode by itself.

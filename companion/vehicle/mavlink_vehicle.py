@@ -35,18 +35,27 @@ from companion.errors import (
     LinkLostError,
     NotReadyError,
     OperatorTookOver,
+    SafetyTrip,
     VehicleRejected,
 )
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
 from companion.vehicle import mavlink_codec as codec
 from companion.vehicle.base import (
+    AutopilotLimits,
     CommandTimeout,
     CompanionHealth,
     ModeChange,
     SafeMode,
     Vehicle,
 )
-from companion.vehicle.flavours import AUTOPILOT_NAMES, CommandLong, Flavour, flavour_for
+from companion.vehicle.flavours import (
+    AUTOPILOT_NAMES,
+    PX4_DEFAULT_ALT_RAD_M,
+    TAKEOFF_END_MARGIN_M,
+    CommandLong,
+    Flavour,
+    flavour_for,
+)
 from companion.vehicle.mavlink_inbound import CommandHandler, InboundCommand, InboundReply
 from companion.vehicle.mavlink_link import Address, Transport, open_transport
 from companion.vehicle.signing import setup_signing
@@ -85,14 +94,14 @@ _MODE_COMMANDS = {
     mavlink2.MAV_CMD_DO_REPOSITION,
 }
 TAKEOFF_MODE_GRACE_S = 1.2  # PX4 shows AUTO.TAKEOFF in the first heartbeat after the command
-TAKEOFF_STALL_S = 3.0  # out of AUTO.TAKEOFF and no height gained this long, below the altitude
-TAKEOFF_STALL_GAIN_M = 0.05  # "no height gained": less than this over TAKEOFF_STALL_S
-# PX4 ends AUTO.TAKEOFF once within NAV_MC_ALT_RAD (0.8 m by default) of its target, measured
-# from its own home, and AUTO.LOITER then climbs on slowly; seen on PX4 SIH armed soon after
-# boot, it switched 0.2 m above the arm point for a 1 m take-off and settled 1.0 m up 4 s
-# later. A stop at or above this fraction of the altitude is PX4's own end of the take-off;
-# lower, it is a pilot's Hold.
-TAKEOFF_DONE_FRACTION = 0.5
+TAKEOFF_SETTLE_S = 5.0  # after PX4's end, AUTO.LOITER climbs on: wait this long for the rest
+# Readiness waits for a steady position: on PX4 SIH the local position still walked about
+# 2.5 m in the seconds after "Ready for takeoff" (a take-off then drifted sideways and once
+# ended low enough to be read as a take-over). Steady: the position spread over
+# READY_STEADY_S under READY_STEADY_SPREAD_M.
+READY_STEADY_S = 2.0
+READY_STEADY_SPREAD_M = 0.15
+PARAM_READ_TIMEOUT_S = 1.0  # per batch of PARAM_REQUEST_READ, sent twice at most
 
 
 class MavlinkVehicle(Vehicle):
@@ -170,6 +179,11 @@ class MavlinkVehicle(Vehicle):
         self._pending_ack: tuple[int, asyncio.Future[int]] | None = None
         self._ack_in_progress = False
         self._pending_param: tuple[str, asyncio.Future[float]] | None = None
+        self._param_reads: dict[str, asyncio.Future[float]] = {}  # PARAM_REQUEST_READ answers
+        self.autopilot_params: dict[str, float] = {}  # what was read at connect
+        self.takeoff_alt_rad_m = PX4_DEFAULT_ALT_RAD_M  # PX4 NAV_MC_ALT_RAD, read at connect
+        # (time, position) samples on the ground, for the steady-estimate readiness check.
+        self._ground_samples: deque[tuple[float, PositionNed]] = deque()
         self._statustext_id = 0
         self.telemetry_requests: dict[str, str] = {}  # message -> what the autopilot answered
         self._command_handler: CommandHandler | None = None
@@ -206,6 +220,7 @@ class MavlinkVehicle(Vehicle):
             await asyncio.wait_for(asyncio.shield(self._identified), timeout_s)
             if self._request_telemetry:
                 await self.request_telemetry()
+                await self.read_autopilot_params()
         except TimeoutError:
             await self.close()
             raise LinkLostError(self._not_heard_message(timeout_s)) from None
@@ -520,6 +535,13 @@ class MavlinkVehicle(Vehicle):
         )
         if not self._have_landed_state:
             t = replace(t, in_air=self._guess_in_air(t.armed, t))
+        samples = self._ground_samples
+        if t.armed or t.in_air:
+            samples.clear()
+        else:
+            samples.append((now_s, t.position_ned))
+            while len(samples) > 2 and now_s - samples[1][0] >= READY_STEADY_S:
+                samples.popleft()  # keep one sample at least READY_STEADY_S old
         self._hub.publish(t)
 
     def _on_attitude(self, msg: Any, now_s: float) -> None:
@@ -603,6 +625,9 @@ class MavlinkVehicle(Vehicle):
         pending = self._pending_param
         if pending is not None and msg.param_id == pending[0] and not pending[1].done():
             pending[1].set_result(float(msg.param_value))
+        read = self._param_reads.get(str(msg.param_id))
+        if read is not None and not read.done():
+            read.set_result(float(msg.param_value))
 
     # --- background tasks ------------------------------------------------------------------
 
@@ -731,6 +756,65 @@ class MavlinkVehicle(Vehicle):
             log.warning("telemetry requests not accepted: %s", refused)
         return dict(self.telemetry_requests)
 
+    async def read_params(self, names: list[str], timeout_s: float = PARAM_READ_TIMEOUT_S) -> dict:
+        """PARAM_REQUEST_READ each name (all at once, once more for those unanswered); returns
+        the values heard, by name (an autopilot without the parameter simply never answers).
+        Integer parameters come back as their wire float; the ones read here are all REAL32."""
+        system, component = self._require_target()
+        loop = asyncio.get_running_loop()
+        futures = {name: loop.create_future() for name in names}
+        self._param_reads.update(futures)
+        try:
+            for _ in range(2):
+                missing = [name for name, future in futures.items() if not future.done()]
+                if not missing:
+                    break
+                for name in missing:
+                    self._send(
+                        self._mav.param_request_read_send, system, component, name.encode(), -1
+                    )
+                    self._counts["commands_sent"] += 1
+                await asyncio.wait(
+                    [futures[name] for name in missing], timeout=timeout_s / 2
+                )
+        finally:
+            for name in futures:
+                self._param_reads.pop(name, None)
+        return {
+            name: future.result()
+            for name, future in futures.items()
+            if future.done() and not future.cancelled() and future.exception() is None
+        }
+
+    async def read_autopilot_params(self) -> dict[str, float]:
+        """Read, once at connect, what the companion needs of the autopilot's own settings: its
+        speed and acceleration limits (`autopilot_limits`: the supervisor caps its axis limits
+        and sizes the fence with them) and, on PX4, NAV_MC_ALT_RAD (where PX4 ends a take-off
+        by itself). What is not answered stays unknown (logged): the profile's values apply."""
+        table = self.flavour.limit_params()
+        names = list(table) + (["NAV_MC_ALT_RAD"] if self.flavour.name == "px4" else [])
+        values = await self.read_params(names)
+        self.autopilot_params.update(values)
+        fields: dict[str, float] = {}
+        for name, (field_name, scale) in table.items():
+            value = values.get(name)
+            if value is not None and math.isfinite(value) and value > 0:
+                fields[field_name] = value * scale
+        self.autopilot_limits = AutopilotLimits(
+            **fields, source=tuple(name for name in table if name in values)
+        )
+        rad = values.get("NAV_MC_ALT_RAD")
+        if rad is not None and math.isfinite(rad) and 0 < rad < 10:
+            self.takeoff_alt_rad_m = rad
+        missing = [name for name in names if name not in values]
+        if missing:
+            log.warning(
+                "the %s autopilot did not answer PARAM_REQUEST_READ for %s: using defaults",
+                self.flavour.name,
+                ", ".join(missing),
+            )
+        return values
+
     def _request_data_streams(self) -> None:
         system, component = self._require_target()
         for stream, rate in ((mavlink2.MAV_DATA_STREAM_POSITION, 20),
@@ -750,6 +834,7 @@ class MavlinkVehicle(Vehicle):
                 now - t.position_time_s <= max_age_s
                 and now - t.attitude_time_s <= max_age_s
                 and t.estimator_ok is not False
+                and (t.armed or self._position_steady(now))
             )
 
         try:
@@ -764,11 +849,30 @@ class MavlinkVehicle(Vehicle):
             missing.append("ATTITUDE")
         if t.estimator_ok is False:
             missing.append(f"a usable position estimate ({t.estimator_detail})")
+        if not missing and not t.armed and not self._position_steady(now):
+            missing.append(
+                f"steady position (it moved more than {READY_STEADY_SPREAD_M} m within "
+                f"{READY_STEADY_S} s on the ground: the estimate is still settling)"
+            )
         answers = ", ".join(f"{k}: {v}" for k, v in self.telemetry_requests.items()) or "none"
         raise NotReadyError(
             f"the {self.flavour.name} autopilot on {self.url} is not ready to fly after "
             f"{timeout_s:.0f} s: no {' and no '.join(missing)} (stream requests: {answers})"
         )
+
+    def _position_steady(self, now_s: float) -> bool:
+        """The local position has been sampled on the ground for READY_STEADY_S and spread less
+        than READY_STEADY_SPREAD_M in that time (any axis)."""
+        samples = [p for t, p in self._ground_samples if now_s - t <= READY_STEADY_S + 0.5]
+        if not self._ground_samples or now_s - self._ground_samples[0][0] < READY_STEADY_S:
+            return False
+        if not samples:
+            return False
+        spread = max(
+            max(values) - min(values)
+            for values in zip(*((p.north_m, p.east_m, p.down_m) for p in samples), strict=True)
+        )
+        return spread <= READY_STEADY_SPREAD_M
 
     async def set_param(self, name: str, value: float) -> float:
         """PARAM_SET a float parameter and wait for the PARAM_VALUE echo; returns the value."""
@@ -903,7 +1007,7 @@ class MavlinkVehicle(Vehicle):
         ArduCopter is put in GUIDED first (its documented companion sequence); a refusal that
         outlasts `ready_timeout_s` raises `VehicleRejected` with the autopilot's last reason.
         """
-        self._refuse_after_takeover()
+        self._refuse_after_hand_over("arming")
         deadline = self._clock() + ready_timeout_s
         t = self._hub.latest
         self._ground_position = t.position_ned
@@ -924,52 +1028,72 @@ class MavlinkVehicle(Vehicle):
         self._ground_position = self._hub.latest.position_ned or self._ground_position
 
     async def takeoff(self, altitude_m: float, timeout_s: float | None = None) -> None:
-        """Climb to `altitude_m` above home (not above the EKF origin)."""
+        """Climb to `altitude_m` above home (not above the EKF origin).
+
+        Done when the vehicle is within the take-off tolerance of the altitude in the
+        take-off's own modes (ArduCopter GUIDED; PX4 AUTO.TAKEOFF, or AUTO.LOITER after PX4's own
+        end, see TAKEOFF_END_MARGIN_M). Any other mode is a take-over (OperatorTookOver), and a
+        supervisor's hand-over during the climb ends the take-off with SafetyTrip: "high
+        enough" never counts in the companion's own RTL or LAND.
+        """
+        self._refuse_after_hand_over("take-off")
         param, cmd = self.flavour.takeoff_commands(altitude_m)
         if param is not None:
             await self.set_param(*param)
-        if self.flavour.name == "ardupilot":
+        px4 = self.flavour.name == "px4"
+        takeoff_mode = codec.PX4_TAKEOFF.custom_mode
+        loiter_mode = codec.PX4_LOITER.custom_mode
+        if not px4:
             # ArduCopter takes off only in GUIDED, which is also the companion's mode.
+            self._refuse_after_hand_over("take-off")
             await self.set_mode(self.flavour.companion_mode())
             self._has_control = True
-        else:
-            # PX4 goes AUTO.TAKEOFF, then AUTO.LOITER by itself at the altitude.
-            self._pending_modes.add(codec.PX4_TAKEOFF.custom_mode)
         home = self.home
         home_down = home.down_m if home is not None else 0.0
         target_down_m = home_down - (altitude_m - self._takeoff_tolerance_m)
+        px4_end_height_m = altitude_m - self.takeoff_alt_rad_m - TAKEOFF_END_MARGIN_M
         started = self._clock()
-        heights: deque[tuple[float, float]] = deque()  # (time, height) since out of TAKEOFF
+        ended: list[float] = []  # when PX4 ended the take-off itself (AUTO.LOITER, high enough)
 
-        def up_there(t: Telemetry) -> bool:
-            if t.position_ned is not None and t.position_ned.down_m <= target_down_m:
-                return True
-            if self.flavour.name != "px4" or t.last_heartbeat_s - started < TAKEOFF_MODE_GRACE_S:
-                return False
-            if t.custom_mode == codec.PX4_TAKEOFF.custom_mode or t.position_ned is None:
-                heights.clear()
-                return False
-            now, height = self._clock(), home_down - t.position_ned.down_m
-            heights.append((now, height))
-            while len(heights) > 1 and now - heights[1][0] >= TAKEOFF_STALL_S:
-                heights.popleft()  # keep one sample at least TAKEOFF_STALL_S old
-            span_s = now - heights[0][0]
-            if span_s < TAKEOFF_STALL_S or height - heights[0][1] >= TAKEOFF_STALL_GAIN_M:
-                return False  # AUTO.LOITER still climbing on to the altitude
-            if height >= TAKEOFF_DONE_FRACTION * altitude_m:
-                log.info(
-                    "PX4 ended its take-off %.2f m above home (asked %.1f m)", height, altitude_m
-                )
-                return True
-            # Out of AUTO.TAKEOFF, low, no height gained: not PX4's own end of the take-off
-            # but a pilot's or GCS's Hold, possibly set between two 1 Hz heartbeats and so
-            # never seen as a mode change.
+        def height(t: Telemetry) -> float:
+            return -math.inf if t.position_ned is None else home_down - t.position_ned.down_m
+
+        def taken_over(t: Telemetry) -> OperatorTookOver:
             self._has_control = False
             self._flag_takeover(t.mode)
-            raise OperatorTookOver(t.mode)
+            return OperatorTookOver(t.mode)
+
+        def up_there(t: Telemetry) -> bool:
+            if self._hand_over_reason is not None:
+                raise SafetyTrip(f"take-off ended: {self._hand_over_reason}")
+            high = t.position_ned is not None and t.position_ned.down_m <= target_down_m
+            if not px4:
+                return high
+            if t.last_heartbeat_s - started < TAKEOFF_MODE_GRACE_S:
+                return high and t.custom_mode == takeoff_mode
+            if t.custom_mode == takeoff_mode:
+                return high
+            if t.custom_mode == loiter_mode and (ended or height(t) >= px4_end_height_m):
+                if not ended:
+                    ended.append(self._clock())
+                    log.info(
+                        "PX4 ended its take-off %.2f m above home (asked %.1f m, "
+                        "NAV_MC_ALT_RAD %.2f m)",
+                        height(t),
+                        altitude_m,
+                        self.takeoff_alt_rad_m,
+                    )
+                return high or self._clock() - ended[0] >= TAKEOFF_SETTLE_S
+            # Out of AUTO.TAKEOFF lower than PX4 ends it itself, or into another mode: a
+            # pilot's or GCS's Hold, possibly set between two 1 Hz heartbeats and so never
+            # seen as a mode change. The safe reading is a take-over.
+            raise taken_over(t)
 
         limit_s = timeout_s if timeout_s is not None else 30.0 + altitude_m / 0.5
+        if px4:
+            self._pending_modes.add(takeoff_mode)
         try:
+            self._refuse_after_hand_over("take-off")
             await self.command(cmd)
             await self._wait_or_takeover(up_there, limit_s)
         except TimeoutError:
@@ -979,11 +1103,12 @@ class MavlinkVehicle(Vehicle):
                 f"take-off to {altitude_m} m not done in {limit_s:.0f} s (at {up} m, {t.mode})"
             ) from None
         finally:
-            self._pending_modes.discard(codec.PX4_TAKEOFF.custom_mode)
+            self._pending_modes.discard(takeoff_mode)
 
     async def start_velocity_control(self) -> None:
-        """Enter OFFBOARD / GUIDED. Never after a takeover: that is the pilot's vehicle now."""
-        self._refuse_after_takeover()
+        """Enter OFFBOARD / GUIDED. Never after a take-over (the pilot's vehicle now) nor after
+        the supervisor's hand-over (its decision is final)."""
+        self._refuse_after_hand_over("the companion's mode")
         mode = self.flavour.companion_mode()
         if self.in_companion_mode:
             self._has_control = True
@@ -994,6 +1119,7 @@ class MavlinkVehicle(Vehicle):
         try:
             if filler is not None:
                 await self._prestreamed.wait()
+            self._refuse_after_hand_over("the companion's mode")  # decided during the pre-stream
             await self.set_mode(mode)
             self._has_control = True
         finally:
@@ -1074,6 +1200,22 @@ class MavlinkVehicle(Vehicle):
     async def land(self) -> None:
         await self.enter_safe_mode(SafeMode.LAND)
         await self.wait_landed(120.0)
+
+    async def disarm(self, timeout_s: float = 5.0) -> None:
+        """Disarm on the ground (never forced: both autopilots refuse it in the air, which is
+        what a stop decided before the climb wants); returns once the heartbeat shows it."""
+        if not self._hub.latest.armed:
+            return
+        await self.command(self.flavour.arm_command(False))
+        self._request_heartbeat()
+        try:
+            await self.wait_until(lambda t: not t.armed, timeout_s)
+        except TimeoutError:
+            raise VehicleRejected(
+                mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+                mavlink2.MAV_RESULT_ACCEPTED,
+                "disarm accepted, but the vehicle still shows armed",
+            ) from None
 
     async def hand_back(self) -> None:
         had_control, self._has_control = self._has_control, False

@@ -32,15 +32,22 @@ from companion.errors import (
     LinkLostError,
     NotReadyError,
     OperatorTookOver,
+    SafetyTrip,
     VehicleRejected,
     VlflyError,
 )
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
 from companion.vehicle.base import (
+    AutopilotLimits,
     CompanionHealth,
     ModeChange,
     SafeMode,
     Vehicle,
+)
+from companion.vehicle.flavours import (
+    PX4_DEFAULT_ALT_RAD_M,
+    PX4_LIMIT_PARAMS,
+    TAKEOFF_END_MARGIN_M,
 )
 
 log = logging.getLogger(__name__)
@@ -118,6 +125,8 @@ class MavsdkVehicle(Vehicle):
         self._watchdog_stop = threading.Event()
         self._watchdog: threading.Thread | None = None
         self.watchdog_hovers = 0  # hover setpoints the watchdog set (a stalled event loop)
+        self.takeoff_alt_rad_m = PX4_DEFAULT_ALT_RAD_M  # PX4 NAV_MC_ALT_RAD, read at connect
+        self.autopilot_params: dict[str, float] = {}
         self.watchdog_hand_backs = 0
 
     # --- lifecycle -------------------------------------------------------------------------
@@ -149,6 +158,7 @@ class MavsdkVehicle(Vehicle):
         self._open_plugins()
         await asyncio.to_thread(self._set_rates)
         self._subscribe()
+        await self._read_autopilot_params()
         now = self._clock()
         self._hub.update(autopilot_connected=True, last_heartbeat_s=now, time_s=now)
         self._tasks = [asyncio.create_task(self._watch_link_forever(), name="mavsdk-link")]
@@ -156,9 +166,34 @@ class MavsdkVehicle(Vehicle):
         self._watchdog.daemon = True
         self._watchdog.start()
 
+    async def _read_autopilot_params(self) -> None:
+        """NAV_MC_ALT_RAD (where PX4 ends a take-off itself) and PX4's speed and acceleration
+        limits, through MAVSDK's param plugin; what cannot be read stays at its default."""
+        param = self._plugins["param"]
+        names = ["NAV_MC_ALT_RAD", *PX4_LIMIT_PARAMS]
+        values: dict[str, float] = {}
+        for name in names:
+            try:
+                values[name] = float(await asyncio.to_thread(param.get_param_float, name))
+            except Exception as error:  # ParamError: not answered or no such parameter
+                log.warning("MAVSDK could not read %s (%s): using the default", name, error)
+        self.autopilot_params = values
+        rad = values.get("NAV_MC_ALT_RAD")
+        if rad is not None and math.isfinite(rad) and 0 < rad < 10:
+            self.takeoff_alt_rad_m = rad
+        self.autopilot_limits = AutopilotLimits(
+            **{
+                field: values[name] * scale
+                for name, (field, scale) in PX4_LIMIT_PARAMS.items()
+                if name in values and math.isfinite(values[name]) and values[name] > 0
+            },
+            source=tuple(name for name in PX4_LIMIT_PARAMS if name in values),
+        )
+
     def _open_plugins(self) -> None:
         from mavsdk.plugins.action import Action
         from mavsdk.plugins.offboard import Offboard
+        from mavsdk.plugins.param import Param
         from mavsdk.plugins.server_utility import ServerUtility
         from mavsdk.plugins.telemetry import Telemetry as MavsdkTelemetry
 
@@ -167,6 +202,7 @@ class MavsdkVehicle(Vehicle):
             "telemetry": MavsdkTelemetry(system),
             "action": Action(system),
             "offboard": Offboard(system),
+            "param": Param(system),
             "server_utility": ServerUtility(system),
         }
 
@@ -383,7 +419,7 @@ class MavsdkVehicle(Vehicle):
             ) from None
 
     async def arm(self, ready_timeout_s: float = 20.0) -> None:
-        self._refuse_after_takeover()
+        self._refuse_after_hand_over("arming")
         action = self._plugins["action"]
         deadline = self._clock() + ready_timeout_s
         self._commanding = True
@@ -400,9 +436,13 @@ class MavsdkVehicle(Vehicle):
         self._hub.update(home_ned=self._home)
 
     async def takeoff(self, altitude_m: float, timeout_s: float | None = None) -> None:
-        self._refuse_after_takeover()
+        """AUTO.TAKEOFF, then PX4's own AUTO.LOITER within NAV_MC_ALT_RAD (read at connect) of
+        the altitude, where it climbs the rest. Out of AUTO.TAKEOFF lower than that, or into
+        any other mode, is a take-over; the supervisor's hand-over ends it with SafetyTrip."""
+        self._refuse_after_hand_over("take-off")
         action = self._plugins["action"]
         await self._call("set_takeoff_altitude", action.set_takeoff_altitude, altitude_m)
+        self._refuse_after_hand_over("take-off")
         self._pending_modes.add("AUTO.TAKEOFF")
         try:
             await self._call("takeoff", action.takeoff)
@@ -411,6 +451,7 @@ class MavsdkVehicle(Vehicle):
             raise
         home_down = self._home.down_m if self._home is not None else 0.0
         limit = timeout_s if timeout_s is not None else 30.0 + altitude_m / 0.5
+        end_height = altitude_m - self.takeoff_alt_rad_m - TAKEOFF_END_MARGIN_M
 
         def height(t: Telemetry) -> float:
             return home_down - t.position_ned.down_m if t.position_ned is not None else 0.0
@@ -418,24 +459,31 @@ class MavsdkVehicle(Vehicle):
         def checked(predicate: Callable[[Telemetry], bool]) -> Callable[[Telemetry], bool]:
             def check(t: Telemetry) -> bool:
                 self._refuse_after_takeover()
+                if self.hand_over_reason is not None:
+                    raise SafetyTrip(f"take-off ended: {self.hand_over_reason}")
                 return predicate(t)
 
             return check
 
         try:
-            # AUTO.TAKEOFF, then PX4 itself goes AUTO.LOITER within NAV_MC_ALT_RAD (0.8 m)
-            # of the altitude and climbs the rest there.
             await self._hub.wait_until(checked(lambda t: t.mode == "AUTO.TAKEOFF"), 10.0)
             await self._hub.wait_until(checked(lambda t: t.mode != "AUTO.TAKEOFF"), limit)
             t = self._hub.latest
-            if height(t) < altitude_m - 1.0:
-                # Out of AUTO.TAKEOFF further below than PX4 ends it itself (NAV_MC_ALT_RAD):
-                # a pilot's or GCS's Hold, taken during the climb.
+            if t.mode != "AUTO.LOITER" or height(t) < end_height:
+                # Not PX4's own end of the take-off: a pilot's or GCS's mode, taken during it.
                 self._has_control = False
                 self._flag_takeover(t.mode)
                 raise OperatorTookOver(t.mode)
+
+            def settled(t: Telemetry) -> bool:
+                if t.mode != "AUTO.LOITER":
+                    self._has_control = False
+                    self._flag_takeover(t.mode)
+                    raise OperatorTookOver(t.mode)
+                return height(t) >= altitude_m - 0.15
+
             with contextlib.suppress(TimeoutError):
-                await self._hub.wait_until(checked(lambda t: height(t) >= altitude_m - 0.15), 5.0)
+                await self._hub.wait_until(checked(settled), 5.0)
         except TimeoutError:
             up = height(self._hub.latest)
             raise TimeoutError(
@@ -443,7 +491,7 @@ class MavsdkVehicle(Vehicle):
             ) from None
 
     async def start_velocity_control(self) -> None:
-        self._refuse_after_takeover()
+        self._refuse_after_hand_over("the companion's mode")
         self._clear_takeover()
         if self.in_companion_mode:
             self._has_control = True
@@ -452,6 +500,7 @@ class MavsdkVehicle(Vehicle):
         # one-second pre-stream is met while start() waits for the mode).
         self._set_velocity(VelocityCommand.hover(self._clock()))
         await asyncio.sleep(1.0)
+        self._refuse_after_hand_over("the companion's mode")  # decided during the pre-stream
         self._pending_modes.add("OFFBOARD")
         try:
             await self._call("offboard start", self._plugins["offboard"].start)
@@ -532,6 +581,14 @@ class MavsdkVehicle(Vehicle):
     async def land(self) -> None:
         await self.enter_safe_mode(SafeMode.LAND)
         await self.wait_landed(120.0)
+
+    async def disarm(self, timeout_s: float = 5.0) -> None:
+        """Disarm on the ground (PX4 refuses it in the air); returns once disarmed."""
+        self._refuse_after_takeover()
+        if not self._hub.latest.armed:
+            return
+        await self._call("disarm", self._plugins["action"].disarm)
+        await self._hub.wait_until(lambda t: not t.armed, timeout_s)
 
     async def hand_back(self) -> None:
         had, self._has_control = self._has_control, False

@@ -474,6 +474,7 @@ class TelloVehicle(Vehicle):
     async def arm(self, ready_timeout_s: float = 20.0) -> None:
         """The Tello has no arming: check what `takeoff` would refuse, and set the origin."""
         self._refuse_after_takeover("AUTO_LAND")
+        self._refuse_after_hand_over("arming")
         battery = self._hub.latest.battery_remaining_pct
         if battery is not None and battery < MIN_TAKEOFF_BATTERY_PCT:
             raise TelloRejected("takeoff", f"battery {battery:.0f} % (needs 10 %)")
@@ -486,6 +487,7 @@ class TelloVehicle(Vehicle):
         """`takeoff` (the drone climbs to about 0.8 m and answers `ok`), then `up` to the
         altitude when it is higher; returns once the height is within 0.15 m of it."""
         self._refuse_after_takeover("AUTO_LAND")
+        self._refuse_after_hand_over("take-off")
         self._set_mode("TAKEOFF")
         self._flying = True
         limit = timeout_s or self.takeoff_timeout_s
@@ -503,6 +505,7 @@ class TelloVehicle(Vehicle):
             raise
         if self._mode != "TAKEOFF":  # a failsafe began a landing meanwhile: that stands
             return
+        self._refuse_after_hand_over("the climb to the take-off altitude")
         self._set_mode("HOVER")
         height = -(self._hub.latest.position_ned or PositionNed(0, 0, 0)).down_m
         climb_cm = round((altitude_m - height) * 100)
@@ -517,6 +520,7 @@ class TelloVehicle(Vehicle):
 
     async def start_velocity_control(self) -> None:
         self._refuse_after_takeover("AUTO_LAND")
+        self._refuse_after_hand_over("the companion's mode")
         self._clear_takeover()
         self._set_mode(COMPANION_MODE)
 
@@ -599,6 +603,14 @@ class TelloVehicle(Vehicle):
     async def land(self) -> None:
         await self.enter_safe_mode(SafeMode.LAND)
         await self.wait_landed(self.takeoff_timeout_s + 10.0)
+
+    async def disarm(self, timeout_s: float = 5.0) -> None:
+        """The Tello has no arming: on the ground, forget `arm`; in the air, refuse (only
+        `land` or `emergency` stop its motors there)."""
+        if self._flying:
+            raise TelloRejected("disarm", "flying: land instead")
+        self._armed = self._commanding = False
+        self._hub.update(armed=False)
 
     async def emergency(self) -> None:
         """Stop the motors at once, wherever the drone is (it falls)."""
