@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20.ardupilotmega import MAV_MODE_FLAG_SAFETY_ARMED
 
 from companion.recorder.reader import read_flight
 from tests.fault_harness import (
@@ -167,6 +168,49 @@ def test_signals_stop_the_mission_in_a_known_state(tmp_path, flavour, signals, e
         assert not [c for c in mode_commands_from_companion(r) if c["command"] == 21]
     reaction.note = f"ended in {modes(r)[-1][1]}"
     save_reaction(reaction)
+
+
+COMPANION_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_sigint_at_the_first_armed_heartbeat_never_climbs_and_disarms(tmp_path, flavour):
+    """Issue 30 finding 1: a stop between the arm ACK and the take-off command. The take-off
+    is never sent, the vehicle never leaves the ground and ends disarmed, the companion's mode
+    is never asked for afterwards, and the report says `stopped`, not landed."""
+    with rig(flavour, tmp_path) as r:
+        profile = write_profile(tmp_path, r)
+        with companion(tmp_path, profile) as comp:
+            armed = r.gcs.recv(
+                "HEARTBEAT",
+                40.0,
+                cond=lambda m: (
+                    m.get_srcComponent() == 1 and m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED
+                ),
+            )
+            assert armed is not None, comp.output
+            fault_s = comp.signal(signal.SIGINT)
+            code = comp.wait(60.0)
+            report = comp.report()
+        time.sleep(0.5)  # the emulator's last records
+    assert code == 130 and report["outcome"] == "stopped", comp.output
+    # The GCS hears the armed heartbeat at 1 Hz, so the stop lands before or just after the
+    # take-off command (the window is one PARAM_SET round trip); either way: never climbs.
+    takeoffs = [c["t"] for c in r.records("command") if c["command"] == 22 and c["src"][1] == 191]
+    assert not [t for t in takeoffs if t >= fault_s], "take-off sent after the stop"
+    if not takeoffs:
+        assert report["failsafe"]["end"].startswith("not taken off"), report["failsafe"]
+    heights = [-row["ned"][2] for row in r.records("pose") if row["t"] >= fault_s]
+    assert heights and max(heights) < 1.0, max(heights)
+    assert not r.records("armed")[-1]["armed"]
+    offboard_or_guided = {"px4": (1.0, 6.0), "ardupilot": (1.0, 4.0)}[flavour]
+    assert not [
+        c
+        for c in mode_commands_from_companion(r, fault_s)
+        if c["command"] == 176 and tuple(c["params"][:2]) == offboard_or_guided
+    ], "the companion asked for its own mode after the stop"
+    later_modes = [m for t, m in modes(r) if t >= fault_s + 0.3]
+    assert COMPANION_MODE[flavour] not in later_modes or flavour == "ardupilot"
 
 
 def test_sigkill_leaves_it_to_the_autopilots_own_failsafe(tmp_path):

@@ -20,11 +20,17 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.errors import ConfigError, LinkLostError, OperatorTookOver, VehicleRejected
+from companion.errors import (
+    ConfigError,
+    LinkLostError,
+    OperatorTookOver,
+    SafetyTrip,
+    VehicleRejected,
+)
 from companion.streamer import SetpointStreamer
 from companion.types import VelocityCommand
 from companion.vehicle import mavlink_codec as codec
-from companion.vehicle.base import CommandTimeout, ModeChange
+from companion.vehicle.base import CommandTimeout, ModeChange, SafeMode
 from companion.vehicle.mavlink_vehicle import MavlinkVehicle
 
 pytestmark = pytest.mark.network
@@ -63,7 +69,14 @@ class ScriptedAutopilot:
         self.down_m = 0.0
         self.target_down_m = 0.0
         self.pitch_rad = 0.0
-        self.params: dict[str, float] = {}
+        # Read at connect (PARAM_REQUEST_READ): the take-off radius and the motion limits.
+        self.params: dict[str, float] = (
+            {"NAV_MC_ALT_RAD": 0.8, "MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0,
+             "MPC_Z_VEL_MAX_DN": 1.5, "MPC_ACC_HOR": 3.0}
+            if px4
+            else {"WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0,
+                  "WPNAV_ACCEL": 250.0}
+        )  # fmt: skip
         self.deny: set[int] = set()
         self.ignore: dict[int, int] = {}  # command -> how many to leave unanswered
         self.send_heartbeats = True
@@ -157,6 +170,11 @@ class ScriptedAutopilot:
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             with self.lock:
                 self.setpoints.append((now, msg))
+        elif kind == "PARAM_REQUEST_READ":
+            if msg.param_id in self.params:
+                self.conn.mav.param_value_send(
+                    msg.param_id.encode(), self.params[msg.param_id], 9, len(self.params), 0
+                )
         elif kind == "PARAM_SET":
             self.params[msg.param_id] = msg.param_value
             self.conn.mav.param_value_send(
@@ -438,10 +456,11 @@ async def test_px4_takeoff_ended_short_by_px4_is_not_a_takeover(
 
 
 @run_async
-async def test_px4_takeoff_settling_above_half_the_altitude_is_done(
+async def test_px4_takeoff_settling_within_its_altitude_radius_is_done(
     px4_peer: ScriptedAutopilot,
 ) -> None:
     # PX4's home and the arm point can disagree by tenths of a metre: its own "there" is lower.
+    # Within NAV_MC_ALT_RAD (read at connect) of the altitude, AUTO.LOITER is PX4's own end.
     px4_peer.takeoff_acceptance_m, px4_peer.loiter_climb_m_s = 0.4, 0.0
     async with make_vehicle(px4_peer, "px4") as vehicle:
         await vehicle.arm()
@@ -466,6 +485,64 @@ async def test_px4_hold_low_in_the_takeoff_unseen_as_a_mode_change_is_a_takeover
             await asyncio.wait_for(takeoff, 10.0)
         assert vehicle.operator_took_over.is_set() and vehicle.takeover_mode == "AUTO.LOITER"
         assert not px4_peer.commands_of(176)  # never asked for OFFBOARD over the pilot's Hold
+
+
+@run_async
+async def test_px4_reads_its_take_off_radius_and_limits_at_connect(
+    px4_peer: ScriptedAutopilot,
+) -> None:
+    px4_peer.params.update(NAV_MC_ALT_RAD=0.5, MPC_XY_VEL_MAX=7.0, MPC_ACC_HOR=2.5)
+    async with make_vehicle(px4_peer, "px4") as vehicle:
+        assert vehicle.takeoff_alt_rad_m == pytest.approx(0.5)
+        limits = vehicle.autopilot_limits
+        assert limits.horizontal_speed_m_s == pytest.approx(7.0)
+        assert limits.horizontal_accel_m_s2 == pytest.approx(2.5)
+        assert limits.up_speed_m_s == pytest.approx(3.0)
+        assert "MPC_ACC_HOR" in limits.source
+
+
+@run_async
+async def test_px4_pilot_hold_mid_climb_is_a_takeover_not_pxs_own_end(
+    px4_peer: ScriptedAutopilot,
+) -> None:
+    """Issue 30 finding 3: an RC Hold at 3.0 m of a 5 m take-off (no ACK, only the heartbeat
+    shows it). PX4 ends a take-off itself only within NAV_MC_ALT_RAD (0.8 m) of 5 m: this is
+    the pilot's, and the companion never takes OFFBOARD from it."""
+    px4_peer.climb_m_s = 2.0
+    async with make_vehicle(px4_peer, "px4") as vehicle:
+        await vehicle.arm()
+        takeoff = asyncio.create_task(vehicle.takeoff(5.0))
+        await eventually(lambda: vehicle.telemetry.position_ned.down_m <= -3.0)
+        px4_peer.target_down_m = px4_peer.down_m  # hovers where the pilot switched
+        px4_peer.set_mode_as_gcs(codec.PX4_LOITER.custom_mode)
+        with pytest.raises(OperatorTookOver):
+            await asyncio.wait_for(takeoff, 10.0)
+        assert vehicle.operator_took_over.is_set()
+        with pytest.raises(OperatorTookOver):
+            await vehicle.start_velocity_control()
+        assert not px4_peer.commands_of(176)
+
+
+@run_async
+async def test_px4_the_companions_own_land_during_the_climb_is_no_takeover(
+    px4_peer: ScriptedAutopilot,
+) -> None:
+    """Issue 30 finding 3: the supervisor's LAND during a climb ends the take-off with
+    SafetyTrip, never as a take-over (which would report operator_took_over)."""
+    px4_peer.climb_m_s = 1.0
+    async with make_vehicle(px4_peer, "px4") as vehicle:
+        await vehicle.arm()
+        takeoff = asyncio.create_task(vehicle.takeoff(5.0))
+        await eventually(lambda: vehicle.telemetry.position_ned.down_m <= -1.5)
+        vehicle.latch_hand_over("operator_land: land from the GCS")
+        await vehicle.enter_safe_mode(SafeMode.LAND)
+        with pytest.raises(SafetyTrip):
+            await asyncio.wait_for(takeoff, 10.0)
+        assert not vehicle.operator_took_over.is_set()
+        with pytest.raises(SafetyTrip):
+            await vehicle.start_velocity_control()
+        await vehicle.wait_landed(20.0)
+        assert not vehicle.telemetry.armed
 
 
 @run_async

@@ -54,6 +54,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+GROUND_STOP_QUIET_S = 1.0  # disarmed this long after a stop on the ground: no arm ACK is late
 _SAFE_MODE = {
     Action.HOLD: SafeMode.HOLD,
     Action.RETURN: SafeMode.RETURN,
@@ -71,8 +72,9 @@ class Phase(enum.StrEnum):
 class SupervisorConfig:
     limits: SafetyLimits
     fence: Geofence
-    fence_stopping_time_s: float
+    fence_stopping_time_s: float  # the autopilot's reaction before it brakes (not the stop)
     fence_buffer_m: float
+    fence_brake_m_s2: float  # what the cut assumes: the profile's, or the autopilot's if lower
     thresholds: MonitorThresholds
     policies: Mapping[Trigger, TriggerPolicy]
     rate_hz: float = 20.0
@@ -134,6 +136,13 @@ def filter_command(
             config.fence.vertical_margin_m(-rel.down_m),
         )
         yaw = telemetry.attitude.yaw_rad if telemetry.attitude is not None else 0.0
+        # The measured speed too: a vehicle flying faster than its command brakes from that.
+        velocity = telemetry.velocity_ned
+        speed, vertical_speed = (
+            (math.hypot(velocity.north_m_s, velocity.east_m_s), abs(velocity.down_m_s))
+            if velocity is not None
+            else (0.0, 0.0)
+        )
         command, cut = cut_to_fence(
             command,
             config.fence,
@@ -143,6 +152,10 @@ def filter_command(
             yaw_rad=yaw,
             stopping_time_s=stopping,
             buffer_m=config.fence_buffer_m,
+            brake_m_s2=config.fence_brake_m_s2,
+            latency_s=1.0 / config.rate_hz,  # the cut reaches the autopilot a setpoint later
+            speed_m_s=speed if math.isfinite(speed) else 0.0,
+            vertical_speed_m_s=vertical_speed if math.isfinite(vertical_speed) else 0.0,
             horizontal_uncertainty_m=inflation,
         )
         if cut:
@@ -194,6 +207,8 @@ class SafetySupervisor:
         self._last_sent: VelocityCommand | None = None
         self._end = ""
         self._was_armed = False
+        self._was_in_air = False  # seen in the air since arming (not merely armed)
+        self._disarming = False  # the supervisor's own disarm of a stop on the ground
         self._stop_requests = 0
         self._navigating = False
 
@@ -265,6 +280,7 @@ class SafetySupervisor:
         log.error("mission error: %r", error)
         text = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
         self._events.setdefault(Trigger.MISSION_ERROR, text)
+        self._latch_if_final(Trigger.MISSION_ERROR, text)
 
     def request_stop(self) -> int:
         """SIGINT / SIGTERM: the first asks for a controlled stop, a second (within the stop's
@@ -272,8 +288,10 @@ class SafetySupervisor:
         self._stop_requests += 1
         if self._stop_requests == 1:
             self._events[Trigger.STOP] = "stop requested (signal)"
+            self._latch_if_final(Trigger.STOP, self._events[Trigger.STOP])
         else:
             self._events[Trigger.STOP_NOW] = "second stop request: hold now"
+            self._latch_if_final(Trigger.STOP_NOW, self._events[Trigger.STOP_NOW])
         self.streamer.tick_now()
         return self._stop_requests
 
@@ -283,19 +301,38 @@ class SafetySupervisor:
         if trigger in self._events:
             return False
         self._events[trigger] = reason
-        self.streamer.tick_now()
+        self._latch_if_final(trigger, reason)
+        self.decide_now()
         return True
 
     def hold_condition(self, trigger: Trigger, reason: str) -> None:
         """A condition an operator holds (a pause) until `release_condition`; decided at once."""
         self._held[trigger] = reason
-        self.streamer.tick_now()
+        self.decide_now()
 
     def release_condition(self, trigger: Trigger) -> bool:
         released = self._held.pop(trigger, None) is not None
         if released:
-            self.streamer.tick_now()
+            self.decide_now()
         return released
+
+    def decide_now(self) -> None:
+        """Decide what an operator's command changes now, in the caller: one tick of its own
+        (the same `_tick` as the stream's), whose setpoint the stream sends between two ticks
+        without deciding again (`SetpointStreamer.send_now`). So the failsafe's state, and the
+        operator's answer built from it, is the state after the command's transition. Only
+        while the stream runs (before or after it nothing ticks, and the next tick decides)."""
+        if self.streamer.running:
+            self.streamer.send_now(self._tick(self.clock()))
+
+    def _latch_if_final(self, trigger: Trigger, reason: str) -> None:
+        """A posted event never clears: when its policy hands the vehicle over, the mission is
+        ending from this moment, so the vehicle refuses arming, take-off and the companion's
+        mode at once, before the tick that starts the hand-over (the runner may be between
+        two of those steps right now)."""
+        policy = self.config.policies.get(trigger)
+        if policy is not None and policy.action.hands_over:
+            self.vehicle.latch_hand_over(f"{trigger}: {reason}")
 
     def is_held(self, trigger: Trigger) -> bool:
         return trigger in self._held
@@ -363,10 +400,14 @@ class SafetySupervisor:
 
     def _decide(self, now_s: float, telemetry: Any) -> Decision:
         if self._was_armed and not telemetry.armed and self.failsafe.state is not State.DONE:
-            if not self._hand_over_action.hands_over or self._hand_over_action is Action.HOLD:
+            ours = self._disarming or (
+                self._hand_over_action.hands_over and self._hand_over_action is not Action.HOLD
+            )
+            if not ours:
                 # Disarmed while flying and not by our own landing: someone else did it.
                 return self.failsafe.update(now_s, {}, takeover="DISARMED")
         self._was_armed = self._was_armed or telemetry.armed
+        self._was_in_air = self._was_in_air or (telemetry.armed and telemetry.in_air)
         camera = self._camera_status(now_s, telemetry)
         if self._navigating and not self._mode_reached:
             tracking_s = self._tracking.update(now_s, self._last_sent, telemetry)
@@ -476,6 +517,7 @@ class SafetySupervisor:
     def _start_hand_over(self, action: Action, reason: str, trigger: Trigger | None) -> None:
         if action <= self._hand_over_action:
             return
+        self.vehicle.latch_hand_over(reason)  # final: nothing may arm, climb or take control
         self._cancel_hand_over()
         self._hand_over_action = action
         self._hand_over_trigger = trigger
@@ -494,6 +536,16 @@ class SafetySupervisor:
         if not vehicle.telemetry.armed and self.phase is Phase.PREFLIGHT:
             self._finish(f"not taken off ({reason})")
             return
+        if self.phase is not Phase.MISSION and not self._was_in_air:
+            # Decided on the ground (arming, or before the climb began): disarm, never climb.
+            try:
+                stopped = await self._disarm_on_ground()
+            except OperatorTookOver:
+                return
+            if stopped:
+                self._mode_reached = True
+                self._finish(f"not taken off ({reason}): disarmed")
+                return
         deadline = self.clock() + self.config.handover_timeout_s
         while True:
             if not vehicle.is_connected or Trigger.LINK in self._conditions:
@@ -522,13 +574,48 @@ class SafetySupervisor:
             self._finish(f"in {vehicle.telemetry.mode}")
             return
         try:
-            await vehicle.wait_landed(self.config.landing_timeout_s)
+            if self._was_in_air or vehicle.telemetry.in_air:
+                await vehicle.wait_landed(self.config.landing_timeout_s)
+            else:
+                # Never airborne (the autopilot refused the disarm on the ground): its landed
+                # state says nothing yet; only the disarm ends this landing.
+                await vehicle.wait_until(lambda t: not t.armed, self.config.landing_timeout_s)
         except OperatorTookOver:
             return
         except (TimeoutError, LinkLostError) as error:
             self._finish(f"{mode}: not landed ({type(error).__name__})")
             return
         self._finish("landed")
+
+    async def _disarm_on_ground(self) -> bool:
+        """Disarm a vehicle that has not left the ground, and keep it so while an arm command
+        may still be on its way (an arm's ACK can come after the stop). True once disarmed and
+        quiet for GROUND_STOP_QUIET_S; False when it is in the air (the climb had begun, the
+        autopilot refused): then the mode hand-over lands it."""
+        vehicle = self.vehicle
+        deadline = self.clock() + self.config.handover_timeout_s
+        quiet_since: float | None = None
+        self._disarming = True
+        while self.clock() < deadline:
+            t = vehicle.telemetry
+            if t.in_air or self._was_in_air:
+                return False
+            if t.armed:
+                quiet_since = None
+                try:
+                    await vehicle.disarm()
+                except (VehicleRejected, LinkLostError, TimeoutError) as error:
+                    log.warning("disarm on the ground refused (%s)", error)
+                    if not vehicle.is_connected:
+                        return False
+                await asyncio.sleep(0.1)
+                continue
+            now = self.clock()
+            quiet_since = now if quiet_since is None else quiet_since
+            if now - quiet_since >= GROUND_STOP_QUIET_S:
+                return True
+            await asyncio.sleep(0.1)
+        return not vehicle.telemetry.armed
 
     def _finish(self, end: str) -> None:
         if self.final.is_set():

@@ -774,9 +774,7 @@ class MavlinkVehicle(Vehicle):
                         self._mav.param_request_read_send, system, component, name.encode(), -1
                     )
                     self._counts["commands_sent"] += 1
-                await asyncio.wait(
-                    [futures[name] for name in missing], timeout=timeout_s / 2
-                )
+                await asyncio.wait([futures[name] for name in missing], timeout=timeout_s / 2)
         finally:
             for name in futures:
                 self._param_reads.pop(name, None)

@@ -134,6 +134,8 @@ def px4_params() -> list[ParamSpec]:
         ParamSpec("MPC_TKO_SPEED", 1.5, min_value=1.0, max_value=5.0),
         ParamSpec("MPC_LAND_SPEED", 0.7, min_value=0.6, max_value=5.0),
         ParamSpec("MPC_YAWRAUTO_MAX", 45.0, min_value=0.0, max_value=360.0),
+        ParamSpec("MPC_ACC_HOR", 3.0, min_value=2.0, max_value=15.0),  # m/s2, auto modes
+        ParamSpec("NAV_MC_ALT_RAD", 0.8, min_value=0.05, max_value=200.0),  # take-off ends within
         ParamSpec("MIS_TAKEOFF_ALT", 2.5, min_value=0.0, max_value=100.0),
         ParamSpec("RTL_RETURN_ALT", 60.0, min_value=0.0, max_value=150.0),
         ParamSpec("NAV_DLL_ACT", 0, i32, 0, 6),

@@ -453,7 +453,9 @@ class Px4Autopilot(EmulatedAutopilot):
         if mode == TAKEOFF:
             speed = self.params.get("MPC_TKO_SPEED")
             vel = self.hold_velocity(self._hold_target, cruise, speed, max_dn)
-            if abs(self.altitude_above_home() - self._takeoff_alt_m) < 0.1:
+            # PX4's navigator ends the take-off once within NAV_MC_ALT_RAD of the altitude;
+            # AUTO.LOITER then holds the take-off altitude, climbing the rest by itself.
+            if self._takeoff_alt_m - self.altitude_above_home() < self.params.get("NAV_MC_ALT_RAD"):
                 self._set_mode(LOITER, now_s)
                 self._hold_target[2] = self.home_local()[2] - self._takeoff_alt_m
             return vel, self.yaw_rate_towards(self._hold_yaw)
