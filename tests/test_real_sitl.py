@@ -213,3 +213,105 @@ def test_arducopter_pilot_sticks_pause_and_a_gcs_land_reaches_the_companion(tmp_
     assert report["outcome"] == "landed_on_command" and code != 0, report["failsafe"]
     states = [t["state"] for t in timeline(report)]
     assert states[0] == "PAUSED" and "LANDING" in states, states
+
+
+# --- a hand-over is final in every phase (issue 30) --------------------------------------------
+
+PX4_TAKEOFF = 33816576
+PX4_RTL, PX4_LAND = 84148224, 100925440
+
+
+def _first_armed(peer: MavPeer, timeout_s: float) -> float:
+    hb = peer.recv(
+        "HEARTBEAT", timeout_s, cond=lambda m: m.get_srcComponent() == 1 and m.base_mode & 128
+    )
+    assert hb is not None, "the autopilot never armed"
+    return time.monotonic()
+
+
+def _watch(peer: MavPeer, seconds: float) -> tuple[list[int], list[float], bool]:
+    """Heartbeat modes, heights (LOCAL_POSITION_NED, up positive) and the last armed flag."""
+    modes, heights, armed = [], [], True
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        msg = peer.recv(["HEARTBEAT", "LOCAL_POSITION_NED"], 0.5,
+                        cond=lambda m: m.get_srcComponent() == 1)  # fmt: skip
+        if msg is None:
+            continue
+        if msg.get_type() == "HEARTBEAT":
+            modes.append(msg.custom_mode)
+            armed = bool(msg.base_mode & 128)
+            if not armed and len(modes) > 3:
+                break
+        else:
+            heights.append(-msg.z)
+    return modes, heights, armed
+
+
+def test_px4_sigint_at_the_first_armed_heartbeat_never_climbs(tmp_path):
+    with px4_sih(PX4_INSTANCE), px4_gcs() as gcs:
+        target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
+        with companion(tmp_path, profile_for(tmp_path, target, goal=(3.0, 0.0))) as comp:
+            ground = gcs.recv("LOCAL_POSITION_NED", 30.0, cond=lambda m: m.get_srcComponent() == 1)
+            _first_armed(gcs, 90.0)
+            comp.signal(signal.SIGINT)
+            modes, heights, armed = _watch(gcs, 25.0)
+            code = comp.wait(60)
+        report = comp.report()
+    assert code == 130 and report["outcome"] == "stopped", comp.output
+    assert PX4_OFFBOARD not in modes, modes
+    rise = max(heights) - (-ground.z if ground is not None else 0.0)
+    assert rise < 1.0, (rise, report["failsafe"])
+    assert not armed, (modes, report["failsafe"])
+
+
+def test_px4_abort_with_return_during_the_climb_ends_in_rtl_never_offboard(tmp_path):
+    with px4_sih(PX4_INSTANCE), px4_gcs() as gcs:
+        target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
+        profile = profile_for(
+            tmp_path, target, goal=(3.0, 0.0), safety={"stop": {"action": "return"}}
+        )
+        with companion(tmp_path, profile) as comp:
+            ground = gcs.recv("LOCAL_POSITION_NED", 30.0, cond=lambda m: m.get_srcComponent() == 1)
+            assert ground is not None
+            climbing = gcs.recv(
+                "HEARTBEAT", 90.0,
+                cond=lambda m: m.get_srcComponent() == 1 and m.custom_mode == PX4_TAKEOFF,
+            )  # fmt: skip
+            assert climbing is not None, comp.output
+            up = gcs.recv(  # in the air, in the climb: 0.8 m of the 2 m take-off
+                "LOCAL_POSITION_NED", 20.0,
+                cond=lambda m: m.get_srcComponent() == 1 and ground.z - m.z > 0.8,
+            )  # fmt: skip
+            assert up is not None, comp.output
+            abort = gcs.command_ack(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, target=(PX4_INSTANCE + 1, 191))
+            modes, _, _ = _watch(gcs, 45.0)
+            code = comp.wait(60)
+        report = comp.report()
+    assert abort is not None and abort.result in (
+        M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_IN_PROGRESS,
+    ), comp.output  # fmt: skip
+    assert report["outcome"] == "aborted" and code != 0, report["failsafe"]
+    assert PX4_OFFBOARD not in modes, modes
+    assert PX4_RTL in modes, modes
+    assert report["failsafe"]["final_state"] != "OPERATOR", report["failsafe"]
+    assert report["failsafe"]["end"] == "landed", report["failsafe"]
+
+
+def test_arducopter_sigint_at_the_first_armed_heartbeat_never_climbs(tmp_path):
+    with arducopter(APM_INSTANCE):
+        target = Target("ardupilot", f"tcp:127.0.0.1:{APM_SERIAL0}")
+        with companion(tmp_path, profile_for(tmp_path, target, goal=(3.0, 0.0))) as comp, MavPeer(
+            f"tcp:127.0.0.1:{APM_SERIAL1}", source_system=255, source_component=190,
+            heartbeat_as=M.MAV_TYPE_GCS,
+        ) as gcs:  # fmt: skip
+            # SERIAL1 streams nothing until asked (stream rates 0): the position at 10 Hz.
+            gcs.command_ack(M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 100_000)
+            _first_armed(gcs, 120.0)
+            comp.signal(signal.SIGINT)
+            modes, heights, armed = _watch(gcs, 25.0)
+            code = comp.wait(60)
+        report = comp.report()
+    assert code == 130 and report["outcome"] == "stopped", comp.output
+    assert heights and max(heights) - min(heights) < 1.0, (heights[:3], report["failsafe"])
+    assert not armed, (modes, report["failsafe"])
