@@ -466,7 +466,12 @@ class MavsdkVehicle(Vehicle):
             return check
 
         try:
-            await self._hub.wait_until(checked(lambda t: t.mode == "AUTO.TAKEOFF"), 10.0)
+            # Begun: AUTO.TAKEOFF seen, or already past PX4's own end (a short take-off can end
+            # between two of MAVSDK's flight-mode updates).
+            begun_height = max(end_height, 0.3)
+            await self._hub.wait_until(
+                checked(lambda t: t.mode == "AUTO.TAKEOFF" or height(t) >= begun_height), 10.0
+            )
             await self._hub.wait_until(checked(lambda t: t.mode != "AUTO.TAKEOFF"), limit)
             t = self._hub.latest
             if t.mode != "AUTO.LOITER" or height(t) < end_height:
