@@ -6,6 +6,7 @@ so an operator can fix the file without reading the code.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -21,12 +22,38 @@ from pydantic import (
 )
 
 from companion.errors import ConfigError
+from companion.safety.geofence import DEFAULT_BRAKE_M_S2, fastest_stoppable_m_s, stopping_distance_m
 from models.instruction import EmbeddingEncoderConfig, EncoderConfig
 from models.retrieval import OfflineRetrieverConfig, RetrieverConfig
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """Every model of the schema: unknown keys refused, and no float may be inf or nan
+    (`.inf` in YAML would otherwise pass every `gt=0` bound: a timeout that never fires)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+def _non_finite_fields(model: BaseModel, prefix: str = "") -> list[str]:
+    """The dotted names of the floats in `model` (and the models inside it) that are inf or
+    nan: for the backend configs of `models/`, whose own bases allow them."""
+    found = []
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        if isinstance(value, float) and not math.isfinite(value):
+            found.append(f"{prefix}{name} ({value})")
+        elif isinstance(value, BaseModel):
+            found.extend(_non_finite_fields(value, f"{prefix}{name}."))
+    return found
+
+
+#: Upper bounds for the values that mean "wait this long" (docs/profiles.md states them).
+CONNECT_WAIT_MAX_S = 600.0  # connecting; position, estimator and arming checks (a GPS cold start)
+MISSION_MAX_S = 3600.0  # longer than any multirotor's battery
+PAUSE_MAX_S = 1800.0  # a pause hovers in the air: past any battery's hover endurance
+LANDING_MAX_S = 600.0  # a return from afar and a descent from 120 m at 0.5 m/s both fit
+CONFIRM_MAX_S = 600.0  # the operator's answer to a grounding question, on the ground
+COMMAND_AGE_MAX_S = 60.0  # an MQTT command older than this is history, not a command
 
 
 class SigningConfig(_Strict):
@@ -56,9 +83,12 @@ class MavlinkVehicleConfig(_Strict):
     )
     companion_component_id: int = Field(default=191, ge=1, le=255)
     heartbeat_timeout_s: float = Field(default=3.0, gt=0, le=60)
-    connect_timeout_s: float = Field(default=30.0, gt=0)
+    connect_timeout_s: float = Field(default=30.0, gt=0, le=CONNECT_WAIT_MAX_S)
     ready_timeout_s: float = Field(
-        default=60.0, gt=0, description="for position, estimator and arming after connecting"
+        default=60.0,
+        gt=0,
+        le=CONNECT_WAIT_MAX_S,
+        description="for position, estimator and arming after connecting",
     )
     signing: SigningConfig | None = None
     # The companion's hold on ArduCopter: BRAKE holds position without pilot input; LOITER
@@ -118,8 +148,8 @@ class TelloVehicleConfig(_Strict):
     heartbeat_timeout_s: float = Field(
         default=1.0, gt=0, le=60, description="no state datagram this long: link lost"
     )
-    connect_timeout_s: float = Field(default=30.0, gt=0)
-    ready_timeout_s: float = Field(default=20.0, gt=0)
+    connect_timeout_s: float = Field(default=30.0, gt=0, le=CONNECT_WAIT_MAX_S)
+    ready_timeout_s: float = Field(default=20.0, gt=0, le=CONNECT_WAIT_MAX_S)
     calibration: StickCalibrationConfig = StickCalibrationConfig()
 
     @property
@@ -137,8 +167,8 @@ class MavsdkVehicleConfig(_Strict):
         "serial:///dev/ttyACM0:57600",
     )
     heartbeat_timeout_s: float = Field(default=3.0, gt=0, le=60)
-    connect_timeout_s: float = Field(default=30.0, gt=0)
-    ready_timeout_s: float = Field(default=60.0, gt=0)
+    connect_timeout_s: float = Field(default=30.0, gt=0, le=CONNECT_WAIT_MAX_S)
+    ready_timeout_s: float = Field(default=60.0, gt=0, le=CONNECT_WAIT_MAX_S)
 
     @model_validator(mode="after")
     def _check_url(self) -> MavsdkVehicleConfig:
@@ -227,7 +257,7 @@ class MissionConfig(_Strict):
     goal: WaypointNed | None = None
     waypoints: list[WaypointNed] = Field(default_factory=list)
     success_radius_m: float = Field(default=0.5, gt=0, le=10)
-    timeout_s: float = Field(default=120.0, gt=0)
+    timeout_s: float = Field(default=120.0, gt=0, le=MISSION_MAX_S)
     land_at_goal: bool = True
 
 
@@ -286,8 +316,20 @@ class GroundingConfig(_Strict):
         default=False, description="ask the operator (terminal or MQTT) even when unambiguous"
     )
     confirm_timeout_s: float = Field(
-        default=120.0, gt=0, description="no answer over MQTT in this long: refuse to fly"
+        default=120.0,
+        gt=0,
+        le=CONFIRM_MAX_S,
+        description="no answer over MQTT in this long: refuse to fly",
     )
+
+    @field_validator("encoder", "retriever", mode="after")
+    @classmethod
+    def _finite(cls, value: BaseModel) -> BaseModel:
+        """The backend configs come from `models/`, outside `_Strict`: the same no-inf rule."""
+        bad = _non_finite_fields(value)
+        if bad:
+            raise ValueError(f"must be finite numbers: {', '.join(bad)}")
+        return value
 
     @model_validator(mode="after")
     def _confirm_needs_ask(self) -> GroundingConfig:
@@ -436,8 +478,12 @@ class EstimatorConfig(_TriggerConfig):
 
 class GeofenceConfig(_TriggerConfig):
     """A cylinder around home (`radius_m`), an optional polygon (north/east from home) and an
-    altitude band above home. Commands that would bring the vehicle within `buffer_m` of it
-    within `stopping_time_s` are cut to hover; outside it, `action` after `delay_s`."""
+    altitude band above home. A command after which the vehicle could not stop `buffer_m`
+    before it is cut to hover; outside it, `action` after `delay_s`. Stopping takes one
+    setpoint period (the cut's latency) plus `stopping_time_s` (the autopilot's reaction
+    before it brakes: its velocity loop's lag, link delays) at full speed, then v^2 / 2a
+    braking at `brake_m_s2` (the autopilot's acceleration limit caps it when known). The
+    profile is refused when its limits are faster than the cylinder can stop from home."""
 
     radius_m: float | None = Field(default=30.0, gt=0)
     polygon: list[WaypointNed] = Field(default_factory=list)
@@ -445,8 +491,17 @@ class GeofenceConfig(_TriggerConfig):
     ceiling_m: float | None = Field(
         default=None, gt=0, description="None: limits.max_altitude_m + 1 m"
     )
-    stopping_time_s: float = Field(default=1.0, gt=0, le=10)
+    stopping_time_s: float = Field(
+        default=1.0, gt=0, le=10, description="reaction before braking starts (not the stop)"
+    )
     buffer_m: float = Field(default=0.3, ge=0, le=20)
+    brake_m_s2: float = Field(
+        default=DEFAULT_BRAKE_M_S2,
+        gt=0,
+        le=10,
+        description="braking deceleration assumed; at or below the autopilot's (PX4 "
+        "MPC_ACC_HOR 3, ArduCopter WPNAV_ACCEL 2.5 by default)",
+    )
 
     @model_validator(mode="after")
     def _check_polygon(self) -> GeofenceConfig:
@@ -509,7 +564,7 @@ class SafetyConfig(_Strict):
     tracking: TrackingConfig = TrackingConfig()
     battery: BatteryConfig = BatteryConfig()
     goal_hover_s: float = Field(default=1.0, ge=0, le=60, description="hover at the goal first")
-    landing_timeout_s: float = Field(default=120.0, gt=0)
+    landing_timeout_s: float = Field(default=120.0, gt=0, le=LANDING_MAX_S)
 
 
 class OperatorMavlinkConfig(_Strict):
@@ -567,7 +622,10 @@ class MqttConfig(_Strict):
     tls: MqttTlsConfig | None = None
     telemetry_hz: float = Field(default=2.0, gt=0, le=50)
     command_max_age_s: float = Field(
-        default=10.0, gt=0, description="commands stamped older than this are refused"
+        default=10.0,
+        gt=0,
+        le=COMMAND_AGE_MAX_S,
+        description="commands stamped older than this are refused",
     )
     reconnect_max_s: float = Field(default=10.0, gt=0, le=300)
 
@@ -586,7 +644,10 @@ class OperatorConfig(_Strict):
     rc: RcConfig = RcConfig()
     mqtt: MqttConfig | None = None
     pause_timeout_s: float = Field(
-        default=300.0, gt=0, description="a pause longer than this hands to the autopilot's hold"
+        default=300.0,
+        gt=0,
+        le=PAUSE_MAX_S,
+        description="a pause longer than this hands to the autopilot's hold",
     )
 
 
@@ -612,6 +673,34 @@ class MissionProfile(_Strict):
     safety: SafetyConfig = SafetyConfig()
     operator: OperatorConfig = OperatorConfig()
     recorder: RecorderConfig = RecorderConfig()
+
+    @model_validator(mode="after")
+    def _check_fence_stops(self) -> MissionProfile:
+        """The cylinder must stop the fastest the limits allow from home (the validation twin
+        of the cut in `companion.safety.geofence`): otherwise the profile promises a speed the
+        cut must refuse everywhere in the fence (issue 30: such profiles validated)."""
+        fence, lim = self.safety.geofence, self.limits
+        if fence.radius_m is None:
+            return self
+        speed = math.hypot(lim.max_forward_m_s, lim.max_lateral_m_s)
+        timing = {
+            "reaction_s": fence.stopping_time_s,
+            "latency_s": 1.0 / self.rates.setpoint_hz,
+            "brake_m_s2": fence.brake_m_s2,
+        }
+        needed = stopping_distance_m(speed, **timing) + fence.buffer_m
+        if needed >= fence.radius_m:
+            fastest = fastest_stoppable_m_s(fence.radius_m - fence.buffer_m, **timing)
+            raise ValueError(
+                f"safety.geofence.radius_m {fence.radius_m:g} m cannot stop "
+                f"limits.max_forward_m_s / max_lateral_m_s ({speed:.2f} m/s horizontally): "
+                f"stopping takes {needed:.2f} m (safety.geofence.stopping_time_s "
+                f"{fence.stopping_time_s:g} s + one setpoint at rates.setpoint_hz "
+                f"{self.rates.setpoint_hz:g}, then braking at safety.geofence.brake_m_s2 "
+                f"{fence.brake_m_s2:g} m/s2, + buffer_m {fence.buffer_m:g} m); this fence "
+                f"stops at most {fastest:.2f} m/s: lower the limits or widen the fence"
+            )
+        return self
 
     @model_validator(mode="after")
     def _check_tello(self) -> MissionProfile:

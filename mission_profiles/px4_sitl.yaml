@@ -55,8 +55,9 @@ safety:
     radius_m: 12.0                          # around home; the SITL rooms are at most 11 m across
     # polygon: [{north_m: -5, east_m: -5}, {north_m: 5, east_m: -5}, {north_m: 5, east_m: 5}]
     ceiling_m: 4.0                          # above home (default: limits.max_altitude_m + 1)
-    stopping_time_s: 1.0                    # commands that would reach the fence within this ...
-    buffer_m: 0.3                           # ... or come closer than this are cut to hover
+    stopping_time_s: 1.0                    # the autopilot's reaction before it brakes, and ...
+    brake_m_s2: 2.5                         # ... its braking: a command it could not stop ...
+    buffer_m: 0.3                           # ... this far before the fence is cut to hover
     action: hold
     delay_s: 2.0
   camera: {timeout_s: 1.0, frozen_after_s: 1.0, action: hold, delay_s: 5.0}   # when the planner uses it

@@ -1,10 +1,26 @@
+import math
+import types
+import typing
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
+from pydantic import BaseModel
 
 from companion.errors import ConfigError
-from companion.profile import load_profile
+from companion.profile import (
+    COMMAND_AGE_MAX_S,
+    CONFIRM_MAX_S,
+    CONNECT_WAIT_MAX_S,
+    LANDING_MAX_S,
+    MISSION_MAX_S,
+    PAUSE_MAX_S,
+    MissionProfile,
+    load_profile,
+    parse_profile,
+)
 
 PROFILES = sorted(Path(__file__).parent.parent.joinpath("mission_profiles").glob("*.yaml"))
 
@@ -221,3 +237,212 @@ def test_tello_profile_fields_and_the_combinations_it_refuses(tmp_path):
     data = tello()
     data["operator"]["rc"] = {"enabled": True}
     assert "a Tello has no RC link" in error_for(tmp_path, data)
+
+
+# --- every number finite and bounded (issue 30, finding 5) ------------------------------------
+
+#: Float fields where a negative value is meaningful, with the reason (everything else must
+#: refuse one): keep this short.
+NEGATIVE_ALLOWED = {
+    ("WaypointNed", "north_m"): "a point north of home or south of it (goal, waypoint, polygon)",
+    ("WaypointNed", "east_m"): "a point east of home or west of it",
+}
+
+#: Just enough data for the models with required fields (beyond a `type:` tag): a model added
+#: later with a required field fails the walk below with "Field required" until it is here.
+REQUIRED = {
+    "MissionProfile": {"name": "walk", "vehicle": {"type": "px4", "connection": "udpin:0.0.0.0:1"}},
+    "MavlinkVehicleConfig": {"connection": "udpin:0.0.0.0:14540"},
+    "OpenAiEncoderConfig": {"base_url": "http://127.0.0.1:1/v1", "model": "m"},
+    "TransformersEncoderConfig": {"model_path": "m"},
+    "HfClipRetrieverConfig": {"model_path": "m"},
+    "PythonPlannerConfig": {"target": "pkg.mod:factory"},
+    "OpenCvCameraConfig": {"source": 0},
+    "WaypointNed": {"north_m": 1.0, "east_m": 1.0},
+    "SigningConfig": {"key_file": "key"},
+    "MqttTlsConfig": {"ca_file": "ca.pem"},
+    "GroundingItem": {"name": "cup"},
+}
+
+
+def _members(annotation: Any) -> tuple[list[Any], bool]:
+    """The types a field may hold (Optional, unions and Annotated unpacked) and whether it is a
+    list of them."""
+    origin = typing.get_origin(annotation)
+    if origin is typing.Annotated:
+        return _members(typing.get_args(annotation)[0])
+    if origin is list:
+        inner, _ = _members(typing.get_args(annotation)[0])
+        return inner, True
+    if origin in (typing.Union, types.UnionType):
+        found: list[Any] = []
+        kinds = set()
+        for arg in typing.get_args(annotation):
+            inner, is_list = _members(arg)
+            if inner:  # not None
+                kinds.add(is_list)
+            found += inner
+        assert len(kinds) <= 1, f"a union of lists and not lists: {annotation} (extend the walk)"
+        return found, kinds == {True}
+    return ([] if annotation is type(None) else [annotation]), False
+
+
+def _minimal(model: type[BaseModel]) -> dict[str, Any]:
+    data = dict(REQUIRED.get(model.__name__, {}))
+    tag = model.model_fields.get("type")
+    if tag is not None and typing.get_origin(tag.annotation) is typing.Literal:
+        data["type"] = typing.get_args(tag.annotation)[0]
+    return data
+
+
+def float_fields(
+    model: type[BaseModel], loc: tuple[str, ...] = ()
+) -> Iterator[tuple[type[BaseModel], tuple[str, ...], Callable[[float], dict[str, Any]]]]:
+    """Every float field reachable from `model`, through nested models, Optional, lists and
+    (discriminated) unions: (owner model, the names its error location holds, a function
+    that builds valid data for `model` with that one field set to a value)."""
+    for name, info in model.model_fields.items():
+        members, is_list = _members(info.annotation)
+        if float in members:
+
+            def build(value: float, name: str = name) -> dict[str, Any]:
+                return {**_minimal(model), name: value}
+
+            yield model, (*loc, name), build
+        for sub in members:
+            if not (isinstance(sub, type) and issubclass(sub, BaseModel)):
+                continue
+            for owner, sub_loc, sub_build in float_fields(sub, (*loc, name)):
+
+                def build(
+                    value: float, name: str = name, sub_build=sub_build, is_list=is_list
+                ) -> dict[str, Any]:
+                    inner = sub_build(value)
+                    return {**_minimal(model), name: [inner] if is_list else inner}
+
+                yield owner, sub_loc, build
+
+
+FLOAT_FIELDS = list(float_fields(MissionProfile))
+
+
+def _refusal(build: Callable[[float], dict[str, Any]], value: float) -> str:
+    with pytest.raises(ConfigError) as info:
+        parse_profile(build(value), Path("walk.yaml"))
+    return str(info.value)
+
+
+def _names_the_field(message: str, loc: tuple[str, ...]) -> bool:
+    """Some error line names the field: its path's names, in order (a discriminated union
+    adds its tag to the path, so the names may have more between them)."""
+    for line in message.splitlines():
+        at = 0
+        for name in loc:
+            at = line.find(name, at)
+            if at < 0:
+                break
+            at += len(name)
+        else:
+            return True
+    return False
+
+
+def test_the_walk_finds_the_float_fields_of_every_part_of_the_schema():
+    """The walk itself: the fields named in issue 30, and one in each kind of nesting (a union
+    member, an Optional model, a list of models, a backend config from models/)."""
+    paths = {".".join(loc) for _, loc, _ in FLOAT_FIELDS}
+    for path in (
+        "operator.pause_timeout_s",
+        "mission.timeout_s",
+        "safety.landing_timeout_s",
+        "operator.mqtt.command_max_age_s",
+        "vehicle.reply_timeout_s",  # TelloVehicleConfig, a member of the vehicle union
+        "vehicle.calibration.rc_per_m_s",
+        "safety.geofence.polygon.north_m",  # a list of models
+        "planner.goal_threshold",  # float | None, in a union member
+        "grounding.encoder.timeout_s",  # models/instruction
+        "grounding.retriever.logit_scale",  # models/retrieval
+        "safety.geofence.brake_m_s2",
+    ):
+        assert path in paths, path
+    assert len(FLOAT_FIELDS) > 70
+
+
+@pytest.mark.parametrize(
+    ("owner", "loc", "build"),
+    FLOAT_FIELDS,
+    ids=[f"{'.'.join(loc)}({owner.__name__})" for owner, loc, _ in FLOAT_FIELDS],
+)
+def test_every_float_field_refuses_inf_nan_and_a_negative_value_naming_it(owner, loc, build):
+    default = owner.model_fields[loc[-1]].default
+    if isinstance(default, float):  # the data is valid but for the value under test
+        parse_profile(build(default), Path("walk.yaml"))
+    for value in (math.inf, -math.inf, math.nan):
+        message = _refusal(build, value)
+        assert _names_the_field(message, loc), (value, message)
+        assert "walk.yaml" in message
+    if (owner.__name__, loc[-1]) not in NEGATIVE_ALLOWED:
+        message = _refusal(build, -1.0)
+        assert _names_the_field(message, loc), message
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        "operator.pause_timeout_s",
+        "mission.timeout_s",
+        "safety.landing_timeout_s",
+        "operator.mqtt.command_max_age_s",
+    ],
+)
+def test_the_infinite_timeouts_of_issue_30_are_refused_from_a_yaml_file(tmp_path, path):
+    """`.inf` in YAML is a float: it passed `gt=0` and a pause, a mission, a landing or an
+    MQTT command's age never ran out."""
+    data = base()
+    *parents, leaf = path.split(".")
+    node = data
+    for key in parents:
+        node = node.setdefault(key, {})
+    node[leaf] = math.inf
+    written = write(tmp_path, data)
+    assert f"{leaf}: .inf" in written.read_text()
+    message = error_for(tmp_path, data)
+    assert f"field '{path}': Input should be a finite number" in message, message
+
+
+@pytest.mark.parametrize(
+    ("path", "bound"),
+    [
+        ("operator.pause_timeout_s", PAUSE_MAX_S),
+        ("mission.timeout_s", MISSION_MAX_S),
+        ("safety.landing_timeout_s", LANDING_MAX_S),
+        ("operator.mqtt.command_max_age_s", COMMAND_AGE_MAX_S),
+        ("grounding.confirm_timeout_s", CONFIRM_MAX_S),
+        ("vehicle.connect_timeout_s", CONNECT_WAIT_MAX_S),
+        ("vehicle.ready_timeout_s", CONNECT_WAIT_MAX_S),
+    ],
+)
+def test_what_means_wait_this_long_has_an_upper_bound(tmp_path, path, bound):
+    data = base()
+    *parents, leaf = path.split(".")
+    node = data
+    for key in parents:
+        node = node.setdefault(key, {})
+    node[leaf] = bound
+    load_profile(write(tmp_path, data))
+    node[leaf] = bound + 1
+    message = error_for(tmp_path, data)
+    assert _names_the_field(message, tuple(path.split("."))), message  # vehicle.ardupilot...
+    assert f"less than or equal to {bound:g}" in message
+
+
+def test_a_speed_the_fence_cannot_stop_is_refused_naming_the_fields_and_the_file(tmp_path):
+    data = base()
+    data["limits"]["max_forward_m_s"] = 6.0
+    data["safety"]["geofence"] = {"radius_m": 12.0}  # stopping from 6.02 m/s takes 13.87 m
+    message = error_for(tmp_path, data)
+    for name in ("safety.geofence.radius_m 12", "limits.max_forward_m_s", "max_lateral_m_s",
+                 "stopping_time_s", "rates.setpoint_hz", "brake_m_s2", "13.87"):  # fmt: skip
+        assert name in message, message
+    data["safety"]["geofence"] = {"radius_m": 12.0, "brake_m_s2": 3.0, "stopping_time_s": 0.5}
+    load_profile(write(tmp_path, data))  # 6.02 x 0.55 + 6.02^2 / 6 + 0.3 = 9.6 m: fits
