@@ -380,9 +380,7 @@ class MissionRunner:
         """The supervisor has decided (or begun) the end of the mission: no further step."""
         sup = self.supervisor
         return (
-            sup.failsafe.is_final
-            or self.vehicle.hand_over_reason is not None
-            or sup.final.is_set()
+            sup.failsafe.is_final or self.vehicle.hand_over_reason is not None or sup.final.is_set()
         )
 
     async def _fly(self) -> None:
