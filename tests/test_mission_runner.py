@@ -296,8 +296,11 @@ def test_an_exception_in_take_off_still_ends_in_a_known_state_with_a_report():
 
     result, vehicle = fly(profile(), seeker(), during=stall)
     assert result.outcome == "error" and "take-off never completed" in (result.error or "")
-    assert vehicle.mode == "HOLD"  # the error policy's hold, at once (no hovering in take-off)
+    # The error policy's hold, at once (no hovering in take-off); the take-off never left the
+    # ground, so the hand-over disarms there rather than holding an armed vehicle.
     assert timeline(result)[0] == ("HOLD", "HOLD", "mission_error")
+    assert not vehicle.armed and vehicle.max_height < 0.05
+    assert result.failsafe["end"].startswith("not taken off"), result.failsafe["end"]
 
 
 def test_vehicle_that_does_not_follow_the_command_trips_tracking():
