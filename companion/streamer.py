@@ -8,7 +8,9 @@ stop the vehicle, not leave the last command applied, which is a gap in the pape
 
 With a `source` (the safety supervisor), each tick asks it what to send instead: the supervisor
 decides on the streamer's timer, so a decision reaches the wire in the same tick, and `None`
-sends nothing (the operator has the vehicle, or the autopilot's own mode does).
+sends nothing (the operator has the vehicle, or the autopilot's own mode does). An operator's
+command is decided at once, outside the schedule: the source runs one tick then (so the answer
+describes the state it led to) and hands its setpoint to `send_now`, sent between two ticks.
 
 Timing: ticks are scheduled on absolute deadlines (`next += period`) so the rate does not drift
 with the send time; if the loop was blocked for more than a whole period, the missed ticks are
@@ -106,6 +108,8 @@ class SetpointStreamer:
         self._errors = 0
         self._extra = 0
         self._sleeping: asyncio.Future[bool] | None = None
+        # A setpoint the source decided outside the schedule, not sent yet (`send_now`).
+        self._decided: tuple[VelocityCommand | None] | None = None
 
     async def __aenter__(self) -> Self:
         if self._task is not None:
@@ -131,13 +135,30 @@ class SetpointStreamer:
 
     def tick_now(self) -> None:
         """Send one setpoint now, between two ticks, and keep the schedule: what the source
-        decided on an operator's command then reaches the wire at once, not a period later."""
+        decided on an operator's command then reaches the wire at once, not a period later.
+        The source decides afresh, so a `send_now` setpoint not yet sent is superseded."""
+        if self._sleeping is not None:
+            self._decided = None
+            _wake(self._sleeping, True)
+
+    def send_now(self, command: VelocityCommand | None) -> None:
+        """Send `command`, which the source has just decided outside the schedule (one tick of
+        its own, on an operator's command), between two ticks and keeping the schedule; None
+        sends nothing. Not a second decision: the extra tick sends what was decided. Decided
+        while a tick was sending, it goes out right after that send; a tick that decides afresh
+        before it went out replaces it. Nothing is sent while the stream is closed."""
+        if not self.running:
+            return
+        self._decided = (command,)
         if self._sleeping is not None:
             _wake(self._sleeping, True)
 
     async def _sleep_until(self, loop: asyncio.AbstractEventLoop, deadline: float) -> bool:
         """Sleep to an absolute loop time (`call_at` on the deadline itself, so the time spent
-        computing a relative delay never accumulates); True when `tick_now` woke it early."""
+        computing a relative delay never accumulates); True when `tick_now` or `send_now` woke
+        it early, or `send_now` has a setpoint waiting."""
+        if self._decided is not None:
+            return True
         future: asyncio.Future[bool] = loop.create_future()
         handle = loop.call_at(deadline, _wake, future, False)
         self._sleeping = future
@@ -202,17 +223,24 @@ class SetpointStreamer:
                 await self._extra_tick()
 
     async def _extra_tick(self) -> None:
-        """One `tick_now` send; outside the schedule, so not in the interval statistics."""
+        """One `tick_now` / `send_now` send; outside the schedule, so not in the interval
+        statistics."""
+        decided, self._decided = self._decided, None
         try:
-            if await self._send_one():
+            if await self._send_one(decided):
                 self._extra += 1
         except (OperatorTookOver, OSError, LinkLostError) as exc:
             log.debug("extra setpoint not sent: %s", exc)
 
-    async def _send_one(self) -> bool:
-        """Send this tick's setpoint; False when there was nothing to send."""
+    async def _send_one(self, decided: tuple[VelocityCommand | None] | None = None) -> bool:
+        """Send this tick's setpoint (or the one `send_now` was given: `decided`); False when
+        there was nothing to send."""
         if self._source is not None:
-            command = self._source(self._clock())
+            if decided is None:
+                self._decided = None  # decided afresh: an older `send_now` is superseded
+                command = self._source(self._clock())
+            else:
+                (command,) = decided
             if command is None:
                 self._silent += 1
                 return False

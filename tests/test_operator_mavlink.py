@@ -85,7 +85,14 @@ def test_gcs_pause_resume_abort_take_effect_in_one_tick_and_are_acknowledged(tmp
             )
             comp.wait(40.0)
             report = comp.report()
+            answers = [t for t in _statustexts(r, start) if "(state" in t]
     assert final is not None and final.result == MAV_MSG.MAV_RESULT_ACCEPTED
+    assert answers == [  # each answer names the state its command led to (issue 30, 6)
+        "VLFly refused resume: not paused (state NOMINAL)",
+        "VLFly pause: paused: hovering (state PAUSED)",
+        "VLFly resume: resumed (state NOMINAL)",
+        "VLFly abort: aborting (state HOLD)",
+    ], answers
     assert report["outcome"] == "aborted", report["failsafe"]
     assert report["operator"]["pause:accepted"] == 1
     assert report["operator"]["resume:rejected"] == 1

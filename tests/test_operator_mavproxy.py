@@ -131,5 +131,6 @@ def test_mavproxy_pauses_resumes_the_companion_sticks_pause_and_a_mode_change_ta
     assert report["outcome"] == "operator_took_over" and code != 0
     assert not [r for r in setpoints if r["t"] > takeover_s + 1.0]  # it let go
     texts = [text for _, _, text in watcher.statustexts]
-    assert any("VLFly pause" in t for t in texts), texts  # forwarded by MAVProxy's --out
+    # Forwarded by MAVProxy's --out; the answer names the state after the pause (issue 30, 6).
+    assert "VLFly pause: paused: hovering (state PAUSED)" in texts, texts
     assert report["operator"]["pause:accepted"] == 2  # the GCS's, then the sticks'

@@ -129,14 +129,16 @@ def test_mqtt_pause_resume_viewer_refused_broker_killed_mission_completes(tmp_pa
                 pause_id, pause_s = operator.send("pause")
                 reply = operator.reply(pause_id)
                 assert reply is not None and reply["outcome"] == "accepted", reply
-                assert reply["status"]["state"] in ("NOMINAL", "PAUSED")
+                assert reply["status"]["state"] == "PAUSED" and reply["status"]["paused"], reply
                 confirm_id, _ = operator.send("confirm", choice=1)
                 assert "nothing to confirm" in operator.reply(confirm_id)["reason"]
                 time.sleep(1.5)
                 paused = operator.latest("telemetry")[-1]["supervisor"]
                 assert paused["state"] == "PAUSED" and paused["paused"], paused
                 resume_id, resume_s = operator.send("resume")
-                assert operator.reply(resume_id)["outcome"] == "accepted"
+                reply = operator.reply(resume_id)
+                assert reply["outcome"] == "accepted", reply
+                assert reply["status"]["state"] == "NOMINAL" and not reply["status"]["paused"]
 
                 time.sleep(0.5)
                 broker.kill()  # mid-flight: nothing in the air may change

@@ -2,8 +2,10 @@
 
 One place decides whether a pause, resume, abort, land or status request is accepted, so that a
 GCS and an MQTT dashboard always get the same answer for the same state. The decision only
-posts or holds a trigger on the `SafetySupervisor`; the supervisor's next tick (one setpoint
-period) acts on it, so an operator's command passes the same gate as every other reason to stop.
+posts or holds a trigger on the `SafetySupervisor`, which decides what it changes at once (a
+tick of its own, whose setpoint the stream sends between two ticks), so an operator's command
+passes the same gate as every other reason to stop, and the answer's `status` is the state
+after the command's transition (PAUSED for a pause), not the one before it.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ class OperatorCommand(enum.StrEnum):
 
 
 class Outcome(enum.StrEnum):
-    ACCEPTED = "accepted"  # done (or, for a pause, in force from the next tick)
+    ACCEPTED = "accepted"  # done (a pause: hovering; in take-off, once the climb ends)
     IN_PROGRESS = "in_progress"  # started; the mission ends when the autopilot has landed/held
     REJECTED = "rejected"  # refused, with the reason
 
@@ -55,7 +57,9 @@ class OperatorControl:
         self.counts: Counter[str] = Counter()  # "<command>:<outcome>", plus refusals by reason
 
     def handle(self, command: OperatorCommand, source: str) -> OperatorReply:
-        """Decide and apply `command` from `source` (names the sender in logs and reasons)."""
+        """Decide and apply `command` from `source` (names the sender in logs and reasons).
+        The reply's `status` is read after the supervisor has decided the command's transition
+        (`SafetySupervisor.decide_now`): the state the command led to."""
         handler = {
             OperatorCommand.PAUSE: self._pause,
             OperatorCommand.RESUME: self._resume,

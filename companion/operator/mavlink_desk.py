@@ -10,6 +10,8 @@
 
 Answers: ACCEPTED; DENIED with a STATUSTEXT saying why; IN_PROGRESS for abort and land, then a
 second ACK (ACCEPTED once landed or in hold, FAILED otherwise); UNSUPPORTED for anything else.
+An accepted command's STATUSTEXT names the state it led to ("VLFly pause: paused: hovering
+(state PAUSED)"): the supervisor has decided the transition before the ACK goes out.
 """
 
 from __future__ import annotations
@@ -86,7 +88,8 @@ class MavlinkCommandDesk:
         if reply.outcome is Outcome.REJECTED:
             return InboundReply(result, f"VLFly refused {meaning}: {reply.reason}", "warning")
         final = self._final_result() if reply.outcome is Outcome.IN_PROGRESS else None
-        return InboundReply(result, f"VLFly {meaning}: {reply.reason}", final_result=final)
+        text = f"VLFly {meaning}: {reply.reason} (state {reply.status['state']})"
+        return InboundReply(result, text, final_result=final)
 
     async def _final_result(self) -> int:
         await self.mission_over.wait()
