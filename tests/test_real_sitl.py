@@ -229,6 +229,15 @@ def _first_armed(peer: MavPeer, timeout_s: float) -> float:
     return time.monotonic()
 
 
+def _sigint_at_first_armed(comp, gcs: MavPeer, arm_timeout_s: float):
+    """SIGINT the companion at the first heartbeat the GCS sees armed; then what the GCS saw
+    (modes, heights, last armed flag) and the companion's exit code."""
+    _first_armed(gcs, arm_timeout_s)
+    comp.signal(signal.SIGINT)
+    modes, heights, armed = _watch(gcs, 25.0)
+    return modes, heights, armed, comp.wait(60)
+
+
 def _watch(peer: MavPeer, seconds: float) -> tuple[list[int], list[float], bool]:
     """Heartbeat modes, heights (LOCAL_POSITION_NED, up positive) and the last armed flag."""
     modes, heights, armed = [], [], True
@@ -253,10 +262,7 @@ def test_px4_sigint_at_the_first_armed_heartbeat_never_climbs(tmp_path):
         target = Target("px4", f"udpin:127.0.0.1:{PX4_API_PORT}")
         with companion(tmp_path, profile_for(tmp_path, target, goal=(3.0, 0.0))) as comp:
             ground = gcs.recv("LOCAL_POSITION_NED", 30.0, cond=lambda m: m.get_srcComponent() == 1)
-            _first_armed(gcs, 90.0)
-            comp.signal(signal.SIGINT)
-            modes, heights, armed = _watch(gcs, 25.0)
-            code = comp.wait(60)
+            modes, heights, armed, code = _sigint_at_first_armed(comp, gcs, 90.0)
         report = comp.report()
     assert code == 130 and report["outcome"] == "stopped", comp.output
     assert PX4_OFFBOARD not in modes, modes
@@ -307,10 +313,7 @@ def test_arducopter_sigint_at_the_first_armed_heartbeat_never_climbs(tmp_path):
         ) as gcs:  # fmt: skip
             # SERIAL1 streams nothing until asked (stream rates 0): the position at 10 Hz.
             gcs.command_ack(M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 100_000)
-            _first_armed(gcs, 120.0)
-            comp.signal(signal.SIGINT)
-            modes, heights, armed = _watch(gcs, 25.0)
-            code = comp.wait(60)
+            modes, heights, armed, code = _sigint_at_first_armed(comp, gcs, 120.0)
         report = comp.report()
     assert code == 130 and report["outcome"] == "stopped", comp.output
     assert heights and max(heights) - min(heights) < 1.0, (heights[:3], report["failsafe"])

@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import enum
+import math
 from abc import ABC, abstractmethod
 from collections.abc import AsyncIterator, Callable
 from dataclasses import asdict, dataclass, fields, replace
@@ -73,6 +74,20 @@ class AutopilotLimits:
     down_speed_m_s: float | None = None  # PX4 MPC_Z_VEL_MAX_DN, ArduCopter PILOT_SPEED_DN
     horizontal_accel_m_s2: float | None = None  # PX4 MPC_ACC_HOR, ArduCopter WPNAV_ACCEL
     source: tuple[str, ...] = ()  # the parameter names the values came from
+
+    @classmethod
+    def from_params(
+        cls, values: dict[str, float], table: dict[str, tuple[str, float]]
+    ) -> AutopilotLimits:
+        """From parameters read at connect; `table`: name -> (field, scale to SI units).
+        Missing, non-finite or non-positive values stay unknown."""
+        usable = {
+            name: value
+            for name, value in values.items()
+            if name in table and math.isfinite(value) and value > 0
+        }
+        fields = {table[name][0]: value * table[name][1] for name, value in usable.items()}
+        return cls(**fields, source=tuple(name for name in table if name in usable))
 
 
 @dataclass(frozen=True)

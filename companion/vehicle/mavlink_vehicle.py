@@ -793,14 +793,7 @@ class MavlinkVehicle(Vehicle):
         names = list(table) + (["NAV_MC_ALT_RAD"] if self.flavour.name == "px4" else [])
         values = await self.read_params(names)
         self.autopilot_params.update(values)
-        fields: dict[str, float] = {}
-        for name, (field_name, scale) in table.items():
-            value = values.get(name)
-            if value is not None and math.isfinite(value) and value > 0:
-                fields[field_name] = value * scale
-        self.autopilot_limits = AutopilotLimits(
-            **fields, source=tuple(name for name in table if name in values)
-        )
+        self.autopilot_limits = AutopilotLimits.from_params(values, table)
         rad = values.get("NAV_MC_ALT_RAD")
         if rad is not None and math.isfinite(rad) and 0 < rad < 10:
             self.takeoff_alt_rad_m = rad

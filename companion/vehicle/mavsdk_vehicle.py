@@ -181,14 +181,7 @@ class MavsdkVehicle(Vehicle):
         rad = values.get("NAV_MC_ALT_RAD")
         if rad is not None and math.isfinite(rad) and 0 < rad < 10:
             self.takeoff_alt_rad_m = rad
-        self.autopilot_limits = AutopilotLimits(
-            **{
-                field: values[name] * scale
-                for name, (field, scale) in PX4_LIMIT_PARAMS.items()
-                if name in values and math.isfinite(values[name]) and values[name] > 0
-            },
-            source=tuple(name for name in PX4_LIMIT_PARAMS if name in values),
-        )
+        self.autopilot_limits = AutopilotLimits.from_params(values, PX4_LIMIT_PARAMS)
 
     def _open_plugins(self) -> None:
         from mavsdk.plugins.action import Action
