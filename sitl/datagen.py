@@ -37,7 +37,7 @@ from PIL import Image
 
 from sitl.env import NavigationEnv
 from sitl.eval.baselines import EXPERTS, MAX_SPEED_M_S, ExpertPolicy, expert_class
-from sitl.eval.seeds import HELD_OUT_SCENARIOS, TRAIN_SEED_END, train_seeds
+from sitl.eval.seeds import HELD_OUT_SCENARIOS, data_seed_range, train_seeds
 from sitl.recovery import fly_recovery_episode
 from sitl.world import SCENARIOS, CameraConfig, Layout, generate_layout
 
@@ -210,9 +210,7 @@ def generate(
                     f"{scenario!r} is held out of training; pass --allow-held-out to record it "
                     "anyway (never train on it)"
                 )
-            if seed < 0 or seed + episodes > TRAIN_SEED_END:
-                raise ValueError(f"seeds must lie in [0, {TRAIN_SEED_END})")
-            seeds = list(range(seed, seed + episodes))
+            seeds = data_seed_range(seed, episodes)
         else:
             seeds = train_seeds(scenario, episodes, seed)
         env = NavigationEnv(scenario, camera, control_hz=control_hz, max_episode_s=max_episode_s)

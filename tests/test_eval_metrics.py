@@ -5,8 +5,16 @@ import itertools
 import numpy as np
 import pytest
 
+from sitl.datagen import generate
 from sitl.eval.metrics import aggregate, episode_metrics, horizontal_path_length_m
-from sitl.eval.seeds import EVAL_SEED_START, TRAIN_SEED_END, eval_seeds, train_seeds
+from sitl.eval.seeds import (
+    EVAL_SEED_START,
+    TRAIN_SEED_END,
+    VALIDATION_SEED_START,
+    eval_seeds,
+    train_seeds,
+    validation_seeds,
+)
 
 GOAL = (5.0, 0.0)
 
@@ -83,5 +91,16 @@ def test_seed_ranges_are_disjoint_and_barrier_is_held_out():
         train_seeds("barrier", 1)
     with pytest.raises(ValueError):
         train_seeds("box", 10, base_seed=TRAIN_SEED_END - 5)
+
+
+def test_data_runs_never_reach_the_validation_layouts(tmp_path):
+    """The layouts that choose a checkpoint (9000-9999) must never have been flown for data."""
+    last = train_seeds("box", 5, base_seed=VALIDATION_SEED_START - 5)[-1]
+    assert last == VALIDATION_SEED_START - 1
+    with pytest.raises(ValueError, match="validation layouts"):
+        train_seeds("box", 10, base_seed=VALIDATION_SEED_START - 5)
+    with pytest.raises(ValueError, match="validation layouts"):
+        generate(tmp_path, ["barrier"], episodes=2, seed=VALIDATION_SEED_START, allow_held_out=True)
+    assert set(validation_seeds("box", 1000)).isdisjoint(range(VALIDATION_SEED_START))
     with pytest.raises(ValueError):
         eval_seeds("moon", 1)

@@ -1,6 +1,8 @@
 """Disjoint layout-seed ranges, so no evaluation layout is ever seen in training.
 
 - Training seeds: [0, 10000). Evaluation seeds: [100000, ...).
+- Validation seeds: [9000, 10000), inside the training range but never flown for data:
+  ``train_seeds`` (and so every ``vlfly train data`` run) refuses them.
 - The ``barrier`` family is held out of training entirely (the paper evaluates it as the
   unseen, hard environment): ``train_seeds("barrier", ...)`` refuses, and training code must
   draw only from ``TRAINING_SCENARIOS``.
@@ -33,12 +35,22 @@ def eval_seeds(scenario: str, n: int, base_seed: int = 0) -> list[int]:
 
 
 def train_seeds(scenario: str, n: int, base_seed: int = 0) -> list[int]:
-    """``n`` training layout seeds inside [TRAIN_SEED_START, TRAIN_SEED_END)."""
+    """``n`` layout seeds to record data on: inside [TRAIN_SEED_START, VALIDATION_SEED_START),
+    so a data run can never reach the validation layouts that choose checkpoints."""
     _check_scenario(scenario)
     if scenario in HELD_OUT_SCENARIOS:
         raise ValueError(f"{scenario!r} is held out of training (evaluation only)")
-    if n < 0 or base_seed < 0 or base_seed + n > TRAIN_SEED_END:
-        raise ValueError(f"training seeds must lie in [0, {TRAIN_SEED_END})")
+    return data_seed_range(base_seed, n)
+
+
+def data_seed_range(base_seed: int, n: int) -> list[int]:
+    """Seeds ``base_seed .. base_seed+n-1``, refused unless all lie below the validation
+    layouts (also for a held-out family recorded with ``--allow-held-out``)."""
+    if n < 0 or base_seed < 0 or base_seed + n > VALIDATION_SEED_START:
+        raise ValueError(
+            f"training seeds must lie in [{TRAIN_SEED_START}, {VALIDATION_SEED_START}): "
+            f"{VALIDATION_SEED_START}-{TRAIN_SEED_END - 1} are the validation layouts"
+        )
     return [TRAIN_SEED_START + base_seed + i for i in range(n)]
 
 
