@@ -18,10 +18,11 @@ from typing import TYPE_CHECKING, Any
 
 from companion.camera.base import Frame, FrameSource
 from companion.control import Navigator
+from companion.control.config import VintPlannerConfig
 from companion.control.goal_seeker import GoalSeeker, SeekerLimits
 from companion.errors import ConfigError, ModelUnavailable
 from companion.mission import MissionResult, MissionRunner
-from companion.profile import MissionProfile, VintPlannerConfig
+from companion.profile import MissionProfile
 from companion.vehicle.base import Vehicle
 
 if TYPE_CHECKING:  # the route module is light, the navigator pulls in numpy only; typing only

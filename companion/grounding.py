@@ -19,7 +19,7 @@ import numpy as np
 
 from companion.errors import AmbiguousGoal as AmbiguousGoal  # re-exported: its old home
 from companion.errors import VlflyError
-from companion.profile import GroundingConfig
+from companion.grounding_config import GroundingConfig
 from models.instruction import DEFAULT_ITEMS, EncodeResult, Item, build_encoder
 from models.instruction.base import photo_prompt
 from models.retrieval import (

@@ -27,7 +27,8 @@ from companion.control.worker import NavigatorWorker
 from companion.errors import OperatorTookOver, SafetyTrip
 from companion.operator.control import OperatorCommand, OperatorControl
 from companion.operator.rc import StickWatcher
-from companion.profile import FailsafeAction, MissionProfile
+from companion.profile import MissionProfile
+from companion.safety.config import FailsafeAction
 from companion.safety.failsafe import Action, Clears, State, Trigger, TriggerPolicy
 from companion.safety.geofence import Geofence, fastest_stoppable_m_s
 from companion.safety.limits import SafetyLimits

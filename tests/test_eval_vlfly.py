@@ -63,7 +63,7 @@ def test_register_adds_both_methods():
 
 
 def test_policy_takes_the_mission_profiles_planner_defaults_and_overrides(layout):
-    from companion.profile import VintPlannerConfig
+    from companion.control.config import VintPlannerConfig
 
     profile = VintPlannerConfig(type="vint")
     assert VlflyPolicy(checkpoint="").planner.route_params() == profile.route_params()

@@ -173,8 +173,8 @@ def test_replay_reproduces_the_recorded_waypoints_exactly_and_report_draws_them(
     """A VLFly navigator on the committed checkpoint, its planner tapped as `vlfly fly` taps it,
     fed real images (the take-off scan's resets included); then `vlfly replay` and `report`."""
     from companion.app import planner_record, vint_navigator
+    from companion.control.config import VintPlannerConfig
     from companion.control.route import TopologicalRoute
-    from companion.profile import VintPlannerConfig
     from companion.recorder.planner_tap import tap_navigator
     from companion.recorder.plots import write_report
     from companion.recorder.replay import replay

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from companion.grounding import Grounder
-from companion.profile import GroundingConfig
+from companion.grounding_config import GroundingConfig
 from models.instruction import load_grounding_set
 from sitl.eval.gate_curve import Gate, choose, pareto, rates
 

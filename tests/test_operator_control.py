@@ -15,11 +15,11 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.operator.config import MqttConfig
 from companion.operator.control import OperatorCommand, Outcome
 from companion.operator.mavlink_desk import MavlinkCommandDesk
 from companion.operator.mqtt_link import MqttOperatorLink
 from companion.operator.rc import StickWatcher
-from companion.profile import MqttConfig
 from companion.streamer import SetpointStreamer
 from companion.types import VelocityCommand
 from companion.vehicle.mavlink.inbound import InboundCommand

@@ -308,8 +308,8 @@ def test_goal_confirmation_over_mqtt_shows_candidates_and_takes_the_operators_pi
     from pathlib import Path
 
     from companion.grounding import GroundingOutcome
+    from companion.operator.config import MqttConfig, MqttTlsConfig
     from companion.operator.goal_confirm import chosen_outcome, confirm_over_mqtt
-    from companion.profile import MqttConfig, MqttTlsConfig
     from models.instruction.base import EncodeResult
     from models.retrieval.ranker import RankedImage, Ranking
 

@@ -14,9 +14,9 @@ import pytest
 from PIL import Image
 
 from companion.app import vint_navigator
+from companion.control.config import VintPlannerConfig
 from companion.control.route import TopologicalRoute
 from companion.control.vlfly_navigator import VintGoalScorer
-from companion.profile import VintPlannerConfig
 from models.planner.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, load_checkpoint_with_meta
 from models.planner.inference import VintPlanner
 from models.planner.onnx_backend import GRAPHS, TOLERANCE, OnnxPlanner, onnx_planner

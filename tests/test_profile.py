@@ -9,18 +9,16 @@ import pytest
 import yaml
 from pydantic import BaseModel
 
-from companion.errors import ConfigError
-from companion.profile import (
+from companion.config_base import (
     COMMAND_AGE_MAX_S,
     CONFIRM_MAX_S,
     CONNECT_WAIT_MAX_S,
     LANDING_MAX_S,
     MISSION_MAX_S,
     PAUSE_MAX_S,
-    MissionProfile,
-    load_profile,
-    parse_profile,
 )
+from companion.errors import ConfigError
+from companion.profile import MissionProfile, load_profile, parse_profile
 
 PROFILES = sorted(Path(__file__).parent.parent.joinpath("mission_profiles").glob("*.yaml"))
 
@@ -180,7 +178,7 @@ def test_vint_profile_warns_when_the_control_rate_spaces_plans_unlike_training(
 def test_sim_scenarios_match_the_simulator():
     from typing import get_args
 
-    from companion.profile import SimScenario
+    from companion.sim_config import SimScenario
     from sitl.world import SCENARIOS
 
     assert get_args(SimScenario) == tuple(SCENARIOS)

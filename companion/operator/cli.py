@@ -19,8 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import ConfigError
+from companion.operator.config import MqttConfig, MqttTlsConfig
 from companion.operator.mqtt_link import make_client
-from companion.profile import MqttConfig, MqttTlsConfig, load_profile
+from companion.profile import load_profile
 
 COMMANDS = ("pause", "resume", "abort", "land", "status", "confirm")
 

@@ -16,9 +16,9 @@ import time
 from dataclasses import replace
 from typing import Any
 
+from companion.operator.config import MqttConfig
 from companion.operator.mqtt_link import make_client
 from companion.operator.schema import CommandRejected, CommandReply, CommandValidator
-from companion.profile import MqttConfig
 
 log = logging.getLogger(__name__)
 

@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import ConfigError
+from companion.operator.config import MqttConfig
 from companion.operator.control import OperatorCommand, OperatorControl
 from companion.operator.schema import CommandRejected, CommandReply, CommandValidator
-from companion.profile import MqttConfig
 
 log = logging.getLogger(__name__)
 

@@ -89,7 +89,7 @@ class Rates:
 def ground_rows(examples, pool_dir: Path, items) -> dict[str, np.ndarray]:
     """The gate's signals for every example over one pool (see the module docstring)."""
     from companion.grounding import Grounder
-    from companion.profile import GroundingConfig
+    from companion.grounding_config import GroundingConfig
     from models.instruction.base import photo_prompt
     from models.instruction.embedding import EmbeddingEncoder
 

@@ -142,7 +142,7 @@ class VlflyPolicy:
         route_expert: str = "holonomic",
         **planner: Any,
     ) -> None:
-        from companion.profile import VintPlannerConfig
+        from companion.control.config import VintPlannerConfig
 
         unused = sorted(set(planner) & _NOT_FROM_PROFILE)
         if unused:
@@ -170,7 +170,7 @@ class VlflyPolicy:
     def reset(self, layout: Layout) -> None:
         from companion.app import vint_navigator
         from companion.control.route import TopologicalRoute
-        from companion.profile import LimitsConfig
+        from companion.safety.config import LimitsConfig
 
         if self.fixed_route is not None:  # recorded beforehand (a route pool's route)
             images, self.route_goal_distance_m = list(self.fixed_route), float("nan")
