@@ -133,8 +133,9 @@ def evaluate(
         found[Trigger.POSITION] = problem
     if th.check_estimator and t.estimator_ok is False:
         found[Trigger.ESTIMATOR] = f"autopilot estimator not usable ({t.estimator_detail})"
-    if problem is None and fence.enabled and inputs.home is not None:
-        rel = position_relative_to_home(t.position_ned, inputs.home)
+    position = t.position_ned  # not None when there is no position problem
+    if problem is None and position is not None and fence.enabled and inputs.home is not None:
+        rel = position_relative_to_home(position, inputs.home)
         # The uncertainty is horizontal (dead reckoning); height is measured.
         margin = min(
             fence.horizontal_margin_m(rel.north_m, rel.east_m) - fence_inflation_m(t),
@@ -187,9 +188,9 @@ def _navigation_problems(inputs: MonitorInputs, th: MonitorThresholds) -> dict[T
     camera = inputs.camera
     if th.camera_required and camera is not None:
         if camera.frame_age_s is None or not camera.frame_age_s <= th.camera_timeout_s:
-            age = "no frame" if camera.frame_age_s is None else f"{camera.frame_age_s:.2f} s"
+            shown = "no frame" if camera.frame_age_s is None else f"{camera.frame_age_s:.2f} s"
             found[Trigger.CAMERA_STALE] = (
-                f"newest camera frame {age} (limit {th.camera_timeout_s} s)"
+                f"newest camera frame {shown} (limit {th.camera_timeout_s} s)"
             )
         elif camera.frozen_s >= th.camera_frozen_s:
             found[Trigger.CAMERA_FROZEN] = (
@@ -233,7 +234,8 @@ class FrozenPictureDetector:
         h, w = image_rgb.shape[:2]
         rows = np.linspace(0, h - 1, self.grid).astype(int)
         cols = np.linspace(0, w - 1, self.grid).astype(int)
-        return image_rgb[np.ix_(rows, cols)].astype(np.float32).mean(axis=-1)
+        grey: np.ndarray = image_rgb[np.ix_(rows, cols)].astype(np.float32).mean(axis=-1)
+        return grey
 
     def update(
         self, now_s: float, image_rgb: np.ndarray | None, sequence: int | None, telemetry: Telemetry
