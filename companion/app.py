@@ -23,6 +23,7 @@ from companion.control.goal_seeker import GoalSeeker, SeekerLimits
 from companion.errors import ConfigError, ModelUnavailable
 from companion.mission import MissionResult, MissionRunner
 from companion.profile import MissionProfile
+from companion.vehicle import kinds as vehicle_kinds
 from companion.vehicle.base import Vehicle
 
 if TYPE_CHECKING:  # the route module is light, the navigator pulls in numpy only; typing only
@@ -35,56 +36,9 @@ log = logging.getLogger(__name__)
 
 
 def build_vehicle(profile: MissionProfile) -> Vehicle:
-    config = profile.vehicle
-    if config.type == "tello":
-        return build_tello(profile)
-    if config.type == "mavsdk":
-        from companion.vehicle.mavsdk_vehicle import MavsdkVehicle
-
-        return MavsdkVehicle(config.connection, link_timeout_s=config.heartbeat_timeout_s)
-    from companion.vehicle.mavlink import MavlinkVehicle
-    from companion.vehicle.signing import load_signing_key
-
-    signing = config.signing
-    return MavlinkVehicle(
-        config.connection,
-        flavour=config.type,
-        autopilot_system_id=config.autopilot_system_id,
-        autopilot_component_id=config.autopilot_component_id,
-        companion_system_id=config.companion_system_id,
-        companion_component_id=config.companion_component_id,
-        baud=config.baud,
-        link_timeout_s=config.heartbeat_timeout_s,
-        ardupilot_hold=config.ardupilot_hold,
-        signing_key=None if signing is None else load_signing_key(signing.key_file),
-        signing_link_id=0 if signing is None else signing.link_id,
-    )
-
-
-def build_tello(profile: MissionProfile) -> Vehicle:
-    """The Tello backend (imported only here: a PX4 user loads no Tello code)."""
-    from companion.vehicle.tello import StickCalibration, TelloVehicle
-
-    config = profile.vehicle
-    cal = config.calibration
-    return TelloVehicle(
-        config.host,
-        command_port=config.command_port,
-        state_port=config.state_port,
-        local_command_port=config.local_command_port,
-        calibration=StickCalibration(
-            rc_per_m_s=cal.rc_per_m_s,
-            rc_per_m_s_vertical=cal.rc_per_m_s_vertical,
-            rc_per_rad_s=cal.rc_per_rad_s,
-            dead_band=cal.dead_band,
-        ),
-        link_timeout_s=config.heartbeat_timeout_s,
-        reply_timeout_s=config.reply_timeout_s,
-        attempts=config.attempts,
-        keepalive_s=config.keepalive_s,
-        takeoff_timeout_s=config.takeoff_timeout_s,
-        stream_video=profile.camera.type == "tello",
-    )
+    """The backend `vehicle.type` names (imported only now: a PX4 user loads no Tello or
+    MAVSDK code), built from the `vehicle:` section by its `from_config`."""
+    return vehicle_kinds.build_vehicle(profile.vehicle, stream_video=profile.camera.type == "tello")
 
 
 def build_camera(profile: MissionProfile, sdp_path: Path | None = None) -> FrameSource | None:

@@ -26,7 +26,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any, Self
 
 from companion.errors import (
     LinkLostError,
@@ -49,6 +49,10 @@ from companion.vehicle.flavours import (
     PX4_LIMIT_PARAMS,
     TAKEOFF_END_MARGIN_M,
 )
+
+if TYPE_CHECKING:
+    from companion.vehicle.mavsdk_config import MavsdkVehicleConfig
+
 
 log = logging.getLogger(__name__)
 
@@ -128,6 +132,12 @@ class MavsdkVehicle(Vehicle):
         self.watchdog_hand_backs = 0
 
     # --- lifecycle -------------------------------------------------------------------------
+
+    @classmethod
+    def from_config(cls, config: MavsdkVehicleConfig, *, stream_video: bool = False) -> Self:
+        """The vehicle a `vehicle: {type: mavsdk}` section describes (`stream_video` is the
+        Tello's and is not used here)."""
+        return cls(config.connection, link_timeout_s=config.heartbeat_timeout_s)
 
     async def connect(self, timeout_s: float = 30) -> None:
         try:

@@ -31,7 +31,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, Self
 
 from companion.errors import (
     LinkLostError,
@@ -47,6 +47,10 @@ from companion.vehicle.base import (
 )
 from companion.vehicle.dead_reckoning import DeadReckoning
 from companion.vehicle.tello_protocol import COMMAND_PORT, STATE_PORT, parse_state
+
+if TYPE_CHECKING:
+    from companion.vehicle.tello_config import TelloVehicleConfig
+
 
 log = logging.getLogger(__name__)
 
@@ -189,6 +193,30 @@ class TelloVehicle(Vehicle):
         self.status_log: list[tuple[str, str]] = []  # what would go to a GCS: (severity, text)
 
     # --- lifecycle -------------------------------------------------------------------------
+
+    @classmethod
+    def from_config(cls, config: TelloVehicleConfig, *, stream_video: bool = False) -> Self:
+        """The vehicle a `vehicle: {type: tello}` section describes; `stream_video`: the
+        profile's camera is the drone's own (`camera.type: tello`), so `streamon` is sent."""
+        cal = config.calibration
+        return cls(
+            config.host,
+            command_port=config.command_port,
+            state_port=config.state_port,
+            local_command_port=config.local_command_port,
+            calibration=StickCalibration(
+                rc_per_m_s=cal.rc_per_m_s,
+                rc_per_m_s_vertical=cal.rc_per_m_s_vertical,
+                rc_per_rad_s=cal.rc_per_rad_s,
+                dead_band=cal.dead_band,
+            ),
+            link_timeout_s=config.heartbeat_timeout_s,
+            reply_timeout_s=config.reply_timeout_s,
+            attempts=config.attempts,
+            keepalive_s=config.keepalive_s,
+            takeoff_timeout_s=config.takeoff_timeout_s,
+            stream_video=stream_video,
+        )
 
     async def connect(self, timeout_s: float = 30) -> None:
         try:

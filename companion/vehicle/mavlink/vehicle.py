@@ -20,7 +20,7 @@ import contextlib
 import time
 from collections.abc import Callable
 from contextlib import nullcontext
-from typing import Any
+from typing import TYPE_CHECKING, Any, Self
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -47,6 +47,10 @@ from companion.vehicle.mavlink.modes import ModeArbiter
 from companion.vehicle.mavlink.setpoints import SetpointSender
 from companion.vehicle.mavlink.statustext import StatusTextChunker
 from companion.vehicle.mavlink.transport import Address
+
+if TYPE_CHECKING:
+    from companion.vehicle.mavlink.config import MavlinkVehicleConfig
+
 
 ONBOARD_COMPONENT_ID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 
@@ -147,6 +151,27 @@ class MavlinkVehicle(Vehicle):
         self.telemetry_requests: dict[str, str] = {}  # message -> what the autopilot answered
 
     # --- lifecycle -------------------------------------------------------------------------
+
+    @classmethod
+    def from_config(cls, config: MavlinkVehicleConfig, *, stream_video: bool = False) -> Self:
+        """The vehicle a `vehicle: {type: px4 | ardupilot}` section describes (its video, if
+        any, is a separate camera: `stream_video` is the Tello's and is not used here)."""
+        from companion.vehicle.signing import load_signing_key
+
+        signing = config.signing
+        return cls(
+            config.connection,
+            flavour=config.type,
+            autopilot_system_id=config.autopilot_system_id,
+            autopilot_component_id=config.autopilot_component_id,
+            companion_system_id=config.companion_system_id,
+            companion_component_id=config.companion_component_id,
+            baud=config.baud,
+            link_timeout_s=config.heartbeat_timeout_s,
+            ardupilot_hold=config.ardupilot_hold,
+            signing_key=None if signing is None else load_signing_key(signing.key_file),
+            signing_link_id=0 if signing is None else signing.link_id,
+        )
 
     async def connect(self, timeout_s: float = 30) -> None:
         if self._link.is_open:
