@@ -39,7 +39,7 @@ $(STAMP): $(CORE_STAMP)
 setup: $(STAMP)
 
 demo: $(CORE_STAMP)
-	$(PY) -m companion.cli demo --profile mission_profiles/px4_sitl_vlfly.yaml --out $(OUT) \
+	$(PY) -m vlfly_tools.cli demo --profile mission_profiles/px4_sitl_vlfly.yaml --out $(OUT) \
 		--instruction "$(INSTRUCTION)"
 
 test: $(STAMP)

@@ -23,7 +23,7 @@ sys.modules.setdefault("triton", None)  # see tests/conftest.py: EGL + triton's 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from companion.demo import run_demo  # noqa: E402
+from vlfly_tools.demo import run_demo  # noqa: E402
 
 PROFILE = REPO / "mission_profiles" / "px4_sitl_vlfly.yaml"
 PLANNER_FIELDS = (

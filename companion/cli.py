@@ -1,4 +1,11 @@
-"""`vlfly`: the command line (demo, sim, fly, check)."""
+"""`vlfly`'s onboard sub-commands and the runner every `vlfly` sub-command goes through.
+
+The onboard ones (fly, ground, operator, doctor, check, tello, replay, report) need only the app
+and the models. The full `vlfly` entry point is `vlfly_tools.cli`, which adds the commands that
+need the simulator or a workstation (demo, sim, eval, train, route) to these `COMMANDS`; the
+companion core never imports `sitl`. `python -m companion.cli` is the onboard part alone, as a
+companion computer installed without the simulator would run it.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +14,51 @@ import asyncio
 import json
 import logging
 import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TextIO
 
-from companion.errors import ConfigError, VlflyError
-from companion.grounding import AmbiguousGoal
+from companion.errors import AmbiguousGoal, ConfigError, VlflyError
+
+
+@dataclass(frozen=True)
+class Command:
+    """One `vlfly` sub-command. With `arguments`, `vlfly` parses its options and `run` gets the
+    `argparse.Namespace`; without, the rest of the command line goes to `run` unparsed (a tool
+    with its own parser, so `vlfly NAME --help` is that tool's help)."""
+
+    name: str
+    help: str
+    run: Callable[..., int]
+    arguments: Callable[[argparse.ArgumentParser], None] | None = None
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """A command's --json report (the parent folder made if needed)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, sort_keys=True, default=float) + "\n")
+
+
+def progress_printer(stream: TextIO = sys.stderr) -> Callable[[str], None]:
+    """One line per mission phase and failsafe change, stamped with the time since start."""
+    import time
+
+    start = time.monotonic()
+
+    def say(text: str) -> None:
+        print(f"[{time.monotonic() - start:6.1f} s] {text}", file=stream, flush=True)
+
+    return say
+
+
+def exit_code(outcome: str) -> int:
+    """0 reached; 130 stopped by a signal (as a shell reports Ctrl-C); 1 anything else."""
+    return {"reached": 0, "stopped": 130}.get(outcome, 1)
+
+
+def _check_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("profile", type=Path)
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -22,10 +70,16 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_doctor(args: argparse.Namespace) -> int:
-    import asyncio
-    import json
+def _doctor_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("profile", type=Path)
+    parser.add_argument("--log-dir", type=Path, default=None,
+                        help="check this folder for room (default: recorder.dir)")  # fmt: skip
+    parser.add_argument("--listen", type=float, default=3.0,
+                        help="seconds to measure telemetry and camera rates")  # fmt: skip
+    parser.add_argument("--json", type=Path, default=None)
 
+
+def _cmd_doctor(args: argparse.Namespace) -> int:
     from companion.doctor import Doctor, results_json
 
     print(f"vlfly doctor: {args.profile}", flush=True)
@@ -44,121 +98,26 @@ def _cmd_doctor(args: argparse.Namespace) -> int:
     return 0 if not failed else 1
 
 
-def _ground_for_flight(profile, instruction: str | None):
-    """Ground the mission's instruction (CLI flag or profile) before anything flies."""
-    from companion.grounding import Grounder, format_outcome
-    from companion.profile import GroundingConfig
-
-    config = profile.grounding or GroundingConfig()
-    instruction = instruction or config.instruction
-    if not instruction:
-        return None
-    outcome = Grounder(config).ground(instruction)
-    mqtt = profile.operator.mqtt
-    ask = outcome.ambiguous or config.confirm_always
-    if ask and config.on_ambiguous == "ask" and mqtt is not None and not sys.stdin.isatty():
-        outcome = _confirm_over_mqtt(mqtt, outcome, config)
-    else:
-        outcome = resolve_ambiguity(outcome, config.on_ambiguous, config.top_k,
-                                    always=config.confirm_always)  # fmt: skip
-    print(format_outcome(outcome, config.top_k), flush=True)
-    return outcome
-
-
-def _confirm_over_mqtt(mqtt, outcome, config):
-    """The operator picks the goal on P/goal / P/command before anything arms (no terminal)."""
-    from companion.operator.goal_confirm import chosen_outcome, confirm_over_mqtt
-
-    print(f"waiting up to {config.confirm_timeout_s:g} s for the operator to confirm the goal "
-          f"over MQTT ({mqtt.topic_prefix}/goal)", file=sys.stderr, flush=True)  # fmt: skip
-    choice = asyncio.run(confirm_over_mqtt(mqtt, outcome, config.top_k, config.confirm_timeout_s))
-    if choice is None:
-        raise AmbiguousGoal(outcome, "the operator refused or did not answer over MQTT")
-    return chosen_outcome(outcome, choice)
-
-
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from companion.demo import format_report, record_scene_routes, run_demo
-    from companion.profile import load_profile
-
-    profile = load_profile(args.profile)
-    wants = args.instruction or (profile.grounding and profile.grounding.instruction)
-    vint = (args.planner or profile.planner.type) == "vint"
-    pool = (
-        record_scene_routes(args.profile, args.out, args.scenario, args.seed)
-        if (wants and vint)
-        else None
+def _fly_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--profile", type=Path, required=True)
+    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--instruction", default=None, help="ground it first; refuse if ambiguous")
+    parser.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        help="the flight's MCAP file (default: recorder.dir/<name>-<UTC time>.mcap)",
     )
-    if pool is not None:  # a multi-goal scene: ground over a route to each of its goals
-        print(f"recorded a route to each goal of the scene: {pool}", flush=True)
-        profile = with_route_pool(profile, pool)
-    grounding = _ground_for_flight(profile, args.instruction)
-    report = run_demo(
-        args.profile,
-        args.out,
-        args.json,
-        args.scenario,
-        args.seed,
-        args.gcs_port,
-        grounding,
-        planner=args.planner,
-        progress=progress_printer(),
-    )
-    print("mission finished:\n" + format_report(report, args.out))
-    if report["outcome"] == "stopped":
-        return exit_code("stopped")
-    return 0 if report["reached_goal"] and report["collisions"] == 0 else 1
-
-
-def with_route_pool(profile, pool: Path):
-    """The profile grounding over the routes in ``pool`` (`pool_layout: routes`)."""
-    from companion.profile import GroundingConfig
-
-    grounding = (profile.grounding or GroundingConfig()).model_copy(
-        update={"pool": pool, "pool_layout": "routes"}
-    )
-    return profile.model_copy(update={"grounding": grounding})
-
-
-def with_grounded_route(profile, grounding):
-    """Over a route pool, the planner flies the route the grounding chose."""
-    from companion.profile import VintPlannerConfig
-
-    best = grounding.ranking.best if grounding is not None else None
-    if best is None or best.route is None:
-        return profile
-    if not isinstance(profile.planner, VintPlannerConfig):
-        raise ConfigError(
-            "grounding.pool_layout: routes chose a route, but planner.type is not 'vint'"
-        )
-    planner = profile.planner.model_copy(update={"route": best.path.parent, "goal_image": None})
-    return profile.model_copy(update={"planner": planner})
-
-
-def progress_printer(stream=sys.stderr):
-    """One line per mission phase and failsafe change, stamped with the time since start."""
-    import time
-
-    start = time.monotonic()
-
-    def say(text: str) -> None:
-        print(f"[{time.monotonic() - start:6.1f} s] {text}", file=stream, flush=True)
-
-    return say
-
-
-def exit_code(outcome: str) -> int:
-    """0 reached; 130 stopped by a signal (as a shell reports Ctrl-C); 1 anything else."""
-    return {"reached": 0, "stopped": 130}.get(outcome, 1)
+    parser.add_argument("--no-record", action="store_true", help="write no flight recording")
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
     from companion.app import build_navigator, fly_mission, recording_path
+    from companion.flight_grounding import ground_for_flight, with_grounded_route
     from companion.profile import load_profile
-    from companion.report import write_json
 
     profile = load_profile(args.profile)
-    grounding = _ground_for_flight(profile, args.instruction)  # refuses when ambiguous
+    grounding = ground_for_flight(profile, args.instruction)  # refuses when ambiguous
     profile = with_grounded_route(profile, grounding)  # over a route pool: the chosen route
     navigator = build_navigator(profile)
     recording = None if args.no_record else args.record or recording_path(profile)
@@ -193,15 +152,29 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     return exit_code(result.outcome)
 
 
+def _operator_arguments(parser: argparse.ArgumentParser) -> None:
+    from companion.operator.cli import add_arguments
+
+    add_arguments(parser)
+
+
 def _cmd_operator(args: argparse.Namespace) -> int:
     from companion.operator.cli import run
 
     return run(args)
 
 
-def _load_grounder(profile_path: Path | None):
+def _ground_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("instruction")
+    parser.add_argument("--profile", type=Path, default=None, help="its grounding: section")
+    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--top-k", type=int, default=None)
+
+
+def _load_grounder(profile_path: Path | None) -> Any:
     from companion.grounding import Grounder
-    from companion.profile import GroundingConfig, load_profile
+    from companion.grounding_config import GroundingConfig
+    from companion.profile import load_profile
 
     config = GroundingConfig()
     if profile_path is not None:
@@ -209,31 +182,8 @@ def _load_grounder(profile_path: Path | None):
     return Grounder(config)
 
 
-def resolve_ambiguity(outcome, on_ambiguous: str, top_k: int, *, always: bool = False):
-    """Ask the operator to pick a goal (only on a terminal), or refuse. Returns the outcome
-    with the chosen entry first, or raises AmbiguousGoal. `always`: ask even when clear."""
-    from dataclasses import replace
-
-    from companion.grounding import format_outcome
-
-    if not outcome.ambiguous and not always:
-        return outcome
-    if on_ambiguous != "ask" or not sys.stdin.isatty():
-        raise AmbiguousGoal(outcome)
-    print(format_outcome(outcome, top_k))
-    answer = input(f"ambiguous goal: pick 1-{top_k} or press Enter to abort: ").strip()
-    if not answer.isdigit() or not 1 <= int(answer) <= min(top_k, len(outcome.ranking.entries)):
-        raise AmbiguousGoal(outcome)
-    entries = list(outcome.ranking.entries)
-    chosen = entries.pop(int(answer) - 1)
-    ranking = replace(outcome.ranking, entries=[chosen, *entries], ambiguous=False,
-                      reason=f"operator chose {chosen.path.name}")  # fmt: skip
-    return replace(outcome, ranking=ranking)
-
-
 def _cmd_ground(args: argparse.Namespace) -> int:
     from companion.grounding import format_outcome
-    from companion.report import write_json
 
     grounder = _load_grounder(args.profile)
     outcome = grounder.ground(args.instruction)
@@ -242,53 +192,6 @@ def _cmd_ground(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, {**outcome.to_dict(top_k), "setup_ms": grounder.setup_ms})
     return 3 if outcome.ambiguous else 0
-
-
-def _cmd_sim(argv: list[str]) -> int:
-    # The simulator is a developer tool shipped beside the app; the companion core never
-    # imports it, only this sub-command does, lazily.
-    from sitl.realtime import main as sim_main
-
-    return sim_main(argv)
-
-
-def _cmd_eval(argv: list[str]) -> int:
-    # Lockstep evaluation lives with the simulator (privileged baselines need its layouts).
-    from sitl.eval.__main__ import main as eval_main
-
-    return eval_main(argv)
-
-
-def _cmd_train(argv: list[str]) -> int:
-    """`vlfly train data ...` records expert demonstrations; `vlfly train model ...` trains;
-    `vlfly train average ...` writes the weight average of fine-tuned files."""
-    if argv[:1] == ["data"]:
-        from sitl.datagen import main as datagen_main
-
-        return datagen_main(argv[1:])
-    if argv[:1] == ["model"]:
-        from models.planner.train import main as train_main
-
-        return train_main(argv[1:])
-    if argv[:1] == ["average"]:
-        from models.planner.average import main as average_main
-
-        return average_main(argv[1:])
-    print("usage: vlfly train data --out DIR --scenario box ... | vlfly train model --config "
-          "models/planner/train_config.yaml --data DIR --out DIR | vlfly train average --out "
-          "FILE A.pt B.pt", file=sys.stderr)  # fmt: skip
-    return 2
-
-
-def _cmd_route(argv: list[str]) -> int:
-    """`vlfly route record ...`: save a topological route from a flown log or the simulator."""
-    if argv[:1] == ["record"]:
-        from companion.route_record import main as record_main
-
-        return record_main(argv[1:])
-    print("usage: vlfly route record (--video FILE | --scenario box --seed N) --out DIR "
-          "[--period 1.0]", file=sys.stderr)  # fmt: skip
-    return 2
 
 
 def _cmd_tello(argv: list[str]) -> int:
@@ -313,100 +216,50 @@ def _cmd_report(argv: list[str]) -> int:
     return report_main(argv)
 
 
-# Sub-commands that hand their arguments to a tool's own parser.
-PASSTHROUGH = {"sim": _cmd_sim, "eval": _cmd_eval, "train": _cmd_train, "route": _cmd_route,
-               "tello": _cmd_tello, "replay": _cmd_replay, "report": _cmd_report}  # fmt: skip
+# In `vlfly --help` order; `vlfly_tools.cli` puts its commands between and around these.
+PARSED_COMMANDS: tuple[Command, ...] = (
+    Command("fly", "fly the profile's mission on a real or SITL vehicle", _cmd_fly,
+            _fly_arguments),
+    Command("ground", "instruction -> item -> ranked goal images", _cmd_ground, _ground_arguments),
+    Command("operator", "command and watch a mission over MQTT", _cmd_operator,
+            _operator_arguments),
+    Command("doctor", "check this machine can fly the profile: link, telemetry rates, camera, "
+            "models and their speed, disk", _cmd_doctor, _doctor_arguments),
+    Command("check", "validate a mission profile", _cmd_check, _check_arguments),
+)  # fmt: skip
+PASSTHROUGH_COMMANDS: tuple[Command, ...] = (
+    Command("tello", "measure a Tello's stick response (vlfly tello calibrate)", _cmd_tello),
+    Command("replay", "re-run the planner on a flight recording (FLIGHT.mcap)", _cmd_replay),
+    Command("report", "plots of a flight recording (FLIGHT.mcap)", _cmd_report),
+)
+COMMANDS: tuple[Command, ...] = (*PARSED_COMMANDS, *PASSTHROUGH_COMMANDS)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from typing import get_args
-
-    from companion.profile import SimScenario
-
+def build_parser(commands: Sequence[Command] = COMMANDS) -> argparse.ArgumentParser:
+    """The `vlfly` parser over `commands` (a pass-through one is listed, its options are not)."""
     parser = argparse.ArgumentParser(prog="vlfly", description="VLFly companion computer app")
     parser.add_argument("-v", "--verbose", action="count", default=0)
     sub = parser.add_subparsers(dest="command", required=True)
-
-    demo = sub.add_parser("demo", help="fly a SITL mission end to end (simulator + companion)")
-    demo.add_argument("--profile", type=Path, default=Path("mission_profiles/px4_sitl.yaml"))
-    demo.add_argument("--out", type=Path, default=Path("out/demo"), help="plots and reports")
-    demo.add_argument("--json", type=Path, default=None, help="also write the report here")
-    demo.add_argument("--scenario", choices=get_args(SimScenario), default=None)
-    demo.add_argument("--seed", type=int, default=None)
-    demo.add_argument("--gcs-port", type=int, default=14550, help="where the sim's GCS link sends")
-    demo.add_argument("--planner", choices=("goal_seeker", "vint"), default=None,
-                      help="override the profile's planner: goal_seeker flies the reference "
-                      "path from telemetry; vint records a route with the expert, then flies "
-                      "it by camera only (VLFly)")  # fmt: skip
-    demo.add_argument("--instruction", default=None,
-                      help="ground this sentence first; refuse if it is ambiguous or names "
-                      "something other than the scenario's goal")  # fmt: skip
-    demo.set_defaults(handler=_cmd_demo)
-
-    fly = sub.add_parser("fly", help="fly the profile's mission on a real or SITL vehicle")
-    fly.add_argument("--profile", type=Path, required=True)
-    fly.add_argument("--json", type=Path, default=None)
-    fly.add_argument("--instruction", default=None, help="ground it first; refuse if ambiguous")
-    fly.add_argument(
-        "--record",
-        type=Path,
-        default=None,
-        help="the flight's MCAP file (default: recorder.dir/<name>-<UTC time>.mcap)",
-    )
-    fly.add_argument("--no-record", action="store_true", help="write no flight recording")
-    fly.set_defaults(handler=_cmd_fly)
-
-    ground = sub.add_parser("ground", help="instruction -> item -> ranked goal images")
-    ground.add_argument("instruction")
-    ground.add_argument("--profile", type=Path, default=None, help="its grounding: section")
-    ground.add_argument("--json", type=Path, default=None)
-    ground.add_argument("--top-k", type=int, default=None)
-    ground.set_defaults(handler=_cmd_ground)
-
-    operator = sub.add_parser("operator", help="command and watch a mission over MQTT")
-    from companion.operator.cli import add_arguments as operator_arguments
-
-    operator_arguments(operator)
-    operator.set_defaults(handler=_cmd_operator)
-
-    doctor = sub.add_parser("doctor", help="check this machine can fly the profile: link, "
-                            "telemetry rates, camera, models and their speed, disk")  # fmt: skip
-    doctor.add_argument("profile", type=Path)
-    doctor.add_argument("--log-dir", type=Path, default=None,
-                        help="check this folder for room (default: recorder.dir)")  # fmt: skip
-    doctor.add_argument("--listen", type=float, default=3.0,
-                        help="seconds to measure telemetry and camera rates")  # fmt: skip
-    doctor.add_argument("--json", type=Path, default=None)
-    doctor.set_defaults(handler=_cmd_doctor)
-
-    check = sub.add_parser("check", help="validate a mission profile")
-    check.add_argument("profile", type=Path)
-    check.set_defaults(handler=_cmd_check)
-
-    sub.add_parser("sim", help="run the simulator in real time (see vlfly sim --help)",
-                   add_help=False)  # fmt: skip
-    sub.add_parser("eval", help="lockstep evaluation: NE / OS / SR / SPL (vlfly eval --help)",
-                   add_help=False)  # fmt: skip
-    sub.add_parser("train", help="expert demonstrations (train data) and ViNT training "
-                   "(train model), weight averaging (train average)", add_help=False)  # fmt: skip
-    sub.add_parser("route", help="record a topological route (vlfly route record --help)",
-                   add_help=False)  # fmt: skip
-    sub.add_parser("tello", help="measure a Tello's stick response (vlfly tello calibrate)",
-                   add_help=False)  # fmt: skip
-    sub.add_parser("replay", help="re-run the planner on a flight recording (FLIGHT.mcap)",
-                   add_help=False)  # fmt: skip
-    sub.add_parser("report", help="plots of a flight recording (FLIGHT.mcap)",
-                   add_help=False)  # fmt: skip
+    for command in commands:
+        if command.arguments is None:
+            sub.add_parser(command.name, help=command.help, add_help=False)
+            continue
+        parsed = sub.add_parser(command.name, help=command.help)
+        command.arguments(parsed)
+        parsed.set_defaults(handler=command.run)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, commands: Sequence[Command] = COMMANDS) -> int:
+    """Run one sub-command of `commands`; the exit code says how it ended (0 done, 1 failed,
+    2 a bad profile or usage, 3 an ambiguous goal refused, 130 interrupted)."""
     argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] in PASSTHROUGH:
-        command, rest = PASSTHROUGH[argv[0]], argv[1:]
+    passthrough = {c.name: c.run for c in commands if c.arguments is None}
+    if argv and argv[0] in passthrough:
+        command, rest = passthrough[argv[0]], argv[1:]
         handler = lambda: command(rest)  # noqa: E731
     else:
-        args = build_parser().parse_args(argv)
+        args = build_parser(commands).parse_args(argv)
         logging.basicConfig(
             level=logging.WARNING - 10 * args.verbose,
             format="%(asctime)s %(levelname)s %(name)s: %(message)s",

@@ -12,11 +12,13 @@ package-level import graph. Two rules:
      models run onboard and on a workstation, with or without the app;
    - `companion` (the onboard app) imports `models` and `vlfly_common`, never `sitl`: the
      simulator reaches the app only over its wires (MAVLink, Tello SDK, RTP video);
-   - `sitl` imports all three: it drives the app over those wires, evaluates the models and
-     launches the companion's entry points.
-   The tools that need the simulator but still sit inside `companion` are ALLOW_LISTED until
-   they move to their own package (issue 34); an entry that no longer matches is reported, so
-   the list only shrinks.
+   - `sitl` imports those three: it drives the app over those wires, evaluates the models and
+     launches the companion's entry points;
+   - `vlfly_tools` (the full `vlfly` command line, the demo, route recording) imports all four,
+     and none of them imports it: the workstation tools sit on top.
+   ALLOW_LISTED holds imports tolerated against these rules while code waits to move; it is
+   empty since issue 34 moved the simulator tools out of `companion` into `vlfly_tools`. An
+   entry that no longer matches is reported, so the list only shrinks.
 2. No cycle between the packages in the graph that remains (the allow-listed imports left out):
    a cycle is printed as a chain of packages, each link with one file:line that makes it.
 """
@@ -29,23 +31,19 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-PACKAGES = ("companion", "models", "sitl", "vlfly_common")
+PACKAGES = ("companion", "models", "sitl", "vlfly_common", "vlfly_tools")
 ALLOWED: dict[str, frozenset[str]] = {
     "vlfly_common": frozenset(),
     "models": frozenset({"vlfly_common"}),
     "companion": frozenset({"models", "vlfly_common"}),
     "sitl": frozenset({"companion", "models", "vlfly_common"}),
+    "vlfly_tools": frozenset({"companion", "models", "sitl", "vlfly_common"}),
 }
-# (file, imported module or a package prefix of it): companion -> sitl imports tolerated until
-# issue 34 moves these simulator tools out of the onboard app (demo, route recording, and the
-# CLI's `vlfly sim` / `vlfly eval` / `vlfly train data` launchers). Do not add to this list.
-ALLOW_LISTED: tuple[tuple[str, str], ...] = (
-    ("companion/demo.py", "sitl"),  # issue 34: the demo moves out of companion
-    ("companion/route_record.py", "sitl"),  # issue 34: route recording moves out of companion
-    ("companion/cli.py", "sitl.realtime"),  # issue 34: `vlfly sim` launches the simulator
-    ("companion/cli.py", "sitl.eval.__main__"),  # issue 34: `vlfly eval` runs the evaluation
-    ("companion/cli.py", "sitl.datagen"),  # issue 34: `vlfly train data` records demonstrations
-)
+# (file, imported module or a package prefix of it): imports that break the rules above but are
+# tolerated until their code moves. Empty: issue 34 moved the last ones (the demo, route
+# recording and the CLI's `vlfly sim` / `eval` / `train data` launchers) into vlfly_tools.
+# Do not add to this list; move the code instead.
+ALLOW_LISTED: tuple[tuple[str, str], ...] = ()
 SKIP_DIRS = {".venv", "venv", ".git", "__pycache__", "build", "dist", "out", "node_modules"}
 
 

@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 def vlfly(*args: str, timeout_s: float = 240) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "companion.cli", *args],
+        [sys.executable, "-m", "vlfly_tools.cli", *args],
         cwd=REPO, capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL,
     )  # fmt: skip
 

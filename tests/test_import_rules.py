@@ -3,9 +3,13 @@ packages import one another without a cycle."""
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
+from types import ModuleType
+
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "scripts" / "check_imports.py"
@@ -51,12 +55,50 @@ def test_a_package_cycle_is_reported(tmp_path: Path) -> None:
     assert "models/planner.py:1" in result.stdout
 
 
-def test_companion_importing_sitl_fails_outside_the_allow_list(tmp_path: Path) -> None:
+def test_companion_importing_sitl_fails_even_lazily(tmp_path: Path) -> None:
     write(tmp_path, "sitl/world.py", "import companion.types\n")
     write(tmp_path, "companion/types.py", "")
-    write(tmp_path, "companion/demo.py", "def main():\n    import sitl.world\n")  # allow-listed
+    write(tmp_path, "companion/demo.py", "def main():\n    import sitl.world\n")
     write(tmp_path, "companion/mission.py", "import sitl.world\n")
     result = run_check(tmp_path)
     assert result.returncode == 1
     assert "companion/mission.py:1" in result.stdout
-    assert "companion/demo.py" not in result.stdout
+    assert "companion/demo.py:2" in result.stdout
+
+
+def test_the_tools_import_every_package_and_none_imports_them(tmp_path: Path) -> None:
+    write(tmp_path, "vlfly_tools/cli.py", "import companion.cli\nimport models\nimport sitl\n"
+          "import vlfly_common\n")  # fmt: skip
+    write(tmp_path, "companion/cli.py", "")
+    write(tmp_path, "sitl/eval.py", "from vlfly_tools.route_record import main\n")
+    result = run_check(tmp_path)
+    assert result.returncode == 1
+    assert "sitl/eval.py:1: imports vlfly_tools.route_record" in result.stdout
+    assert not any(line.startswith("vlfly_tools/") for line in result.stdout.splitlines())
+    assert "cycle sitl -> vlfly_tools -> sitl" in result.stdout
+
+
+def _script_module(monkeypatch: pytest.MonkeyPatch) -> ModuleType:
+    """The script as a module (it is not in a package), registered while the test runs."""
+    spec = importlib.util.spec_from_file_location("check_imports", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "check_imports", module)  # its dataclasses look it up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_allow_list_is_empty_and_still_works(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    script = _script_module(monkeypatch)
+    assert script.ALLOW_LISTED == ()
+    write(tmp_path, "sitl/world.py", "")
+    write(tmp_path, "companion/demo.py", "def main():\n    import sitl.world\n")
+    write(tmp_path, "companion/gone.py", "")
+    monkeypatch.setattr(
+        script, "ALLOW_LISTED", (("companion/demo.py", "sitl"), ("companion/gone.py", "sitl"))
+    )
+    errors, notes = script.check(tmp_path)
+    assert errors == []
+    assert notes == ["allow-list entry (companion/gone.py, sitl) matches nothing: remove it"]

@@ -7,7 +7,6 @@ import hashlib
 import pytest
 import torch
 
-from companion.cli import main as vlfly
 from models.planner.average import average_checkpoints
 from models.planner.checkpoint import (
     DEFAULT_CHECKPOINT,
@@ -16,6 +15,7 @@ from models.planner.checkpoint import (
     save_checkpoint,
 )
 from models.planner.vint import ViNT, ViNTConfig
+from vlfly_tools.cli import main as vlfly
 
 torch.set_num_threads(2)
 DEPLOY = {"waypoint_spacing_m": 0.25, "frame_rate_hz": 4.0}

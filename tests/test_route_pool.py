@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.cli import with_grounded_route
 from companion.control.route import load_route, save_route
+from companion.flight_grounding import with_grounded_route
 from companion.grounding import Grounder
 from companion.profile import GroundingConfig, MissionProfile, load_profile
 from models.retrieval import GoalPool

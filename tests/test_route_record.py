@@ -9,9 +9,9 @@ import av
 import numpy as np
 import pytest
 
-from companion.cli import main as cli_main
 from companion.control.route import load_route, save_route
-from companion.route_record import frames_every, record_from_video
+from vlfly_tools.cli import main as cli_main
+from vlfly_tools.route_record import frames_every, record_from_video
 
 
 def _frame(value: int) -> np.ndarray:

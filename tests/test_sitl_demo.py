@@ -43,7 +43,7 @@ def profile_on_free_ports(tmp_path: Path, name: str) -> Path:
 
 def vlfly(*args: str, timeout_s: float = 240) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "companion.cli", *args],
+        [sys.executable, "-m", "vlfly_tools.cli", *args],
         cwd=REPO,
         capture_output=True,
         text=True,

@@ -26,18 +26,15 @@ from pathlib import Path
 from typing import Any
 
 from companion.app import CameraLog, build_goal_seeker, build_vlfly_navigator, fly_mission
+from companion.cli import write_json
 from companion.control import Navigator
+from companion.control.config import GoalSeekerPlannerConfig, VintPlannerConfig
 from companion.errors import ConfigError, VlflyError
 from companion.grounding import GroundingOutcome
-from companion.profile import (
-    GoalSeekerPlannerConfig,
-    MissionProfile,
-    SitlConfig,
-    VintPlannerConfig,
-    load_profile,
-)
-from companion.report import plot_trajectory, write_json
+from companion.profile import MissionProfile, load_profile
+from companion.sim_config import SitlConfig
 from companion.types import PositionNed
+from vlfly_tools.report import plot_trajectory
 
 log = logging.getLogger(__name__)
 
@@ -193,7 +190,7 @@ def record_scene_routes(profile_path: Path, out_dir: Path, scenario: str | None,
     """For a multi-goal scene (`sitl.goals` > 1): a route to every candidate goal, recorded by
     the lockstep expert in the same layout and camera, as the pool grounding chooses from.
     None for a single-goal scene (the demo grounds over the profile's pool)."""
-    from companion.route_record import record_pool_in_sim
+    from sitl.expert_routes import record_pool_in_sim
 
     profile = load_profile(profile_path)
     sitl = profile.sitl or SitlConfig()

@@ -1,22 +1,17 @@
-"""Mission reports: the JSON summary and a top-down trajectory plot.
+"""The demo's report plot: a top-down trajectory over the simulator's scene (`vlfly demo`).
 
-The plot reads the simulator's scene description as plain JSON (the companion never imports the
-simulator): obstacles as rotated rectangles, start, goal, the flown path and, when known, the
-ground-truth path and collision points from the simulator.
+The plot reads the simulator's scene description as plain JSON: obstacles as rotated
+rectangles, start, goal, the flown path and, when known, the ground-truth path and collision
+points from the simulator. Only the demo has a scene to draw, so the plot lives with it; a real
+flight's plots come from its recording (`vlfly report`, `companion.recorder.plots`).
 """
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
-
-
-def write_json(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2, sort_keys=True, default=float) + "\n")
 
 
 def _footprint(ob: dict[str, Any]) -> list[tuple[float, float]]:
@@ -47,10 +42,10 @@ def plot_trajectory(
     success_radius_m: float = 0.5,
 ) -> None:
     """Top-down plot in world north/east metres (east right, north up)."""
-    # Imported here: matplotlib costs about a second, and `vlfly fly` writes only JSON.
+    # Imported here: matplotlib costs about a second, paid only when a plot is drawn.
     import matplotlib
 
-    matplotlib.use("Agg")  # headless: the companion computer has no display
+    matplotlib.use("Agg")  # headless: a file, no display needed
     import matplotlib.pyplot as plt
     from matplotlib.patches import Polygon, Rectangle
 

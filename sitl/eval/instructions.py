@@ -4,7 +4,7 @@ Per episode (evaluation layout seeds, never used to choose anything):
 
 1. a multi-goal layout (`--goals`, default 3: distinct items, `sitl.world.goals`);
 2. a route to every goal, recorded by the lockstep expert, and a goal view of each
-   (`companion.route_record.record_pool_in_sim`): the route pool a user would have;
+   (`sitl.expert_routes.record_pool_in_sim`): the route pool a user would have;
 3. the VLFly navigator flies each route by camera (lockstep, the defaults of `vlfly fly`),
    so every way grounding could choose has a measured flight;
 4. a target goal (drawn from the seed) and, per instruction kind, an instruction for it from
@@ -82,10 +82,10 @@ def fly_layout(
     """Routes and a flight to every goal of one multi-goal layout (runs in a worker);
     ``planner`` overrides the navigator's profile fields, ``options`` the episode rules."""
     from companion.control.route import load_route
-    from companion.route_record import record_pool_in_sim, route_folder_name
     from sitl.eval.metrics import SUCCESS_RADIUS_M
     from sitl.eval.runner import MethodSpec, run_episode
     from sitl.eval.vlfly_method import VlflyPolicy
+    from sitl.expert_routes import record_pool_in_sim, route_folder_name
     from sitl.world import generate_layout
 
     layout = generate_layout(scenario, seed, goals)
