@@ -23,9 +23,9 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from companion.mission import supervisor_config  # noqa: E402
 from companion.profile import parse_profile  # noqa: E402
 from companion.safety.failsafe import Failsafe  # noqa: E402
+from companion.safety.from_profile import supervisor_config  # noqa: E402
 from companion.safety.monitors import (  # noqa: E402
     CameraStatus,
     MonitorInputs,

@@ -24,8 +24,8 @@ from typing import Any
 import pytest
 
 from companion.errors import ConfigError
-from companion.mission import supervisor_config
 from companion.profile import parse_profile
+from companion.safety.from_profile import supervisor_config
 from companion.safety.geofence import MAX_PUSH_M_S, Geofence, cut_to_fence
 from companion.safety.supervisor import SupervisorConfig, filter_command
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
@@ -272,7 +272,7 @@ def test_the_autopilots_limits_cap_the_axes_and_the_braking(caplog):
         horizontal_accel_m_s2=1.8,
         source=("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_ACC_HOR"),
     )
-    with caplog.at_level(logging.WARNING, logger="companion.mission"):
+    with caplog.at_level(logging.WARNING, logger="companion.safety.from_profile"):
         capped = supervisor_config(profile, uses_camera=False, autopilot=px4)
     lim = capped.limits
     assert (lim.max_forward_m_s, lim.max_lateral_m_s, lim.max_vertical_m_s) == (2.5, 2.0, 1.0)
