@@ -137,7 +137,7 @@ def supervisor_config(
     limits = safety_limits_from(profile, autopilot)
     brake = fence.brake_m_s2
     accel = autopilot.horizontal_accel_m_s2 if autopilot is not None else None
-    if accel is not None and math.isfinite(accel) and 0 < accel < brake:
+    if autopilot is not None and accel is not None and math.isfinite(accel) and 0 < accel < brake:
         log.warning(
             "safety.geofence.brake_m_s2 %.2f m/s2 is above the autopilot's acceleration limit "
             "%.2f m/s2 (%s): the fence brakes with %.2f",

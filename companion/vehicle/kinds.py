@@ -56,9 +56,10 @@ def vehicle_class(kind: str) -> VehicleBackend:
         )
     module_name, _, name = entry.partition(":")
     try:
-        return getattr(importlib.import_module(module_name), name)
+        backend: VehicleBackend = getattr(importlib.import_module(module_name), name)
     except (ImportError, AttributeError) as exc:
         raise ConfigError(f"vehicle.type {kind!r}: cannot import {entry} ({exc})") from None
+    return backend
 
 
 def build_vehicle(config: VehicleConfig, *, stream_video: bool = False) -> Vehicle:
