@@ -250,20 +250,41 @@ def build_parser(commands: Sequence[Command] = COMMANDS) -> argparse.ArgumentPar
     return parser
 
 
+def _leading_verbosity(argv: Sequence[str]) -> tuple[int, int]:
+    """The global verbosity flags before the sub-command (-v, -vv, --verbose): their count and
+    where the sub-command starts."""
+    count = 0
+    for index, arg in enumerate(argv):
+        if arg == "--verbose":
+            count += 1
+        elif len(arg) > 1 and arg.startswith("-") and set(arg[1:]) == {"v"}:
+            count += len(arg) - 1
+        else:
+            return count, index
+    return count, len(argv)
+
+
+def _configure_logging(verbose: int) -> None:
+    logging.basicConfig(
+        level=logging.WARNING - 10 * verbose,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+
+
 def main(argv: list[str] | None = None, commands: Sequence[Command] = COMMANDS) -> int:
     """Run one sub-command of `commands`; the exit code says how it ended (0 done, 1 failed,
     2 a bad profile or usage, 3 an ambiguous goal refused, 130 interrupted)."""
     argv = sys.argv[1:] if argv is None else argv
     passthrough = {c.name: c.run for c in commands if c.arguments is None}
-    if argv and argv[0] in passthrough:
-        command, rest = passthrough[argv[0]], argv[1:]
+    verbose, first = _leading_verbosity(argv)
+    if first < len(argv) and argv[first] in passthrough:
+        # A tool with its own parser (`vlfly -v sim ...`): the global -v still sets logging.
+        command, rest = passthrough[argv[first]], argv[first + 1 :]
+        _configure_logging(verbose)
         handler = lambda: command(rest)  # noqa: E731
     else:
         args = build_parser(commands).parse_args(argv)
-        logging.basicConfig(
-            level=logging.WARNING - 10 * args.verbose,
-            format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        )
+        _configure_logging(args.verbose)
         handler = lambda: args.handler(args)  # noqa: E731
     # A planner that holds the GIL (pure Python) would otherwise delay the setpoint timer by up
     # to the default 5 ms switch interval (bench/bench_setpoint_stream.py measures this).

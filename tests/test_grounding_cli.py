@@ -71,3 +71,18 @@ def test_demo_refuses_an_instruction_for_another_goal(tmp_path):
                  "--gcs-port", str(free_udp_port()))  # fmt: skip
     assert done.returncode == 1
     assert "grounds to 'cat'" in done.stderr and "'coffee cup'" in done.stderr
+
+
+def test_a_global_verbosity_flag_before_a_tool_command_is_not_a_crash():
+    """`vlfly -v sim ...`: the tools with their own parser (sim, eval, train, route) get their
+    own arguments, and the global -v / -vv / --verbose before them still sets the log level."""
+    from companion.cli import Command, _leading_verbosity, main
+
+    assert _leading_verbosity(["-v", "sim", "-v"]) == (1, 1)
+    assert _leading_verbosity(["-vv", "--verbose", "eval"]) == (3, 2)
+    assert _leading_verbosity(["fly", "-v"]) == (0, 0)
+    assert _leading_verbosity(["-v"]) == (1, 1)
+    seen: list[list[str]] = []
+    tool = Command("tool", "a tool with its own parser", lambda rest: seen.append(rest) or 0, None)
+    assert main(["-v", "tool", "--flag", "-v"], [tool]) == 0
+    assert seen == [["--flag", "-v"]]
