@@ -46,6 +46,7 @@ test: $(STAMP)
 	$(PY) scripts/check_imports.py
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
+	$(PY) -m mypy
 	# Both cores for everything but the real autopilots (real-time tests in one xdist group,
 	# never beside each other); then the real PX4 / ArduCopter SITL tests alone, since PX4's
 	# take-off was seen to stall low beside a busy core (they skip without the binaries).
