@@ -14,7 +14,9 @@ import pytest
 from companion.errors import LinkLostError
 from companion.types import Telemetry, VelocityCommand
 from companion.vehicle.dead_reckoning import DeadReckoning
-from companion.vehicle.tello import StickCalibration, TelloRejected, TelloVehicle
+from companion.vehicle.tello import TelloVehicle
+from companion.vehicle.tello_link import TelloRejected
+from companion.vehicle.tello_sticks import StickCalibration
 from sitl.autopilot.testing import EmulatorProcess, free_udp_port
 
 
@@ -136,14 +138,14 @@ def test_garbage_on_the_state_port_and_stray_replies_are_counted_not_fatal():
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as junk:
                 for payload in (b"\xff\xfe garbage", b"pitch:x;roll:0;", b"yaw:nan;" * 3, b""):
                     junk.sendto(payload, ("127.0.0.1", rig.state_port))
-                port = vehicle._commands.get_extra_info("sockname")[1]
+                port = vehicle._link.transport.get_extra_info("sockname")[1]
                 junk.sendto(b"ok", ("127.0.0.1", port))  # a reply nobody asked for
             await asyncio.sleep(0.5)
             assert vehicle.is_connected and vehicle.telemetry.time_s > before.time_s
-            battery = await vehicle._exchange("battery?")
+            battery = await vehicle._link.exchange("battery?")
             assert battery.isdigit()  # the stray `ok` was not taken for this answer
             with pytest.raises(TelloRejected, match="error"):
-                await vehicle._exchange("land")  # not flying: the drone says error
+                await vehicle._link.exchange("land")  # not flying: the drone says error
             return {**vars(vehicle.counters), **vehicle.extra_counters}
 
     with TelloRig() as rig:
@@ -246,12 +248,12 @@ def test_replies_touchdown_and_landing_by_itself_are_read_right_without_sockets(
         v = TelloVehicle("127.0.0.1", clock=lambda: now[0])
         address = ("127.0.0.1", 8889)
         loop = asyncio.get_running_loop()
-        v._reply, v._reply_is_read = loop.create_future(), False  # `stop` waiting
-        v._on_reply(b"87", address)  # the late answer to a `battery?` that timed out
-        assert not v._reply.done() and v.extra_counters["late_replies"] == 1
-        v._on_reply(b"ok", address)
-        assert v._reply.result() == "ok"
-        v._reply = None
+        v._link.reply, v._link.reply_is_read = loop.create_future(), False  # `stop` waiting
+        v._link.on_reply(b"87", address)  # the late answer to a `battery?` that timed out
+        assert not v._link.reply.done() and v.extra_counters["late_replies"] == 1
+        v._link.on_reply(b"ok", address)
+        assert v._link.reply.result() == "ok"
+        v._link.reply = None
 
         def feed(height_cm: float, vgz: float, seconds: float) -> None:
             for _ in range(round(seconds / 0.1)):

@@ -3,9 +3,11 @@
 Why the wire protocol and not djitellopy: djitellopy is synchronous, with blocking sockets read
 by its own threads, and a command call blocks its caller for up to 7 s; inside the companion's
 event loop that would stall the setpoint streamer and the supervisor, the two things that must
-never wait. The protocol is small (`companion.vehicle.tello_protocol`), so this module speaks it
-on asyncio datagram endpoints: one command socket (replies come back to the port we send from),
-one state socket (8890), and `rc` streamed by the same SetpointStreamer as the MAVLink backends.
+never wait. The protocol is small (`companion.vehicle.tello_protocol`), so this backend speaks it
+on asyncio datagram endpoints: one command socket (`tello_link`: replies come back to the port
+we send from), one state socket (8890, read by `tello_state`), and `rc` (`tello_sticks`)
+streamed by the same SetpointStreamer as the MAVLink backends. This module is the facade: the
+`Vehicle` verbs and the backend's own modes.
 
 What differs from an autopilot, and what this backend does about it:
 - no position: velocities, height and yaw are dead-reckoned by `DeadReckoning` (a Kalman
@@ -18,8 +20,7 @@ What differs from an autopilot, and what this backend does about it:
 - no heartbeat: the state datagrams (10 Hz) are the link; their absence is link loss;
 - the drone lands by itself 15 s after the last command: a keep-alive (`battery?`) goes out
   whenever nothing else was sent for `keepalive_s`;
-- replies carry no id: one answered command is in flight at a time (a lock), a reply that
-  arrives with none waiting is dropped and counted, and only idempotent commands are retried.
+- replies carry no id: see `tello_link`.
 """
 
 from __future__ import annotations
@@ -30,109 +31,36 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import TYPE_CHECKING, Any, Self
 
-from companion.errors import (
-    LinkLostError,
-    NotReadyError,
-    VehicleRejected,
-)
+from companion.errors import LinkLostError, NotReadyError
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
-from companion.vehicle.base import (
-    CompanionHealth,
-    ModeChange,
-    SafeMode,
-    Vehicle,
-)
+from companion.vehicle.base import CompanionHealth, ModeChange, SafeMode, Vehicle
 from companion.vehicle.dead_reckoning import DeadReckoning
-from companion.vehicle.tello_protocol import COMMAND_PORT, STATE_PORT, parse_state
+from companion.vehicle.tello_link import Endpoint, TelloCommandLink, TelloRejected, TelloTimeout
+from companion.vehicle.tello_protocol import COMMAND_PORT, STATE_PORT
+from companion.vehicle.tello_state import (
+    Landing,
+    SelfLandingWatch,
+    TelloReading,
+    YawRate,
+    decode_state,
+)
+from companion.vehicle.tello_sticks import StickCalibration
 
 if TYPE_CHECKING:
     from companion.vehicle.tello_config import TelloVehicleConfig
 
+__all__ = ["StickCalibration", "TelloRejected", "TelloTimeout", "TelloVehicle"]
 
 log = logging.getLogger(__name__)
 
-MODES = {
-    "GROUND": 0,
-    "TAKEOFF": 1,
-    "HOVER": 2,
-    "SDK": 3,
-    "LANDING": 4,
-    "EMERGENCY": 5,
-    "AUTO_LAND": 6,
-}
+# The backend's own mode names (custom_mode numbers only for the telemetry's sake).
+MODES = {"GROUND": 0, "TAKEOFF": 1, "HOVER": 2, "SDK": 3, "LANDING": 4, "EMERGENCY": 5,
+         "AUTO_LAND": 6}  # fmt: skip
 COMPANION_MODE = "SDK"
-RETRIED = {"command", "streamon", "streamoff", "stop"}  # safe to send twice
 MIN_TAKEOFF_BATTERY_PCT = 10.0  # the drone answers `error` to `takeoff` below this
-GROUND_TOF_CM = 10  # the time-of-flight sensor's reading on the ground (its minimum)
-LANDED_AFTER_S = 0.5  # on the ground this long while we thought it flew: it landed itself
-
-
-class TelloRejected(VehicleRejected):
-    """The drone answered `error` (or something else than `ok`) to a command."""
-
-    def __init__(self, command: str, reply: str) -> None:
-        super().__init__(command, reply, message=f"Tello refused {command!r}: {reply!r}")
-        self.text = command
-        self.reply = reply
-
-
-class TelloTimeout(VehicleRejected):
-    """No reply to a command after every attempt."""
-
-    def __init__(self, command: str, attempts: int, timeout_s: float) -> None:
-        reason = f"no reply after {attempts} x {timeout_s:.1f} s"
-        super().__init__(
-            command,
-            reason,
-            message=f"no reply from the Tello to {command!r} after {attempts} x {timeout_s:.1f} s",
-        )
-        self.text = command
-        self.attempts = attempts
-
-
-@dataclass(frozen=True)
-class StickCalibration:
-    """How `rc` stick values (-100..100) relate to velocity: the drone moves at `rc / gain`
-    for sticks beyond the dead band and not at all inside it (`vlfly tello calibrate`
-    measures these on the drone or the emulator)."""
-
-    rc_per_m_s: float = 100.0  # left/right and forward/back
-    rc_per_m_s_vertical: float = 100.0
-    rc_per_rad_s: float = 100.0 / math.radians(100.0)  # 100 deg/s at full stick
-    dead_band: int = 5
-    max_rc: int = 100
-
-    def stick(self, value: float, gain: float) -> int:
-        x = value * gain
-        if not math.isfinite(x) or abs(x) < 0.5:
-            return 0
-        if abs(x) <= self.dead_band:  # the smallest stick that moves at all
-            x = math.copysign(self.dead_band + 1, x)
-        return round(max(-self.max_rc, min(self.max_rc, x)))
-
-    def to_rc(self, command: VelocityCommand) -> tuple[int, int, int, int]:
-        """(a, b, c, d) = (right, forward, up, clockwise yaw), as `rc a b c d` takes them."""
-        return (
-            self.stick(command.right_m_s, self.rc_per_m_s),
-            self.stick(command.forward_m_s, self.rc_per_m_s),
-            self.stick(-command.down_m_s, self.rc_per_m_s_vertical),
-            self.stick(command.yaw_rate_rad_s, self.rc_per_rad_s),
-        )
-
-
-class _Endpoint(asyncio.DatagramProtocol):
-    def __init__(self, on_datagram: Callable[[bytes, Any], None], on_error: Callable) -> None:
-        self.on_datagram = on_datagram
-        self.on_error = on_error
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.on_datagram(data, addr)
-
-    def error_received(self, exc: Exception) -> None:
-        self.on_error(exc)
 
 
 class TelloVehicle(Vehicle):
@@ -171,24 +99,26 @@ class TelloVehicle(Vehicle):
         self.estimator = dead_reckoning or DeadReckoning()
         self._clock = clock
         self._counts.update(late_replies=0, setpoints_dropped=0)
-        self._commands: asyncio.DatagramTransport | None = None
+        self._link = TelloCommandLink(
+            self.address,
+            self._counts,
+            reply_timeout_s=reply_timeout_s,
+            attempts=self.attempts,
+            clock=clock,
+        )
         self._state: asyncio.DatagramTransport | None = None
-        self._lock = asyncio.Lock()
-        self._reply: asyncio.Future[str] | None = None
-        self._reply_is_read = False
         self._tasks: list[asyncio.Task[None]] = []
         self._landing: asyncio.Task[None] | None = None
-        self._last_sent_s = -math.inf
         self._last_state_s = -math.inf
         self._state_seen = asyncio.Event()
         self._flying = False
         self._armed = False
         self._commanding = False  # from arm() on: a mode change nobody asked for is a take-over
-        self._ground_since_s: float | None = None
+        self._self_landing = SelfLandingWatch()
         self._last_rc_up = 0  # the up/down stick we last sent
         self._mode = "GROUND"
         self._home: PositionNed | None = None
-        self._last_yaw: tuple[float, float] | None = None
+        self._yaw_rate = YawRate()
         self._health = CompanionHealth.STANDBY
         self.status_log: list[tuple[str, str]] = []  # what would go to a GCS: (severity, text)
 
@@ -227,26 +157,14 @@ class TelloVehicle(Vehicle):
 
     async def _connect(self, timeout_s: float) -> None:
         loop = asyncio.get_running_loop()
-        self._commands, _ = await loop.create_datagram_endpoint(
-            lambda: _Endpoint(self._on_reply, self._on_socket_error),
-            local_addr=(self.bind_host, self.local_command_port),
-        )
+        await self._link.open(self.bind_host, self.local_command_port, self._on_socket_error)
         self._state, _ = await loop.create_datagram_endpoint(
-            lambda: _Endpoint(self._on_state, self._on_socket_error),
+            lambda: Endpoint(self._on_state, self._on_socket_error),
             local_addr=(self.bind_host, self.state_port),
         )
         self.state_port = self._state.get_extra_info("sockname")[1]
         deadline = self._clock() + timeout_s
-        while True:  # `command` until answered: the drone may still be booting its Wi-Fi
-            left = deadline - self._clock()
-            if left <= 0:
-                raise LinkLostError(
-                    f"no answer from the Tello at {self.address[0]}:{self.address[1]} to "
-                    f"'command' in {timeout_s:.0f} s (joined its Wi-Fi? is it powered on?)"
-                )
-            with contextlib.suppress(TimeoutError, VehicleRejected):
-                await self._exchange("command", timeout_s=min(1.0, left), attempts=1)
-                break
+        await self._link.enter_sdk_mode(deadline, timeout_s)
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self._state_seen.wait(), max(0.1, deadline - self._clock()))
         if not self.is_connected:
@@ -256,10 +174,13 @@ class TelloVehicle(Vehicle):
             )
         self._tasks = [
             asyncio.create_task(self._watch_link_forever(), name="tello-link"),
-            asyncio.create_task(self._keepalive_forever(), name="tello-keepalive"),
+            asyncio.create_task(
+                self._link.keepalive_forever(lambda: self.keepalive_s, lambda: self.is_connected),
+                name="tello-keepalive",
+            ),
         ]
         if self.stream_video:
-            await self._exchange("streamon")
+            await self._link.exchange("streamon")
 
     async def close(self) -> None:
         tasks, self._tasks = self._tasks, []
@@ -271,12 +192,10 @@ class TelloVehicle(Vehicle):
         for task in tasks:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
-        for transport in (self._commands, self._state):
-            if transport is not None:
-                transport.close()
-        self._commands = self._state = None
-        if self._reply is not None and not self._reply.done():
-            self._reply.set_exception(LinkLostError("vehicle closed"))
+        if self._state is not None:
+            self._state.close()
+        self._state = None
+        self._link.close()  # fails a command still waiting for its reply
         self._hub.fail_waiters(LinkLostError("vehicle closed"))
 
     @property
@@ -303,59 +222,27 @@ class TelloVehicle(Vehicle):
         self._counts["read_errors"] += 1
         log.debug("tello socket error: %r", exc)
 
-    def _on_reply(self, data: bytes, addr: Any) -> None:
-        if addr is not None and addr[0] != self.address[0]:
-            self._counts["foreign_datagrams"] += 1
-            return
-        text = data.decode("utf-8", "replace").strip()
-        reply = self._reply
-        # A control command is answered `ok` or `error`; anything else (a value) is the late
-        # answer to an earlier read that timed out, not this command's.
-        value_for_control = not self._reply_is_read and not (
-            text == "ok" or text.startswith("error")
-        )
-        if reply is None or reply.done() or value_for_control:
-            self._counts["late_replies"] += 1
-            log.debug("tello reply with no command waiting for it: %r", text)
-            return
-        reply.set_result(text)
-
     def _on_state(self, data: bytes, addr: Any) -> None:
         now = self._clock()
-        try:
-            fields = parse_state(data)
-            pitch, roll, yaw = (math.radians(float(fields[k])) for k in ("pitch", "roll", "yaw"))
-            vgx, vgy, vgz = (float(fields[k]) / 10.0 for k in ("vgx", "vgy", "vgz"))
-            height_m = float(fields["h"]) / 100.0
-            tof_cm = float(fields["tof"])
-            battery = float(fields["bat"])
-        except (KeyError, ValueError):
-            self._counts["bad_packets"] += 1
-            self._counts["dropped_datagrams"] += 1
-            return
-        values = (pitch, roll, yaw, vgx, vgy, vgz, height_m, tof_cm, battery)
-        if not all(math.isfinite(v) for v in values):
-            self._counts["invalid_values"] += 1
+        reading = decode_state(data)
+        if isinstance(reading, str):  # the counter the drop goes to
+            self._counts[reading] += 1
             self._counts["dropped_datagrams"] += 1
             return
         self._counts["messages_received"] += 1
         self._last_state_s = now
         self._state_seen.set()
-        self._watch_self_landing(height_m, tof_cm, vgz, now)
-        self.estimator.update(vgx, vgy, now, moving=self._flying)
+        self._watch_self_landing(reading, now)
+        self.estimator.update(reading.north_m_s, reading.east_m_s, now, moving=self._flying)
         north, east = self.estimator.position_ne
-        yaw_rate = 0.0
-        if self._last_yaw is not None and now > self._last_yaw[1]:
-            step = math.remainder(yaw - self._last_yaw[0], math.tau)
-            yaw_rate = step / (now - self._last_yaw[1])
-        self._last_yaw = (yaw, now)
+        yaw_rate = self._yaw_rate.update(reading.yaw_rad, now)
         self._hub.update(
             time_s=now,
-            position_ned=PositionNed(north, east, -height_m),
-            velocity_ned=VelocityNed(vgx, vgy, vgz),
+            position_ned=PositionNed(north, east, -reading.height_m),
+            velocity_ned=VelocityNed(reading.north_m_s, reading.east_m_s, reading.down_m_s),
             position_time_s=now,
             position_uncertainty_m=self.estimator.position_sigma_m,
-            attitude=Attitude(roll, pitch, yaw, yaw_rate),
+            attitude=Attitude(reading.roll_rad, reading.pitch_rad, reading.yaw_rad, yaw_rate),
             attitude_time_s=now,
             armed=self._armed,
             in_air=self._flying,
@@ -365,44 +252,30 @@ class TelloVehicle(Vehicle):
             last_heartbeat_s=now,
             estimator_ok=True,
             estimator_time_s=now,
-            battery_remaining_pct=battery,
+            battery_remaining_pct=reading.battery_pct,
             battery_time_s=now,
         )
 
-    def _watch_self_landing(
-        self, height_m: float, tof_cm: float, down_m_s: float, now: float
-    ) -> None:
-        """The one take-over a Tello can show: it lands by itself (its 15 s auto-land, a low
-        battery, another app's `land`). Seen as a descent our sticks never asked for, lasting
-        `LANDED_AFTER_S`, or as sitting on the ground while we think it flies."""
-        on_ground = height_m <= 0.0 and tof_cm <= GROUND_TOF_CM
-        if self._mode in ("LANDING", "AUTO_LAND") and self._flying:
-            # Down is what the state says, not the reply to `land` (which may be lost, or
-            # an earlier command's): on the ground for LANDED_AFTER_S.
-            if not on_ground:
-                self._ground_since_s = None
-            elif self._ground_since_s is None:
-                self._ground_since_s = now
-            elif now - self._ground_since_s >= LANDED_AFTER_S:
-                self._ground_since_s = None
-                self._flying = self._armed = False  # the hub update that follows says so
-                if self._mode == "LANDING":
-                    self._set_mode("GROUND")
+    def _watch_self_landing(self, reading: TelloReading, now: float) -> None:
+        """Touchdown, and the drone landing by itself (`SelfLandingWatch`): a take-over
+        from arming on, reported as AUTO_LAND."""
+        seen = self._self_landing.update(
+            reading,
+            now,
+            flying=self._flying,
+            landing=self._mode in ("LANDING", "AUTO_LAND"),
+            taking_off=self._mode == "TAKEOFF",
+            in_companion_mode=self._mode == COMPANION_MODE,
+            last_rc_up=self._last_rc_up,
+        )
+        if seen is Landing.TOUCHED_DOWN:
+            self._flying = self._armed = False  # the hub update that follows says so
+            if self._mode == "LANDING":
+                self._set_mode("GROUND")
             return
-        if not self._flying or self._mode == "TAKEOFF":
-            self._ground_since_s = None
+        if seen is None:
             return
-        sinking = self._mode == COMPANION_MODE and down_m_s >= 0.3 and self._last_rc_up >= 0
-        if not (on_ground or sinking):
-            self._ground_since_s = None
-            return
-        if self._ground_since_s is None:
-            self._ground_since_s = now
-            return
-        if now - self._ground_since_s < LANDED_AFTER_S:
-            return
-        self._ground_since_s = None
-        if on_ground:
+        if seen is Landing.LANDED_BY_ITSELF:
             self._flying = self._armed = False
         if self._commanding:
             log.warning("the Tello is landing by itself (auto-land, battery or another app)")
@@ -418,57 +291,8 @@ class TelloVehicle(Vehicle):
                 self._counts["link_losses"] += 1
                 log.warning("no Tello state for %.1f s: link lost", self.link_timeout_s)
                 self._hub.update(autopilot_connected=False)
-                if self._reply is not None and not self._reply.done():
-                    self._reply.set_exception(LinkLostError("Tello state stopped"))
+                self._link.fail_pending(LinkLostError("Tello state stopped"))
             was_connected = connected
-
-    async def _keepalive_forever(self) -> None:
-        """Something every `keepalive_s`, or the drone lands itself 15 s after the last."""
-        while True:
-            await asyncio.sleep(0.5)
-            quiet = self._clock() - self._last_sent_s >= self.keepalive_s
-            if quiet and not self._lock.locked() and self.is_connected:
-                # A short wait: a safety command (stop, land) queues behind it for the lock.
-                with contextlib.suppress(VehicleRejected, LinkLostError, TimeoutError):
-                    await self._exchange("battery?", timeout_s=1.0, attempts=1)
-
-    # --- sending ---------------------------------------------------------------------------
-
-    def _send_text(self, text: str) -> None:
-        if self._commands is None:
-            raise LinkLostError("not connected to the Tello")
-        self._commands.sendto(text.encode("ascii"), self.address)
-        self._last_sent_s = self._clock()
-
-    async def _exchange(
-        self, text: str, *, timeout_s: float | None = None, attempts: int | None = None
-    ) -> str:
-        """Send one answered command and return its reply (`ok`, a value); `error` raises
-        TelloRejected, silence TelloTimeout. Only idempotent commands are sent twice."""
-        timeout = self.reply_timeout_s if timeout_s is None else timeout_s
-        tries = attempts or (self.attempts if text in RETRIED or text.endswith("?") else 1)
-        loop = asyncio.get_running_loop()
-        async with self._lock:
-            self._reply_is_read = text.endswith("?")
-            for _ in range(tries):
-                self._reply = loop.create_future()
-                self._send_text(text)
-                self._counts["commands_sent"] += 1
-                try:
-                    reply = await asyncio.wait_for(asyncio.shield(self._reply), timeout)
-                except TimeoutError:
-                    continue
-                finally:
-                    pending, self._reply = self._reply, None
-                    if pending is not None and not pending.done():
-                        pending.cancel()
-                if reply.startswith("error") or (not text.endswith("?") and reply != "ok"):
-                    self._counts["commands_rejected"] += 1
-                    raise TelloRejected(text, reply)
-                self._counts["commands_acked"] += 1
-                return reply
-        self._counts["command_timeouts"] += 1
-        raise TelloTimeout(text, tries, timeout)
 
     def _set_mode(self, mode: str, *, by_companion: bool = True) -> None:
         old, self._mode = self._mode, mode
@@ -518,7 +342,7 @@ class TelloVehicle(Vehicle):
         self._flying = True
         limit = timeout_s or self.takeoff_timeout_s
         try:
-            await self._exchange("takeoff", timeout_s=limit, attempts=1)
+            await self._link.exchange("takeoff", timeout_s=limit, attempts=1)
         except TelloTimeout:
             if -(self._hub.latest.position_ned or PositionNed(0, 0, 0)).down_m < 0.5:
                 self._flying = False
@@ -536,9 +360,9 @@ class TelloVehicle(Vehicle):
         height = -(self._hub.latest.position_ned or PositionNed(0, 0, 0)).down_m
         climb_cm = round((altitude_m - height) * 100)
         if climb_cm >= 20:
-            await self._exchange(f"up {min(500, climb_cm)}", timeout_s=limit, attempts=1)
+            await self._link.exchange(f"up {min(500, climb_cm)}", timeout_s=limit, attempts=1)
         elif climb_cm <= -20:
-            await self._exchange(f"down {min(500, -climb_cm)}", timeout_s=limit, attempts=1)
+            await self._link.exchange(f"down {min(500, -climb_cm)}", timeout_s=limit, attempts=1)
         target = min(altitude_m, height + 5.0) - 0.15
         await self._hub.wait_until(
             lambda t: t.position_ned is not None and -t.position_ned.down_m >= target, limit
@@ -569,7 +393,7 @@ class TelloVehicle(Vehicle):
         the flight path goes through `send_velocity`."""
         self._refuse_after_takeover("AUTO_LAND")
         sticks = tuple(max(-100, min(100, int(v))) for v in (a, b, c, d))
-        self._send_text("rc {} {} {} {}".format(*sticks))
+        self._link.send_text("rc {} {} {} {}".format(*sticks))
         self._last_rc_up = sticks[2]
         self._counts["setpoints_sent"] += 1
 
@@ -582,7 +406,7 @@ class TelloVehicle(Vehicle):
         self._refuse_after_takeover("AUTO_LAND")
         if mode is SafeMode.HOLD:
             if self._mode != "LANDING":
-                await self._exchange("stop")
+                await self._link.exchange("stop")
                 self._set_mode("HOVER")
             return
         if mode is SafeMode.RETURN:
@@ -602,7 +426,7 @@ class TelloVehicle(Vehicle):
         """Send `land` (once more if refused); touchdown itself is read from the state."""
         for attempt in (1, 2):
             try:
-                await self._exchange("land", timeout_s=self.takeoff_timeout_s, attempts=1)
+                await self._link.exchange("land", timeout_s=self.takeoff_timeout_s, attempts=1)
                 return
             except TelloRejected as error:
                 log.warning("the Tello refused land (%s), attempt %d", error.reply, attempt)
@@ -613,7 +437,7 @@ class TelloVehicle(Vehicle):
 
     def send_safe_mode_blind(self, mode: SafeMode) -> None:
         with contextlib.suppress(LinkLostError, OSError):
-            self._send_text("stop" if mode is SafeMode.HOLD else "land")
+            self._link.send_text("stop" if mode is SafeMode.HOLD else "land")
             self._counts["commands_sent"] += 1
             if mode is not SafeMode.HOLD and self._flying:
                 self._set_mode("LANDING")  # our descent: never read as landing by itself
@@ -640,7 +464,7 @@ class TelloVehicle(Vehicle):
 
     async def emergency(self) -> None:
         """Stop the motors at once, wherever the drone is (it falls)."""
-        self._send_text("emergency")
+        self._link.send_text("emergency")
         self._counts["commands_sent"] += 1
         self._flying = self._armed = False
         self._set_mode("EMERGENCY")

@@ -121,7 +121,7 @@ def tello_action(action: np.ndarray) -> np.ndarray:
     """A body-velocity command as a Tello flies it: companion calibration -> `rc` -> stick
     response of the emulated drone (`sitl.tello`), the chain `vlfly sim --vehicle tello` has."""
     from companion.types import VelocityCommand
-    from companion.vehicle.tello import StickCalibration
+    from companion.vehicle.tello_sticks import StickCalibration
     from sitl.tello.drone import StickResponse, stick_velocity
 
     forward, right, down, yaw_rate = (float(v) for v in action)
