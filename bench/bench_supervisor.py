@@ -24,6 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from companion.profile import parse_profile  # noqa: E402
+from companion.safety.command_filter import filter_command  # noqa: E402
 from companion.safety.failsafe import Failsafe  # noqa: E402
 from companion.safety.from_profile import supervisor_config  # noqa: E402
 from companion.safety.monitors import (  # noqa: E402
@@ -32,7 +33,6 @@ from companion.safety.monitors import (  # noqa: E402
     PlannerStatus,
     evaluate,
 )
-from companion.safety.supervisor import filter_command  # noqa: E402
 from companion.types import (  # noqa: E402
     Attitude,
     PositionNed,

@@ -31,7 +31,8 @@ from companion.profile import MissionProfile
 from companion.safety.failsafe import State, Trigger
 from companion.safety.from_profile import supervisor_config
 from companion.safety.monitors import position_problem
-from companion.safety.supervisor import Phase, SafetySupervisor
+from companion.safety.supervisor import SafetySupervisor
+from companion.safety.supervisor_report import Phase
 from companion.vehicle.base import Vehicle
 
 if TYPE_CHECKING:

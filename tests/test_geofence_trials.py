@@ -25,9 +25,9 @@ import pytest
 
 from companion.errors import ConfigError
 from companion.profile import parse_profile
+from companion.safety.command_filter import SupervisorConfig, filter_command
 from companion.safety.from_profile import supervisor_config
 from companion.safety.geofence import MAX_PUSH_M_S, Geofence, cut_to_fence
-from companion.safety.supervisor import SupervisorConfig, filter_command
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
 from sitl.dynamics import Multirotor, MultirotorLimits
 

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from companion.safety.failsafe import State, Trigger
-from companion.safety.supervisor import Phase, SafetySupervisor
+from companion.safety.supervisor import SafetySupervisor
+from companion.safety.supervisor_report import Phase
 
 log = logging.getLogger(__name__)
 

@@ -9,12 +9,12 @@ import logging
 import math
 from typing import TYPE_CHECKING, get_args
 
+from companion.safety.command_filter import SupervisorConfig
 from companion.safety.config import FailsafeAction
 from companion.safety.failsafe import Action, Clears, Trigger, TriggerPolicy
 from companion.safety.geofence import Geofence, fastest_stoppable_m_s
 from companion.safety.limits import SafetyLimits
 from companion.safety.monitors import MonitorThresholds
-from companion.safety.supervisor import SupervisorConfig
 
 if TYPE_CHECKING:
     from companion.profile import MissionProfile

@@ -8,159 +8,49 @@ the vehicle to the autopilot (hold, return, land) run as one hand-over task at a
 severe one replaces a milder one. The runner never decides safety itself: it tells the
 supervisor what happened (a command, an arrival, an exception, a signal) and waits until the
 supervisor says the mission has reached a final state.
+
+Its parts: `command_filter` (the config and the pure filter a command passes), `hand_over` (the
+hand-over task), `supervisor_report` (phases, counters, the report, what a transition tells).
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import enum
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import replace
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, Self
 
-from companion.errors import LinkLostError, OperatorTookOver, VehicleRejected
-from companion.safety.failsafe import Action, Decision, Failsafe, State, Trigger, TriggerPolicy
-from companion.safety.geofence import Geofence, cut_to_fence
-from companion.safety.limits import (
-    SafetyLimits,
-    clamp_to_limits,
-    command_problem,
-    enforce_altitude_band,
-)
+from companion.safety.command_filter import SupervisorConfig, fence_hover, filter_command
+from companion.safety.failsafe import Action, Decision, Failsafe, State, Trigger
+from companion.safety.hand_over import HandOver
+from companion.safety.limits import command_problem
 from companion.safety.monitors import (
     CameraStatus,
     FrozenPictureDetector,
     MonitorInputs,
-    MonitorThresholds,
     PlannerStatus,
     TrackingMonitor,
-    altitude_above_home_m,
     evaluate,
-    fence_inflation_m,
     position_problem,
-    position_relative_to_home,
+)
+from companion.safety.supervisor_report import (
+    Phase,
+    SupervisorCounters,
+    SupervisorReport,
+    transition_notice,
 )
 from companion.streamer import SetpointStreamer
 from companion.types import PositionNed, VelocityCommand
-from companion.vehicle.base import CompanionHealth, SafeMode, Vehicle
+from companion.vehicle.base import Vehicle
 
 if TYPE_CHECKING:
     from companion.recorder import FlightRecorder
 
 log = logging.getLogger(__name__)
-
-GROUND_STOP_QUIET_S = 1.0  # disarmed this long after a stop on the ground: no arm ACK is late
-_SAFE_MODE = {
-    Action.HOLD: SafeMode.HOLD,
-    Action.RETURN: SafeMode.RETURN,
-    Action.LAND: SafeMode.LAND,
-}
-
-
-class Phase(enum.StrEnum):
-    PREFLIGHT = "preflight"  # connected, not armed: a trigger here means "do not take off"
-    TAKEOFF = "takeoff"  # arming and climbing: the autopilot flies, no setpoints
-    MISSION = "mission"  # setpoints flow: the navigator's, or hovers
-
-
-@dataclass(frozen=True)
-class SupervisorConfig:
-    limits: SafetyLimits
-    fence: Geofence
-    fence_stopping_time_s: float  # the autopilot's reaction before it brakes (not the stop)
-    fence_buffer_m: float
-    fence_brake_m_s2: float  # what the cut assumes: the profile's, or the autopilot's if lower
-    thresholds: MonitorThresholds
-    policies: Mapping[Trigger, TriggerPolicy]
-    rate_hz: float = 20.0
-    handover_timeout_s: float = 10.0  # retrying a refused mode request, then stop streaming
-    landing_timeout_s: float = 120.0  # waiting for touchdown after a land / return
-    blind_attempts: int = 3  # mode commands sent without waiting when the downlink is dead
-
-
-@dataclass
-class SupervisorCounters:
-    ticks: int = 0
-    limited_ticks: int = 0  # the navigator's command was clipped (limits, band)
-    fence_cuts: int = 0  # ... or cut to hover by the predictive fence
-    refused_commands: int = 0  # NaN, inf, time stamps in the future
-    hover_ticks: int = 0
-    internal_errors: int = 0  # the supervisor's own tick raised (it then holds)
-
-
-@dataclass
-class SupervisorReport:
-    """What the supervisor did, for the mission report."""
-
-    final_state: str
-    end: str  # how the mission ended, in words (landed, in hold, operator, ...)
-    deciding_trigger: str | None
-    timeline: list[dict[str, Any]] = field(default_factory=list)
-    counters: dict[str, int] = field(default_factory=dict)
-    closest_fence_margin_m: float | None = None
-    hand_over_mode: str | None = None
-
-
-@dataclass(frozen=True)
-class Filtered:
-    command: VelocityCommand
-    limited: bool  # clipped by the limits or the altitude band
-    fence_cut: bool  # cut to hover before the fence
-    fence_margin_m: float  # how far inside the fence the vehicle is (inf: no fence, no home)
-
-
-def filter_command(
-    command: VelocityCommand, telemetry: Any, home: PositionNed | None, config: SupervisorConfig
-) -> Filtered:
-    """A finite command (see `command_problem`) through the axis limits, the altitude band and
-    the predictive fence, for a vehicle with a fresh position: pure, so that the lockstep fence
-    trials fly exactly what the supervisor flies."""
-    command, reasons = clamp_to_limits(command, config.limits)
-    position = telemetry.position_ned
-    stopping = config.fence_stopping_time_s
-    altitude = altitude_above_home_m(position, home)
-    command, band = enforce_altitude_band(command, altitude, config.limits, stopping)
-    margin, cut = math.inf, []
-    if config.fence.enabled and home is not None:
-        rel = position_relative_to_home(position, home)
-        # An uncertain (dead-reckoned) position: the fence is that much nearer horizontally,
-        # and so is the point where commands towards it are cut (height is measured).
-        inflation = fence_inflation_m(telemetry)
-        margin = min(
-            config.fence.horizontal_margin_m(rel.north_m, rel.east_m) - inflation,
-            config.fence.vertical_margin_m(-rel.down_m),
-        )
-        yaw = telemetry.attitude.yaw_rad if telemetry.attitude is not None else 0.0
-        # The measured speed too: a vehicle flying faster than its command brakes from that.
-        velocity = telemetry.velocity_ned
-        speed, vertical_speed = (
-            (math.hypot(velocity.north_m_s, velocity.east_m_s), abs(velocity.down_m_s))
-            if velocity is not None
-            else (0.0, 0.0)
-        )
-        command, cut = cut_to_fence(
-            command,
-            config.fence,
-            north_m=rel.north_m,
-            east_m=rel.east_m,
-            altitude_m=-rel.down_m,
-            yaw_rad=yaw,
-            stopping_time_s=stopping,
-            buffer_m=config.fence_buffer_m,
-            brake_m_s2=config.fence_brake_m_s2,
-            latency_s=1.0 / config.rate_hz,  # the cut reaches the autopilot a setpoint later
-            speed_m_s=speed if math.isfinite(speed) else 0.0,
-            vertical_speed_m_s=vertical_speed if math.isfinite(vertical_speed) else 0.0,
-            horizontal_uncertainty_m=inflation,
-        )
-        if cut:
-            log.debug("fence: %s", "; ".join(cut))
-    return Filtered(command, bool(reasons or band), bool(cut), margin)
 
 
 class SafetySupervisor:
@@ -200,15 +90,20 @@ class SafetySupervisor:
         self._conditions: dict[Trigger, str] = {}
         self._events: dict[Trigger, str] = {}  # latched by the runner: arrival, stop, error
         self._held: dict[Trigger, str] = {}  # held by an operator until released (a pause)
-        self._hand_over: asyncio.Task[None] | None = None
-        self._hand_over_action = Action.NONE
-        self._hand_over_trigger: Trigger | None = None
-        self._mode_reached = False  # the hand-over's mode is shown: stop streaming
+        self._hand_over = HandOver(
+            vehicle,
+            config,
+            clock,
+            phase=lambda: self.phase,
+            was_in_air=lambda: self._was_in_air,
+            link_lost=lambda: Trigger.LINK in self._conditions,
+            finish=self._finish,
+            announce=lambda text: self.announce(text),
+        )
         self._last_sent: VelocityCommand | None = None
         self._end = ""
         self._was_armed = False
         self._was_in_air = False  # seen in the air since arming (not merely armed)
-        self._disarming = False  # the supervisor's own disarm of a stop on the ground
         self._stop_requests = 0
         self._navigating = False
 
@@ -225,11 +120,7 @@ class SafetySupervisor:
         tb: TracebackType | None,
     ) -> None:
         await self.streamer.__aexit__(exc_type, exc, tb)
-        task, self._hand_over = self._hand_over, None
-        if task is not None and not task.done():
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await self._hand_over.close()
 
     # --- what the runner tells the supervisor -------------------------------------------------
 
@@ -369,8 +260,8 @@ class SafetySupervisor:
         except Exception:  # a bug here must not leave the last command in force
             self.counters.internal_errors += 1
             log.exception("safety supervisor tick failed: holding")
-            self._start_hand_over(Action.HOLD, "supervisor error", Trigger.MISSION_ERROR)
-            return None if self._mode_reached else VelocityCommand.hover(now_s)
+            self._hand_over.start(Action.HOLD, "supervisor error", Trigger.MISSION_ERROR)
+            return None if self._hand_over.mode_reached else VelocityCommand.hover(now_s)
 
     def _decide_and_apply(self, now_s: float) -> VelocityCommand | None:
         telemetry = self.vehicle.telemetry
@@ -378,14 +269,14 @@ class SafetySupervisor:
         if decision.transition is not None:
             self._announce(decision)
         if decision.state is State.OPERATOR:
-            self._cancel_hand_over()
+            self._hand_over.cancel()
             self._finish("operator has the vehicle")
             return None
         if decision.state is State.DONE:
             return None
         if decision.action.hands_over:
-            self._start_hand_over(decision.action, decision.reason, decision.trigger)
-        if self.phase is not Phase.MISSION or self._mode_reached:
+            self._hand_over.start(decision.action, decision.reason, decision.trigger)
+        if self.phase is not Phase.MISSION or self._hand_over.mode_reached:
             return None
         if decision.action is Action.NONE:
             command = self._filtered(now_s, telemetry)
@@ -400,16 +291,15 @@ class SafetySupervisor:
 
     def _decide(self, now_s: float, telemetry: Any) -> Decision:
         if self._was_armed and not telemetry.armed and self.failsafe.state is not State.DONE:
-            ours = self._disarming or (
-                self._hand_over_action.hands_over and self._hand_over_action is not Action.HOLD
-            )
+            handed = self._hand_over.action
+            ours = self._hand_over.disarming or (handed.hands_over and handed is not Action.HOLD)
             if not ours:
                 # Disarmed while flying and not by our own landing: someone else did it.
                 return self.failsafe.update(now_s, {}, takeover="DISARMED")
         self._was_armed = self._was_armed or telemetry.armed
         self._was_in_air = self._was_in_air or (telemetry.armed and telemetry.in_air)
         camera = self._camera_status(now_s, telemetry)
-        if self._navigating and not self._mode_reached:
+        if self._navigating and not self._hand_over.mode_reached:
             tracking_s = self._tracking.update(now_s, self._last_sent, telemetry)
         else:
             self._tracking.reset()
@@ -454,21 +344,7 @@ class SafetySupervisor:
         return CameraStatus(max(0.0, time.time() - frame.receive_time_s), frozen)
 
     def _hover(self, now_s: float, telemetry: Any) -> VelocityCommand:
-        """Zero velocity, except at or past the fence: there, the fence's inward push too (zero
-        velocity is no position hold; the real PX4 SIH drifted 0.5 m out in a 2 s hover)."""
-        hover = VelocityCommand.hover(now_s)
-        home = self.home or telemetry.home_ned
-        th = self.config.thresholds
-        if (
-            not self.config.fence.enabled
-            or home is None
-            or position_problem(
-                telemetry, now_s, th.position_timeout_s, th.position_max_uncertainty_m
-            )
-        ):
-            return hover
-        pushed = filter_command(hover, telemetry, home, self.config).command
-        return replace(hover, forward_m_s=pushed.forward_m_s, right_m_s=pushed.right_m_s)
+        return fence_hover(now_s, telemetry, self.home or telemetry.home_ned, self.config)
 
     def _filtered(self, now_s: float, telemetry: Any) -> VelocityCommand:
         """The navigator's latest command through the limits, the band and the fence."""
@@ -495,130 +371,13 @@ class SafetySupervisor:
     def _announce(self, decision: Decision) -> None:
         transition = decision.transition
         assert transition is not None
-        trigger = "" if transition.trigger is None else f" [{transition.trigger}]"
-        text = f"{transition.state} {transition.action.name}{trigger}: {transition.reason}"
-        log.info("failsafe: %s", text)
-        self.announce(f"failsafe: {text}")
+        notice = transition_notice(transition)
+        log.info("failsafe: %s", notice.text)
+        self.announce(f"failsafe: {notice.text}")
         if self.recorder is not None:
             self.recorder.transition(transition)
-        health = CompanionHealth.ACTIVE
-        if transition.action >= Action.HOVER:
-            health = CompanionHealth.CRITICAL
-        if transition.state is State.PAUSED:
-            health = CompanionHealth.ACTIVE  # an operator's choice, under control: not a fault
-        if transition.state in (State.OPERATOR, State.DONE):
-            health = CompanionHealth.STANDBY
-        self.vehicle.set_health(health)
-        severity = "info" if transition.action <= Action.NONE else "warning"
-        if transition.action.hands_over:
-            severity = "critical"
-        self.vehicle.send_statustext(severity, "VLFly " + text)
-
-    def _start_hand_over(self, action: Action, reason: str, trigger: Trigger | None) -> None:
-        if action <= self._hand_over_action:
-            return
-        self.vehicle.latch_hand_over(reason)  # final: nothing may arm, climb or take control
-        self._cancel_hand_over()
-        self._hand_over_action = action
-        self._hand_over_trigger = trigger
-        self._mode_reached = False
-        self._hand_over = asyncio.get_running_loop().create_task(
-            self._run_hand_over(action, reason), name=f"hand-over-{action.name.lower()}"
-        )
-
-    def _cancel_hand_over(self) -> None:
-        if self._hand_over is not None and not self._hand_over.done():
-            self._hand_over.cancel()
-
-    async def _run_hand_over(self, action: Action, reason: str) -> None:
-        mode = _SAFE_MODE[action]
-        vehicle = self.vehicle
-        if not vehicle.telemetry.armed and self.phase is Phase.PREFLIGHT:
-            self._finish(f"not taken off ({reason})")
-            return
-        if self.phase is not Phase.MISSION and not self._was_in_air:
-            # Decided on the ground (arming, or before the climb began): disarm, never climb.
-            try:
-                stopped = await self._disarm_on_ground()
-            except OperatorTookOver:
-                return
-            if stopped:
-                self._mode_reached = True
-                self._finish(f"not taken off ({reason}): disarmed")
-                return
-        deadline = self.clock() + self.config.handover_timeout_s
-        while True:
-            if not vehicle.is_connected or Trigger.LINK in self._conditions:
-                for attempt in range(self.config.blind_attempts):
-                    vehicle.send_safe_mode_blind(mode)
-                    if attempt < self.config.blind_attempts - 1:
-                        await asyncio.sleep(0.1)
-                # Stop streaming with the last one (no await between): the autopilot's
-                # failsafe acts, and no setpoint may follow the last mode command.
-                self._mode_reached = True
-                self._finish(f"link lost: {mode} sent {self.config.blind_attempts}x blind")
-                return
-            try:
-                await vehicle.enter_safe_mode(mode)
-                break
-            except OperatorTookOver:
-                return  # the next tick sees the takeover
-            except (VehicleRejected, LinkLostError, TimeoutError) as error:
-                if self.clock() >= deadline:
-                    self._mode_reached = True  # stop streaming: the autopilot's failsafe acts
-                    self._finish(f"{mode} refused ({error}); stopped streaming")
-                    return
-                log.warning("%s refused (%s); retrying", mode, error)
-                await asyncio.sleep(0.5)
-        self._mode_reached = True
-        log.info("handed over: vehicle in %s", vehicle.telemetry.mode)
-        self.announce(f"handed over: vehicle in {vehicle.telemetry.mode}")
-        if mode is SafeMode.HOLD:
-            self._finish(f"in {vehicle.telemetry.mode}")
-            return
-        try:
-            if self._was_in_air or vehicle.telemetry.in_air:
-                await vehicle.wait_landed(self.config.landing_timeout_s)
-            else:
-                # Never airborne (the autopilot refused the disarm on the ground): its landed
-                # state says nothing yet; only the disarm ends this landing.
-                await vehicle.wait_until(lambda t: not t.armed, self.config.landing_timeout_s)
-        except OperatorTookOver:
-            return
-        except (TimeoutError, LinkLostError) as error:
-            self._finish(f"{mode}: not landed ({type(error).__name__})")
-            return
-        self._finish("landed")
-
-    async def _disarm_on_ground(self) -> bool:
-        """Disarm a vehicle that has not left the ground, and keep it so while an arm command
-        may still be on its way (an arm's ACK can come after the stop). True once disarmed and
-        quiet for GROUND_STOP_QUIET_S; False when it is in the air (the climb had begun, the
-        autopilot refused): then the mode hand-over lands it."""
-        vehicle = self.vehicle
-        deadline = self.clock() + self.config.handover_timeout_s
-        quiet_since: float | None = None
-        self._disarming = True
-        while self.clock() < deadline:
-            t = vehicle.telemetry
-            if t.in_air or self._was_in_air:
-                return False
-            if t.armed:
-                quiet_since = None
-                try:
-                    await vehicle.disarm()
-                except (VehicleRejected, LinkLostError, TimeoutError) as error:
-                    log.warning("disarm on the ground refused (%s)", error)
-                    if not vehicle.is_connected:
-                        return False
-                await asyncio.sleep(0.1)
-                continue
-            now = self.clock()
-            quiet_since = now if quiet_since is None else quiet_since
-            if now - quiet_since >= GROUND_STOP_QUIET_S:
-                return True
-            await asyncio.sleep(0.1)
-        return not vehicle.telemetry.armed
+        self.vehicle.set_health(notice.health)
+        self.vehicle.send_statustext(notice.severity, "VLFly " + notice.text)
 
     def _finish(self, end: str) -> None:
         if self.final.is_set():
@@ -640,8 +399,9 @@ class SafetySupervisor:
         return dict(self._conditions)
 
     def report(self) -> SupervisorReport:
-        decisive = self._hand_over_trigger
+        decisive = self._hand_over.trigger
         margin = self.closest_fence_margin_m
+        mode = self._hand_over.mode
         return SupervisorReport(
             final_state=str(self.failsafe.state),
             end=self._end,
@@ -649,7 +409,5 @@ class SafetySupervisor:
             timeline=[t.as_dict() for t in self.failsafe.transitions],
             counters=vars(self.counters).copy(),
             closest_fence_margin_m=round(margin, 3) if math.isfinite(margin) else None,
-            hand_over_mode=None
-            if not self._hand_over_action.hands_over
-            else str(_SAFE_MODE[self._hand_over_action]),
+            hand_over_mode=None if mode is None else str(mode),
         )
