@@ -8,13 +8,14 @@ arrives on MAVSDK's threads through callbacks and is handed to the event loop wi
 
 Two MAVSDK behaviours the supervisor's contract has to be defended against:
 - Offboard resends the last setpoint by itself (about 20 Hz). PX4's own setpoint-loss failsafe
-  then never fires if the companion's event loop hangs, and the vehicle keeps the last velocity.
-  A watchdog thread, outside the event loop, sets a hover setpoint once `send_velocity` has been
-  silent for `stale_setpoint_s`, and after `hand_back_after_s` ends offboard (PX4 goes to Hold),
-  which is what PX4 itself does when setpoints stop arriving.
+  then never fires if the companion's event loop hangs, and the vehicle keeps the last velocity:
+  `mavsdk_watchdog` hovers, then ends offboard, from outside the event loop.
 - MAVSDK reports no heartbeat and no local home: the link is `System.is_connected()` (MAVSDK's
   own 3 s heartbeat timeout) and telemetry arriving within `link_timeout_s`, polled at 10 Hz;
   home is the local position at arming.
+
+MAVSDK itself (server, plugins, calls in a thread) is in `mavsdk_session`, the telemetry callbacks
+in `mavsdk_telemetry`, the watchdog in `mavsdk_watchdog`; this module is the `Vehicle` facade.
 """
 
 from __future__ import annotations
@@ -33,10 +34,8 @@ from companion.errors import (
     NotReadyError,
     OperatorTookOver,
     SafetyTrip,
-    VehicleRejected,
-    VlflyError,
 )
-from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
+from companion.types import PositionNed, Telemetry, VelocityCommand
 from companion.vehicle.base import (
     AutopilotLimits,
     CompanionHealth,
@@ -49,6 +48,9 @@ from companion.vehicle.flavours import (
     PX4_LIMIT_PARAMS,
     TAKEOFF_END_MARGIN_M,
 )
+from companion.vehicle.mavsdk_session import MavsdkRejected, MavsdkSession
+from companion.vehicle.mavsdk_telemetry import merge, set_rates, subscribe
+from companion.vehicle.mavsdk_watchdog import SetpointWatchdog
 
 if TYPE_CHECKING:
     from companion.vehicle.mavsdk_config import MavsdkVehicleConfig
@@ -56,41 +58,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-#: MAVSDK's flight modes by the names the pymavlink backend reports for PX4.
-PX4_MODE_NAMES = {
-    "READY": "AUTO.READY",
-    "TAKEOFF": "AUTO.TAKEOFF",
-    "HOLD": "AUTO.LOITER",
-    "MISSION": "AUTO.MISSION",
-    "RETURN_TO_LAUNCH": "AUTO.RTL",
-    "LAND": "AUTO.LAND",
-    "OFFBOARD": "OFFBOARD",
-    "FOLLOW_ME": "AUTO.FOLLOW_TARGET",
-    "MANUAL": "MANUAL",
-    "ALTCTL": "ALTCTL",
-    "POSCTL": "POSCTL",
-    "ACRO": "ACRO",
-    "STABILIZED": "STABILIZED",
-    "RATTITUDE": "RATTITUDE",
-}
 SAFE_MODES = {SafeMode.HOLD: "AUTO.LOITER", SafeMode.RETURN: "AUTO.RTL", SafeMode.LAND: "AUTO.LAND"}
-
-
-class MavsdkRejected(VehicleRejected):
-    """MAVSDK said no (an ActionResult / OffboardResult other than SUCCESS)."""
-
-    def __init__(self, what: str, error: Exception) -> None:
-        super().__init__(what, str(error), message=f"MAVSDK {what} failed: {error}")
-
-
-def _import_mavsdk() -> Any:
-    try:
-        import mavsdk
-    except ImportError as error:  # pragma: no cover - the extra is installed in CI
-        raise VlflyError(
-            "vehicle type 'mavsdk' needs the mavsdk package: pip install 'vlfly-companion[mavsdk]'"
-        ) from error
-    return mavsdk
 
 
 class MavsdkVehicle(Vehicle):
@@ -113,9 +81,7 @@ class MavsdkVehicle(Vehicle):
         self.hand_back_after_s = hand_back_after_s
         self.telemetry_hz = telemetry_hz
         self._clock = clock
-        self._sdk: Any = None
-        self._system: Any = None
-        self._plugins: dict[str, Any] = {}
+        self._session = MavsdkSession(url, self._counts)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._pending_modes: set[str] = set()  # modes we asked for (not a take-over)
@@ -124,12 +90,19 @@ class MavsdkVehicle(Vehicle):
         self._home: PositionNed | None = None
         self._health = CompanionHealth.STANDBY
         self._last_setpoint_s = -math.inf
-        self._watchdog_stop = threading.Event()
-        self._watchdog: threading.Thread | None = None
-        self.watchdog_hovers = 0  # hover setpoints the watchdog set (a stalled event loop)
+        self._watchdog = SetpointWatchdog(
+            clock=clock,
+            stale_setpoint_s=stale_setpoint_s,
+            hand_back_after_s=hand_back_after_s,
+            has_control=lambda: self._has_control,
+            release=self._release_control,
+            last_setpoint_s=lambda: self._last_setpoint_s,
+            offboard=lambda: self._plugins.get("offboard"),
+            hover=lambda: self._set_velocity(VelocityCommand.hover(self._clock())),
+            handed_back=self._watchdog_handed_back,
+        )
         self.takeoff_alt_rad_m = PX4_DEFAULT_ALT_RAD_M  # PX4 NAV_MC_ALT_RAD, read at connect
         self.autopilot_params: dict[str, float] = {}
-        self.watchdog_hand_backs = 0
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -147,86 +120,46 @@ class MavsdkVehicle(Vehicle):
             raise
 
     async def _connect(self, timeout_s: float) -> None:
-        mavsdk = _import_mavsdk()
         self._loop = asyncio.get_running_loop()
-        config = mavsdk.Configuration.create_with_component_type(
-            mavsdk.ComponentType.COMPANION_COMPUTER
-        )
-        self._sdk = mavsdk.Mavsdk(config)
-        result = self._sdk.add_any_connection(self.url)
-        if result != mavsdk.ConnectionResult.SUCCESS:
-            raise LinkLostError(f"MAVSDK cannot open {self.url!r}: {result}")
-        system = await asyncio.to_thread(self._sdk.first_autopilot, timeout_s)
-        if system is None:
-            raise LinkLostError(
-                f"no autopilot heard on {self.url} within {timeout_s:.0f} s (MAVSDK); is PX4 "
-                "sending to this port?"
-            )
-        self._system = system
-        self._open_plugins()
-        await asyncio.to_thread(self._set_rates)
-        self._subscribe()
+        await self._session.open(timeout_s)
+        await asyncio.to_thread(set_rates, self._plugins["telemetry"], self.telemetry_hz)
+        subscribe(self._plugins["telemetry"], self._post, self._clock, self._counts)
         await self._read_autopilot_params()
         now = self._clock()
         self._hub.update(autopilot_connected=True, last_heartbeat_s=now, time_s=now)
         self._tasks = [asyncio.create_task(self._watch_link_forever(), name="mavsdk-link")]
-        self._watchdog = threading.Thread(target=self._watchdog_main, name="mavsdk-watchdog")
-        self._watchdog.daemon = True
         self._watchdog.start()
 
     async def _read_autopilot_params(self) -> None:
         """NAV_MC_ALT_RAD (where PX4 ends a take-off itself) and PX4's speed and acceleration
         limits, through MAVSDK's param plugin; what cannot be read stays at its default."""
-        param = self._plugins["param"]
-        names = ["NAV_MC_ALT_RAD", *PX4_LIMIT_PARAMS]
-        values: dict[str, float] = {}
-        for name in names:
-            try:
-                values[name] = float(await asyncio.to_thread(param.get_param_float, name))
-            except Exception as error:  # ParamError: not answered or no such parameter
-                log.warning("MAVSDK could not read %s (%s): using the default", name, error)
+        values = await self._session.read_float_params(["NAV_MC_ALT_RAD", *PX4_LIMIT_PARAMS])
         self.autopilot_params = values
         rad = values.get("NAV_MC_ALT_RAD")
         if rad is not None and math.isfinite(rad) and 0 < rad < 10:
             self.takeoff_alt_rad_m = rad
         self.autopilot_limits = AutopilotLimits.from_params(values, PX4_LIMIT_PARAMS)
 
-    def _open_plugins(self) -> None:
-        from mavsdk.plugins.action import Action
-        from mavsdk.plugins.offboard import Offboard
-        from mavsdk.plugins.param import Param
-        from mavsdk.plugins.server_utility import ServerUtility
-        from mavsdk.plugins.telemetry import Telemetry as MavsdkTelemetry
-
-        system = self._system
-        self._plugins = {
-            "telemetry": MavsdkTelemetry(system),
-            "action": Action(system),
-            "offboard": Offboard(system),
-            "param": Param(system),
-            "server_utility": ServerUtility(system),
-        }
-
     async def close(self) -> None:
-        self._watchdog_stop.set()
+        self._watchdog.stop()
         tasks, self._tasks = self._tasks, []
         for task in tasks:
             task.cancel()
         for task in tasks:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
-        if self._watchdog is not None:
-            await asyncio.to_thread(self._watchdog.join, 2.0)
-            self._watchdog = None
-        plugins, self._plugins = self._plugins, {}
-        for plugin in plugins.values():
-            with contextlib.suppress(Exception):
-                plugin.destroy()
-        if self._sdk is not None:
-            sdk, self._sdk = self._sdk, None
-            await asyncio.to_thread(sdk.destroy)
-        self._system = None
+        await self._watchdog.join(2.0)
+        await self._session.close()
         self._hub.fail_waiters(LinkLostError("vehicle closed"))
+
+    @property
+    def _plugins(self) -> dict[str, Any]:
+        """MAVSDK's plugins by name (empty before connect and after close)."""
+        return self._session.plugins
+
+    @property
+    def _system(self) -> Any:
+        return self._session.system
 
     @property
     def is_connected(self) -> bool:
@@ -240,6 +173,16 @@ class MavsdkVehicle(Vehicle):
     @property
     def home(self) -> PositionNed | None:
         return self._home
+
+    @property
+    def watchdog_hovers(self) -> int:
+        """Hover setpoints the watchdog set (a stalled event loop)."""
+        return self._watchdog.hovers
+
+    @property
+    def watchdog_hand_backs(self) -> int:
+        """Times the watchdog ended offboard (no setpoint for `hand_back_after_s`)."""
+        return self._watchdog.hand_backs
 
     # --- telemetry (MAVSDK's threads -> the event loop) ------------------------------------
 
@@ -255,13 +198,7 @@ class MavsdkVehicle(Vehicle):
         never on MAVSDK's threads (where a newer queued update could be rolled back)."""
         now = self._clock()
         latest = self._hub.latest
-        if "_euler" in changes or "_yaw_rate" in changes:
-            old = latest.attitude or Attitude(0.0, 0.0, 0.0, 0.0)
-            roll, pitch, yaw = changes.pop("_euler", (old.roll_rad, old.pitch_rad, old.yaw_rad))
-            rate = changes.pop("_yaw_rate", old.yaw_rate_rad_s)
-            changes["attitude"] = Attitude(roll, pitch, yaw, rate)
-        if "_status_text" in changes:
-            changes["status_texts"] = (*latest.status_texts[-19:], changes.pop("_status_text"))
+        changes = merge(latest, changes)
         if changes.get("armed") is False and latest.armed:
             self._commanding = False  # disarmed: mode changes on the ground are no take-over
         mode = changes.get("mode")
@@ -269,62 +206,6 @@ class MavsdkVehicle(Vehicle):
             self._on_mode(self._hub.latest.mode, mode, now)
         self._counts["messages_received"] += 1
         self._hub.update(time_s=now, **changes)
-
-    def _set_rates(self) -> None:
-        """Blocking (each waits for the autopilot's answer): called in a worker thread."""
-        tel = self._plugins["telemetry"]
-        with contextlib.suppress(Exception):  # the autopilot may refuse a rate: keep its own
-            tel.set_rate_position_velocity_ned(self.telemetry_hz)
-            tel.set_rate_attitude_euler(self.telemetry_hz)
-
-    def _subscribe(self) -> None:
-        tel = self._plugins["telemetry"]
-
-        def position(pv: Any, _: Any) -> None:
-            p, v = pv.position, pv.velocity
-            values = (p.north_m, p.east_m, p.down_m, v.north_m_s, v.east_m_s, v.down_m_s)
-            if not all(math.isfinite(x) for x in values):
-                self._counts["invalid_values"] += 1
-                return
-            self._post(
-                position_ned=PositionNed(p.north_m, p.east_m, p.down_m),
-                velocity_ned=VelocityNed(v.north_m_s, v.east_m_s, v.down_m_s),
-                position_time_s=self._clock(),
-            )
-
-        def attitude(e: Any, _: Any) -> None:
-            rad = math.radians
-            self._post(_euler=(rad(e.roll_deg), rad(e.pitch_deg), rad(e.yaw_deg)),
-                       attitude_time_s=self._clock())  # fmt: skip
-
-        def angular(a: Any, _: Any) -> None:
-            self._post(_yaw_rate=a.yaw_rad_s)
-
-        def flight_mode(mode: Any, _: Any) -> None:
-            self._post(mode=PX4_MODE_NAMES.get(mode.name, mode.name))
-
-        def health(h: Any, _: Any) -> None:
-            ok = bool(h.is_local_position_ok)
-            self._post(estimator_ok=ok, estimator_detail="" if ok else "local position not ok",
-                       estimator_time_s=self._clock())  # fmt: skip
-
-        def battery(b: Any, _: Any) -> None:
-            pct = b.remaining_percent
-            self._post(
-                battery_remaining_pct=pct if math.isfinite(pct) and pct >= 0 else None,
-                battery_voltage_v=b.voltage_v if math.isfinite(b.voltage_v) else None,
-                battery_time_s=self._clock(),
-            )
-
-        tel.subscribe_position_velocity_ned(position)
-        tel.subscribe_attitude_euler(attitude)
-        tel.subscribe_attitude_angular_velocity_body(angular)
-        tel.subscribe_flight_mode(flight_mode)
-        tel.subscribe_armed(lambda armed, _: self._post(armed=bool(armed)))
-        tel.subscribe_in_air(lambda in_air, _: self._post(in_air=bool(in_air)))
-        tel.subscribe_health(health)
-        tel.subscribe_battery(battery)
-        tel.subscribe_status_text(lambda st, _: self._post(_status_text=str(st.text)))
 
     def _on_mode(self, old: str, new: str, now: float) -> None:
         ours = new in self._pending_modes
@@ -355,51 +236,17 @@ class MavsdkVehicle(Vehicle):
                 self._hub.update(autopilot_connected=False)
             was = connected
 
-    def _watchdog_main(self) -> None:
-        """Outside the event loop: MAVSDK would go on resending a stale setpoint."""
-        hovered = False
-        while not self._watchdog_stop.wait(0.1):
-            if not self._has_control:
-                hovered = False
-                continue
-            quiet = self._clock() - self._last_setpoint_s
-            offboard = self._plugins.get("offboard")
-            if offboard is None:
-                continue
-            try:
-                if quiet >= self.hand_back_after_s:
-                    log.error("no setpoint for %.1f s: ending offboard (PX4 holds)", quiet)
-                    self._has_control = False
-                    self.watchdog_hand_backs += 1
-                    offboard.stop()
-                    # The companion is no longer flying the mission: as after a take-over,
-                    # nothing it sends moves the vehicle again (told on the loop's thread).
-                    loop = self._loop
-                    if loop is not None:
-                        loop.call_soon_threadsafe(self._flag_takeover, "AUTO.LOITER (watchdog)")
-                elif quiet >= self.stale_setpoint_s and not hovered:
-                    self._set_velocity(VelocityCommand.hover(self._clock()))
-                    self.watchdog_hovers += 1
-                    hovered = True
-                elif quiet < self.stale_setpoint_s:
-                    hovered = False
-            except Exception as error:  # the watchdog itself must never die
-                log.warning("watchdog: %r", error)
+    def _release_control(self) -> None:
+        self._has_control = False
+
+    def _watchdog_handed_back(self) -> None:
+        """On the watchdog's thread: the companion is no longer flying the mission; as after a
+        take-over, nothing it sends moves the vehicle again (told on the loop's thread)."""
+        loop = self._loop
+        if loop is not None:
+            loop.call_soon_threadsafe(self._flag_takeover, "AUTO.LOITER (watchdog)")
 
     # --- commands --------------------------------------------------------------------------
-
-    async def _call(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
-        """One blocking MAVSDK call in a thread; its failure as MavsdkRejected."""
-        self._counts["commands_sent"] += 1
-        try:
-            result = await asyncio.to_thread(fn, *args)
-        except VlflyError:
-            raise
-        except Exception as error:  # ActionError, OffboardError: MAVSDK's result codes
-            self._counts["commands_rejected"] += 1
-            raise MavsdkRejected(what, error) from None
-        self._counts["commands_acked"] += 1
-        return result
 
     async def wait_ready(self, timeout_s: float, *, max_age_s: float = 1.0) -> Telemetry:
         def ready(t: Telemetry) -> bool:
@@ -426,7 +273,7 @@ class MavsdkVehicle(Vehicle):
         self._commanding = True
         while True:  # PX4 refuses while its preflight checks are still settling
             try:
-                await self._call("arm", action.arm)
+                await self._session.call("arm", action.arm)
                 break
             except MavsdkRejected:
                 if self._clock() >= deadline:
@@ -442,11 +289,11 @@ class MavsdkVehicle(Vehicle):
         any other mode, is a take-over; the supervisor's hand-over ends it with SafetyTrip."""
         self._refuse_after_hand_over("take-off")
         action = self._plugins["action"]
-        await self._call("set_takeoff_altitude", action.set_takeoff_altitude, altitude_m)
+        await self._session.call("set_takeoff_altitude", action.set_takeoff_altitude, altitude_m)
         self._refuse_after_hand_over("take-off")
         self._pending_modes.add("AUTO.TAKEOFF")
         try:
-            await self._call("takeoff", action.takeoff)
+            await self._session.call("takeoff", action.takeoff)
         except BaseException:
             self._pending_modes.discard("AUTO.TAKEOFF")
             raise
@@ -509,7 +356,7 @@ class MavsdkVehicle(Vehicle):
         self._refuse_after_hand_over("the companion's mode")  # decided during the pre-stream
         self._pending_modes.add("OFFBOARD")
         try:
-            await self._call("offboard start", self._plugins["offboard"].start)
+            await self._session.call("offboard start", self._plugins["offboard"].start)
         except BaseException:
             self._pending_modes.discard("OFFBOARD")
             raise
@@ -553,7 +400,7 @@ class MavsdkVehicle(Vehicle):
             return
         self._pending_modes.add(name)
         try:
-            await self._call(f"{mode.value}", self._safe_mode_call(mode))
+            await self._session.call(f"{mode.value}", self._safe_mode_call(mode))
         except BaseException:
             self._pending_modes.discard(name)
             raise
@@ -593,7 +440,7 @@ class MavsdkVehicle(Vehicle):
         self._refuse_after_takeover()
         if not self._hub.latest.armed:
             return
-        await self._call("disarm", self._plugins["action"].disarm)
+        await self._session.call("disarm", self._plugins["action"].disarm)
         await self._hub.wait_until(lambda t: not t.armed, timeout_s)
 
     async def hand_back(self) -> None:
