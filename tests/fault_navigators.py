@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.app import build_goal_seeker
+from companion.builders import build_goal_seeker
 from companion.types import PositionNed, Telemetry, VelocityCommand
 
 

@@ -172,7 +172,8 @@ def _pool_images(size=(160, 120)) -> list[np.ndarray]:
 def test_replay_reproduces_the_recorded_waypoints_exactly_and_report_draws_them(tmp_path):
     """A VLFly navigator on the committed checkpoint, its planner tapped as `vlfly fly` taps it,
     fed real images (the take-off scan's resets included); then `vlfly replay` and `report`."""
-    from companion.app import planner_record, vint_navigator
+    from companion.app import planner_record
+    from companion.builders import vint_navigator
     from companion.control.config import VintPlannerConfig
     from companion.control.route import TopologicalRoute
     from companion.recorder.planner_tap import tap_navigator

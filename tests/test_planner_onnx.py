@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from companion.app import vint_navigator
+from companion.builders import vint_navigator
 from companion.control.config import VintPlannerConfig
 from companion.control.route import TopologicalRoute
 from companion.control.vlfly_navigator import VintGoalScorer

@@ -129,7 +129,7 @@ def test_planner_section_defaults_and_errors(tmp_path):
 
 
 def test_vint_planner_build_errors_name_the_field(tmp_path):
-    from companion.app import build_navigator
+    from companion.builders import build_navigator
 
     data = base()
     data["planner"] = {"type": "vint"}
@@ -160,7 +160,7 @@ def test_vint_profile_warns_when_the_control_rate_spaces_plans_unlike_training(
     import numpy as np
     from PIL import Image
 
-    from companion.app import build_navigator
+    from companion.builders import build_navigator
 
     data = yaml.safe_load(Path(PROFILES[0].parent / "px4_sitl_vlfly.yaml").read_text())
     (tmp_path / "route").mkdir()
@@ -168,10 +168,10 @@ def test_vint_profile_warns_when_the_control_rate_spaces_plans_unlike_training(
         Image.fromarray(np.zeros((48, 64, 3), np.uint8)).save(tmp_path / "route" / f"{i}.jpg")
     data["planner"]["route"] = str(tmp_path / "route")
     data["rates"]["control_hz"] = control_hz
-    with caplog.at_level("WARNING", logger="companion.app"):
+    with caplog.at_level("WARNING", logger="companion.builders"):
         navigator = build_navigator(load_profile(write(tmp_path, data)))
     assert navigator.plan_period_s == pytest.approx(0.25)
-    messages = [r.getMessage() for r in caplog.records if r.name == "companion.app"]
+    messages = [r.getMessage() for r in caplog.records if r.name == "companion.builders"]
     assert any("plans every 0.300 s" in m for m in messages) == warned
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import build_vehicle
+from companion.builders import build_vehicle
 from companion.errors import ConfigError
 from companion.profile import parse_profile
 from companion.vehicle import kinds
@@ -86,7 +86,7 @@ def test_choosing_px4_imports_no_other_backend():
     code = (
         "import sys\n"
         "from pathlib import Path\n"
-        "from companion.app import build_vehicle\n"
+        "from companion.builders import build_vehicle\n"
         "from companion.profile import load_profile\n"
         "build_vehicle(load_profile(Path('mission_profiles/px4_sitl.yaml')))\n"
         "print(sorted(m for m in sys.modules if 'tello' in m or 'mavsdk' in m))\n"

@@ -1,5 +1,5 @@
 """The `camera:` section: one config per frame source, chosen by its `type:` key (see
-`companion.app.build_camera`). Pydantic only: loading a profile imports no PyAV or OpenCV."""
+`companion.builders.build_camera`). Pydantic only: loading a profile imports no PyAV or OpenCV."""
 
 from __future__ import annotations
 

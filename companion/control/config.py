@@ -1,5 +1,5 @@
 """The `planner:` section: which navigator flies (the goal seeker, the VLFly ViNT planner, or
-your own), chosen by its `type:` key (see `companion.app.build_navigator`). Pydantic only:
+your own), chosen by its `type:` key (see `companion.builders.build_navigator`). Pydantic only:
 loading a profile imports no torch."""
 
 from __future__ import annotations

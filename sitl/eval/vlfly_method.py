@@ -168,7 +168,7 @@ class VlflyPolicy:
         self.route_goal_distance_m = float("nan")
 
     def reset(self, layout: Layout) -> None:
-        from companion.app import vint_navigator
+        from companion.builders import vint_navigator
         from companion.control.route import TopologicalRoute
         from companion.safety.config import LimitsConfig
 
