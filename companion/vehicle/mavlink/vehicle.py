@@ -1,9 +1,10 @@
 """`Vehicle` over MAVLink (pymavlink's wire codec), for PX4 and ArduCopter: the facade.
 
-It routes messages to the parts and sequences the `Vehicle` verbs: `connection` (transport,
+It wires the parts and sequences the `Vehicle` verbs: `connection` (transport,
 encoder, the reader thread), `identity` (whom to listen to), `decoder` (messages -> Telemetry,
 pure), `commands` (COMMAND_LONG / ACK with retries, parameters), `modes` (take-over, the
-take-off's end), `inbound` (a GCS's commands to the companion), `setpoints`, `statustext`.
+take-off's end), `inbound` (a GCS's commands to the companion), `setpoints`, `statustext`,
+and `router` (which part reads which message).
 
 Only the autopilot the profile names (system id, component 1 by default) is listened to;
 anything from another system, component or UDP address is dropped and counted, and on `udpin:`
@@ -20,7 +21,7 @@ import contextlib
 import time
 from collections.abc import Callable
 from contextlib import nullcontext
-from typing import TYPE_CHECKING, Any, Self
+from typing import TYPE_CHECKING, Self
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -44,6 +45,7 @@ from companion.vehicle.mavlink.decoder import TelemetryDecoder, missing_for_flig
 from companion.vehicle.mavlink.identity import AutopilotIdentity
 from companion.vehicle.mavlink.inbound import CommandHandler, InboundServer
 from companion.vehicle.mavlink.modes import ModeArbiter
+from companion.vehicle.mavlink.router import MessageRouter
 from companion.vehicle.mavlink.setpoints import SetpointSender
 from companion.vehicle.mavlink.statustext import StatusTextChunker
 from companion.vehicle.mavlink.transport import Address
@@ -143,6 +145,19 @@ class MavlinkVehicle(Vehicle):
         self._inbound = InboundServer(self._link.send, self.send_statustext, self._counts)
 
         self._identity = AutopilotIdentity(self.flavour, self.autopilot_id, url)
+        self._router = MessageRouter(
+            companion_id=self.companion_id,
+            counts=self._counts,
+            hub=self._hub,
+            link=self._link,
+            identity=self._identity,
+            inbound=self._inbound,
+            commands=self._commands,
+            decoder=self._decoder,
+            modes=self._modes,
+            home=lambda: self.home,
+            send_heartbeat=self._send_heartbeat,
+        )
         self._tasks: list[asyncio.Task[None]] = []
         self._ground_position: PositionNed | None = None  # where the vehicle was armed
         self._health = CompanionHealth.STANDBY
@@ -177,7 +192,7 @@ class MavlinkVehicle(Vehicle):
         if self._link.is_open:
             raise RuntimeError("MavlinkVehicle is already connected; it is not reentrant")
         identified = self._identity.start()
-        await self._link.open(self._on_message)
+        await self._link.open(self._router.on_message)
         self._tasks = [
             asyncio.create_task(
                 self._link.heartbeat_forever(self._heartbeat_period_s, lambda: self._health),
@@ -238,60 +253,6 @@ class MavlinkVehicle(Vehicle):
         their home), else before arming the autopilot's HOME_POSITION. Not HOME_POSITION in
         flight: PX4 moves its z then (seen on SIH: it swung by a metre during one take-off)."""
         return self._ground_position or self._hub.latest.home_ned
-
-    # --- messages from the peer (loop thread) -----------------------------------------------
-
-    def _on_message(self, msg: Any, now_s: float, address: Address | None) -> bool:
-        """Route one message from the peer's address; False when it was dropped (and counted)."""
-        kind = msg.get_type()
-        if kind in ("COMMAND_LONG", "COMMAND_INT"):
-            if (msg.target_system, msg.target_component) == self.companion_id:
-                return self._inbound.on_command(msg, kind == "COMMAND_INT", now_s)
-        if not self._identity.is_from(msg):
-            self._counts["foreign_messages"] += 1
-            return False
-        self._counts["messages_received"] += 1
-        before = self._counts["invalid_values"]
-        try:
-            if kind == "HEARTBEAT":
-                self._on_heartbeat(msg, now_s, address)
-            elif not self._identity.ok:
-                pass  # nothing counts before the autopilot's own heartbeat
-            elif kind == "COMMAND_ACK":
-                self._on_command_ack(msg)
-            elif kind == "PARAM_VALUE":
-                self._commands.on_param_value(msg)
-            else:
-                t = self._decoder.decode(self._hub.latest, msg, now_s, self.home)
-                if t is not None:
-                    self._hub.publish(t)
-        except (AttributeError, TypeError, ValueError, OverflowError):
-            self._counts["invalid_values"] += 1  # decodable but nonsensical
-        return self._counts["invalid_values"] == before
-
-    def _on_heartbeat(self, msg: Any, now_s: float, address: Address | None) -> None:
-        first = self._identity.on_heartbeat(msg)
-        if first is None:
-            return  # not the flavour the profile names: the connect fails
-        if first and self._link.is_open:
-            self._link.pin(address)
-            # Answer at once: PX4 makes the first UDP sender its partner for good.
-            self._send_heartbeat()
-        t = self._hub.latest
-        new = self._decoder.heartbeat(t, msg, now_s, self.home)
-        if t.armed and not new.armed:
-            self._modes.flight_ended()  # disarmed: takeover watch ends with the flight
-        self._hub.publish(new)
-        self._modes.on_heartbeat_mode(new.custom_mode, now_s)
-        self._identity.resolve(None)
-
-    def _on_command_ack(self, msg: Any) -> None:
-        if self._commands.addressed_to_us(msg):
-            self._commands.on_ack(msg)
-            return
-        self._counts["foreign_messages"] += 1
-        if self._modes.on_foreign_ack(msg, self._hub.latest.mode):
-            self._commands.request_heartbeat()
 
     # --- the link --------------------------------------------------------------------------
 
