@@ -214,7 +214,7 @@ def start_recorder(
     recorder.profile(yaml.safe_dump(profile.model_dump(mode="json"), sort_keys=False))
     if isinstance(profile.planner, VintPlannerConfig):
         tap_navigator(navigator, recorder, planner_record(profile.planner))
-        route = getattr(navigator, "route", None)
+        route = navigator.info().route
         if route is not None and len(route):
             recorder.image("/goal/image", route.images[-1], "goal")
     if goal is not None:

@@ -217,7 +217,8 @@ def build_navigator(profile: MissionProfile) -> Navigator:
 
 
 def build_python_navigator(profile: MissionProfile) -> Navigator:
-    """`planner: {type: python, target: "module:factory"}`: the user's own navigator."""
+    """`planner: {type: python, target: "module:factory"}`: the user's own navigator, checked
+    here for the `Navigator` members (a foreign object: the one place they are probed)."""
     import importlib
 
     config = profile.planner
@@ -227,7 +228,8 @@ def build_python_navigator(profile: MissionProfile) -> Navigator:
     except (ImportError, AttributeError) as exc:
         raise ConfigError(f"planner.target {config.target!r}: {exc}") from None
     navigator = factory(profile, dict(config.options))
-    missing = [m for m in ("command", "reached", "distance_to_goal_m") if not hasattr(navigator, m)]
+    members = ("command", "reached", "distance_to_goal_m", "info")
+    missing = [m for m in members if not hasattr(navigator, m)]
     if missing:
         raise ConfigError(
             f"planner.target {config.target!r} returned a navigator without {missing}"

@@ -276,9 +276,9 @@ class MissionRunner:
                 parts.append(f"goal {distance:.1f} m")
         if velocity is not None:
             parts.append(f"{velocity.horizontal_speed_m_s:.1f} m/s")
-        route = getattr(self.navigator, "progress_text", None)
-        if callable(route):
-            parts.append(route())
+        progress = self.navigator.info().progress_text
+        if progress is not None:
+            parts.append(progress)
         parts.append(self.supervisor.failsafe.state.name)
         return " | ".join(parts)
 
@@ -322,7 +322,7 @@ class MissionRunner:
         telemetry = self.vehicle.telemetry
         position = telemetry.position_ned
         distance = self.navigator.distance_to_goal_m(position) if position else math.nan
-        goal = getattr(self.navigator, "goal", (math.nan, math.nan))
+        goal = self.navigator.info().goal or (math.nan, math.nan)
         stats = self.supervisor.streamer.stats
         report = self.supervisor.report()
         outcome = self._outcome(report.final_state, report.deciding_trigger)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.builders import build_goal_seeker
+from companion.control import NavigatorInfo
 from companion.types import PositionNed, Telemetry, VelocityCommand
 
 
@@ -62,6 +63,9 @@ class FaultyNavigator:
     def distance_to_goal_m(self, position: PositionNed) -> float:
         return self.inner.distance_to_goal_m(position)
 
+    def info(self) -> NavigatorInfo:
+        return NavigatorInfo(goal=self.goal)
+
 
 class FencePusher:
     """Flies at full speed on a random heading and turns towards a new random heading every
@@ -92,6 +96,9 @@ class FencePusher:
 
     def distance_to_goal_m(self, position: PositionNed) -> float:
         return math.nan
+
+    def info(self) -> NavigatorInfo:
+        return NavigatorInfo(goal=self.goal)
 
 
 def faulty(profile: Any, options: dict[str, Any]) -> FaultyNavigator:

@@ -17,6 +17,7 @@ from typing import Any
 
 import pytest
 
+from companion.control import NavigatorInfo
 from companion.control.goal_seeker import GoalSeeker, SeekerLimits
 from companion.mission import MissionRunner
 from companion.profile import parse_profile
@@ -84,6 +85,9 @@ class ScriptedNavigator:
 
     def distance_to_goal_m(self, position: PositionNed) -> float:
         return math.hypot(self.goal[0] - position.north_m, self.goal[1] - position.east_m)
+
+    def info(self) -> NavigatorInfo:
+        return NavigatorInfo(goal=self.goal)
 
 
 def fly(profile_, navigator, during=None, timeout_s: float = 40.0):

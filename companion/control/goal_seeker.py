@@ -11,6 +11,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from companion.control import NavigatorInfo
 from companion.types import PositionNed, Telemetry, VelocityCommand
 
 
@@ -64,6 +65,9 @@ class GoalSeeker:
     @property
     def goal(self) -> tuple[float, float]:
         return self.waypoints[-1]
+
+    def info(self) -> NavigatorInfo:
+        return NavigatorInfo(goal=self.goal)
 
     def distance_to_goal_m(self, position: PositionNed) -> float:
         north, east = self.goal

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from companion.control import NavigatorInfo
 from companion.control.route import PredictNodes, RouteFollower, RouteStep, TopologicalRoute
 from companion.control.takeoff_scan import TakeoffScan
 from companion.control.waypoint_controller import WaypointController
@@ -403,6 +404,15 @@ class VlflyNavigator:
     def progress_text(self) -> str:
         """Where along the route the planner believes it is (for the mission's status line)."""
         return f"route node {self.follower.closest_node + 1}/{len(self.route)}"
+
+    def info(self) -> NavigatorInfo:
+        """No goal position (vision only): the route, its progress, the planner's waypoint."""
+        return NavigatorInfo(
+            progress_text=self.progress_text(),
+            route=self.route,
+            last_waypoint=self.last_waypoint,
+            predict=self.predict,
+        )
 
     def distance_to_goal_m(self, position: PositionNed) -> float:
         """NaN: a vision-only navigator has no goal position, unless one was given (sim)."""

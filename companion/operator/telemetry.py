@@ -37,7 +37,7 @@ class TelemetrySnapshot:
         p, v = tel.position_ned, tel.velocity_ned
         home = sup.home or tel.home_ned
         command = sup.last_sent
-        waypoint = getattr(nav, "last_waypoint", None)
+        waypoint = nav.info().last_waypoint
         return {
             "time": time.time(),
             "position_ned_m": None if p is None else [p.north_m, p.east_m, p.down_m],

@@ -49,9 +49,10 @@ class RecordingPredictor:
 def tap_navigator(navigator: Any, recorder: FlightRecorder, planner: dict[str, Any]) -> bool:
     """Record a VLFly navigator's planner calls, its route images and its planner settings
     (`planner`: the checkpoint and threads, to rebuild it). False (nothing tapped) for a
-    navigator without a planner (the goal seeker)."""
-    predict = getattr(navigator, "predict", None)
-    route = getattr(navigator, "route", None)
+    navigator without a planner or a route in its `info()` (the goal seeker); one with both
+    calls its planner as `navigator.predict`, which the tap replaces."""
+    info = navigator.info()
+    predict, route = info.predict, info.route
     if predict is None or route is None:
         return False
     navigator.predict = RecordingPredictor(predict, recorder)
