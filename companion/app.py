@@ -16,7 +16,7 @@ from collections.abc import Callable
 from contextlib import AsyncExitStack
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from companion.builders import (
     build_camera,
@@ -36,6 +36,7 @@ from companion.vehicle.base import Vehicle
 if TYPE_CHECKING:
     from companion.operator.mavlink_desk import MavlinkCommandDesk
     from companion.operator.mqtt_link import MqttOperatorLink
+    from companion.vehicle.mavlink.vehicle import MavlinkVehicle
 
 __all__ = [
     "CameraLog",
@@ -130,7 +131,7 @@ def _attach_mavlink_desk(
     """GCS commands addressed to the companion (operator.mavlink) go to the runner's desk."""
     if not profile.operator.mavlink.enabled:
         return None
-    if not hasattr(vehicle, "on_command"):
+    if not vehicle.capabilities.gcs_commands:
         log.warning(
             "operator.mavlink: the %s backend reads no MAVLink commands addressed to the "
             "companion; the operator's link is MQTT (operator.mqtt)",
@@ -139,11 +140,12 @@ def _attach_mavlink_desk(
         return None
     from companion.operator.mavlink_desk import MavlinkCommandDesk
 
+    gcs = cast("MavlinkVehicle", vehicle)  # what `gcs_commands` declares it has
     sup = runner.supervisor
     desk = MavlinkCommandDesk(
-        runner.operator, sup.final, lambda: sup.ended_in_known_state, vehicle.send_heartbeat
+        runner.operator, sup.final, lambda: sup.ended_in_known_state, gcs.send_heartbeat
     )
-    vehicle.on_command(desk, frozenset(profile.operator.mavlink.allowed_systems))
+    gcs.on_command(desk, frozenset(profile.operator.mavlink.allowed_systems))
     return desk
 
 
@@ -327,7 +329,7 @@ async def _fly_connected(
         finally:
             signals.runner = None
             if desk is not None:
-                vehicle.on_command(None, frozenset())
+                cast("MavlinkVehicle", vehicle).on_command(None, frozenset())
             if watcher is not None:
                 watcher.cancel()
         if desk is not None:

@@ -108,3 +108,18 @@ def test_a_kind_that_cannot_be_built_names_the_field(monkeypatch):
         ConfigError, match=r"vehicle.type 'blimp': cannot import companion\.vehicle"
     ):
         vehicle_class("blimp")
+
+
+def test_each_backend_states_what_it_can_do_beyond_the_verbs():
+    """`Vehicle.capabilities`, not a probe for methods: only the pymavlink backend answers a
+    GCS's commands to the companion (the operator desk)."""
+    from companion.vehicle.base import Vehicle
+    from companion.vehicle.mavlink.vehicle import MavlinkVehicle
+    from companion.vehicle.mavsdk_vehicle import MavsdkVehicle
+    from companion.vehicle.tello import TelloVehicle
+
+    assert not Vehicle.capabilities.gcs_commands  # the default: nothing beyond the verbs
+    assert MavlinkVehicle.capabilities.gcs_commands
+    assert all(callable(getattr(MavlinkVehicle, m)) for m in ("on_command", "send_heartbeat"))
+    assert not TelloVehicle.capabilities.gcs_commands
+    assert not MavsdkVehicle.capabilities.gcs_commands

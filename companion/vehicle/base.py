@@ -25,7 +25,7 @@ from abc import ABC, abstractmethod
 from collections.abc import AsyncIterator, Callable
 from dataclasses import asdict, dataclass, fields, replace
 from types import TracebackType
-from typing import Self
+from typing import ClassVar, Self
 
 from companion.errors import CommandTimeout as CommandTimeout  # re-exported: its old home
 from companion.errors import LinkLostError, OperatorTookOver, SafetyTrip
@@ -77,6 +77,16 @@ class AutopilotLimits:
         }
         fields = {table[name][0]: value * table[name][1] for name, value in usable.items()}
         return cls(**fields, source=tuple(name for name in table if name in usable))
+
+
+@dataclass(frozen=True)
+class VehicleCapabilities:
+    """What a backend can do beyond the `Vehicle` verbs, stated by each backend (its class's
+    `capabilities`), so the app asks instead of probing for methods."""
+
+    # Answers the MAVLink commands a GCS addresses to the companion's own component
+    # (`on_command`, `send_heartbeat`: the operator desk, `operator.mavlink`).
+    gcs_commands: bool = False
 
 
 @dataclass(frozen=True)
@@ -202,6 +212,9 @@ class TelemetryHub:
 
 class Vehicle(ABC):
     """A drone the companion can command. See the module docstring for the contract."""
+
+    #: What this backend can do beyond the verbs below (none, unless a backend says so).
+    capabilities: ClassVar[VehicleCapabilities] = VehicleCapabilities()
 
     def __init__(self) -> None:
         self._hub = TelemetryHub()

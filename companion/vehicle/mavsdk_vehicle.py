@@ -42,6 +42,7 @@ from companion.vehicle.base import (
     ModeChange,
     SafeMode,
     Vehicle,
+    VehicleCapabilities,
 )
 from companion.vehicle.flavours import (
     PX4_DEFAULT_ALT_RAD_M,
@@ -63,6 +64,9 @@ SAFE_MODES = {SafeMode.HOLD: "AUTO.LOITER", SafeMode.RETURN: "AUTO.RTL", SafeMod
 
 class MavsdkVehicle(Vehicle):
     """A PX4 autopilot at MAVSDK connection `url` (udpin://0.0.0.0:14540 for PX4 SITL)."""
+
+    # MAVSDK serves no commands addressed to the companion: the operator's link is MQTT.
+    capabilities = VehicleCapabilities(gcs_commands=False)
 
     def __init__(
         self,

@@ -36,7 +36,13 @@ from typing import TYPE_CHECKING, Any, Self
 
 from companion.errors import LinkLostError, NotReadyError
 from companion.types import Attitude, PositionNed, Telemetry, VelocityCommand, VelocityNed
-from companion.vehicle.base import CompanionHealth, ModeChange, SafeMode, Vehicle
+from companion.vehicle.base import (
+    CompanionHealth,
+    ModeChange,
+    SafeMode,
+    Vehicle,
+    VehicleCapabilities,
+)
 from companion.vehicle.dead_reckoning import DeadReckoning
 from companion.vehicle.tello_link import Endpoint, TelloCommandLink, TelloRejected, TelloTimeout
 from companion.vehicle.tello_protocol import COMMAND_PORT, STATE_PORT
@@ -65,6 +71,8 @@ MIN_TAKEOFF_BATTERY_PCT = 10.0  # the drone answers `error` to `takeoff` below t
 
 class TelloVehicle(Vehicle):
     """A Tello at `host` (192.168.10.1 on its own Wi-Fi). See the module docstring."""
+
+    capabilities = VehicleCapabilities(gcs_commands=False)  # no GCS talks to a Tello
 
     def __init__(
         self,

@@ -32,6 +32,7 @@ from companion.vehicle.base import (
     CompanionHealth,
     SafeMode,
     Vehicle,
+    VehicleCapabilities,
 )
 from companion.vehicle.flavours import (
     PX4_DEFAULT_ALT_RAD_M,
@@ -67,6 +68,8 @@ class MavlinkVehicle(Vehicle):
     recommends for an onboard computer); companion_component_id: ours (191).
     signing_key: 32 bytes turn MAVLink 2 signing on.
     """
+
+    capabilities = VehicleCapabilities(gcs_commands=True)  # `on_command`, `send_heartbeat`
 
     def __init__(
         self,
