@@ -194,6 +194,9 @@ class VehicleDouble(Vehicle):
             raise VehicleRejected.mavlink(176, 4, f"double refuses {mode}")
         await asyncio.sleep(0.02)
         self.mode = mode
+        # Shown before returning, as the interface promises (a backend waits for the heartbeat
+        # that shows the mode): the caller reads it from telemetry next.
+        self._hub.update(mode=mode)
 
     async def arm(self, ready_timeout_s: float = 20.0) -> None:
         self._refuse_after_hand_over("arming")
