@@ -1,8 +1,8 @@
 """Randomized real-time flights of a navigator that steers at the geofence, at the speeds a
 profile may set: breaches and the closest approach, measured by the autopilot.
 
-Each flight is the fault-injection rig (`tests/fault_harness.py`): the emulated PX4 in its own
-process recording what it flies, `vlfly fly` in another with the `fence_pusher` navigator (full
+Each flight is the fault-injection rig (`tests/support/fault_harness.py`): the emulated PX4 in its
+own process recording what it flies, `vlfly fly` in another with the `fence_pusher` navigator (full
 speed on a random heading, a new one every 2-4 s). At each speed (`--speeds`, default 3 6 10 m/s;
 10 is the most `limits.max_forward_m_s` may be) the cylinder is 0-30 % over the smallest that
 profile validation accepts with the default fence settings (reaction 1 s, braking 2.5 m/s2,
@@ -11,7 +11,7 @@ default trial. The emulated airframe (`sitl.dynamics`, 3 m/s by default) gets it
 raised above the fastest speed flown, so the speed is really flown (the summary says how fast).
 The distance from home is read from the autopilot's record (its truth, not the companion's
 telemetry). The lockstep version of the same trial runs in the tests
-(`tests/test_geofence_trials.py`).
+(`tests/unit/companion/test_geofence_trials.py`).
 
     python bench/bench_geofence.py [--flights 50] [--speeds 3 6 10] [--json out.json]
 """
@@ -34,12 +34,11 @@ from typing import Any
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(REPO), str(REPO / "tests")]  # the rig and its navigators live with the tests
-
-import fault_harness  # noqa: E402
-from fault_harness import companion, rig, write_profile  # noqa: E402
+sys.path[:0] = [str(REPO)]  # the rig and its navigators live with the tests
 
 from companion.safety.geofence import DEFAULT_BRAKE_M_S2, stopping_distance_m  # noqa: E402
+from tests.support import fault_harness  # noqa: E402
+from tests.support.fault_harness import companion, rig, write_profile  # noqa: E402
 
 #: Set in the emulator's environment: its airframe's horizontal speed limit (m/s).
 AIRFRAME_ENV = "VLFLY_BENCH_AIRFRAME_M_S"
@@ -75,7 +74,7 @@ def fly(seed: int, speed: float, radius_range: tuple[float, float] | None) -> di
         radius = round(rng.uniform(*radius_range), 2)
     planner = {
         "type": "python",
-        "target": "fault_navigators:fence_pusher",
+        "target": "tests.support.fault_navigators:fence_pusher",
         "options": {"seed": seed, "turn_every_s": rng.uniform(2.0, 4.0)},
     }
     os.environ[AIRFRAME_ENV] = str(speed + 2.0)

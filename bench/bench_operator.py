@@ -1,7 +1,7 @@
 """Operator command latency in a real-time SITL flight: GCS (MAVLink) and MQTT pause / resume.
 
-One flight of the fault-injection rig (`tests/fault_harness.py`: the emulated PX4 recording what
-it receives, `vlfly fly`, a GCS on the autopilot's GCS link) with a real mosquitto (TLS,
+One flight of the fault-injection rig (`tests/support/fault_harness.py`: the emulated PX4 recording
+what it receives, `vlfly fly`, a GCS on the autopilot's GCS link) with a real mosquitto (TLS,
 passwords, the documented ACL). The flight alternates pause and resume, `--cycles` times per
 channel, 0.4-0.6 s apart (at random, so that commands fall anywhere between two ticks), and
 ends with an MQTT abort. Each latency runs from the command (MAVLink: when it passed the
@@ -27,12 +27,11 @@ from pathlib import Path
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(REPO), str(REPO / "tests")]  # the rig and the broker live with the tests
+sys.path[:0] = [str(REPO)]  # the rig and the broker live with the tests
 
-from fault_harness import SETPOINT_PERIOD_S, companion, is_hover, rig, write_profile  # noqa: E402
-from mqtt_broker import PREFIX, Broker, MqttOperator  # noqa: E402
-
-from sitl.autopilot.testing import MAV_MSG  # noqa: E402
+from tests.support.emulator import MAV_MSG  # noqa: E402
+from tests.support.fault_harness import SETPOINT_PERIOD_S, companion, is_hover, rig, write_profile  # noqa: E402
+from tests.support.mqtt_broker import PREFIX, Broker, MqttOperator  # noqa: E402
 
 COMPANION = (1, 191)
 

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 # Hide triton when absent-by-choice: CPU inference never needs it, and importing it after
-# Mesa's LLVM is loaded (EGL) segfaults; see tests/test_retrieval_open_clip.py.
+# Mesa's LLVM is loaded (EGL) segfaults; see tests/unit/models/test_retrieval_open_clip.py.
 sys.modules.setdefault("triton", None)
 
 import numpy as np  # noqa: E402

@@ -6,7 +6,8 @@ exported as those three graphs, each with a dynamic batch axis, and `OnnxVint` o
 three methods on torch tensors: `VintGoalScorer` and everything above it are unchanged.
 
 Exported once per checkpoint (keyed by its sha256) into a cache folder; outputs match PyTorch
-within `TOLERANCE` (tests/test_planner_onnx.py compares them on the committed checkpoint).
+within `TOLERANCE` (tests/unit/models/test_planner_onnx.py compares them on the committed
+checkpoint).
 """
 
 from __future__ import annotations

@@ -5,6 +5,6 @@ COMMAND_LONG/ACK, the PARAM protocol, stream scheduling), `airframe` (vehicle st
 the physics hookup) and `telemetry` (message contents); `protocol` (MAVLink names), `setpoints`
 (SET_POSITION_TARGET decoding, velocity limits), `streams` (stream sets and schedules); `px4`
 (with `px4_modes`), `ardupilot` (mode machines), `params` (parameter tables), `transport`
-(UDP/TCP links), `runner` (factories, real-time loop), `testing` (process and pymavlink-peer
-helpers for tests). Run one with `python -m sitl.autopilot --vehicle px4`.
+(UDP/TCP links), `runner` (factories, real-time loop).
+Run one with `python -m sitl.autopilot --vehicle px4`.
 """
