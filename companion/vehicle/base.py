@@ -25,7 +25,7 @@ from abc import ABC, abstractmethod
 from collections.abc import AsyncIterator, Callable
 from dataclasses import asdict, dataclass, fields, replace
 from types import TracebackType
-from typing import ClassVar, Self
+from typing import Any, ClassVar, Self
 
 from companion.errors import CommandTimeout as CommandTimeout  # re-exported: its old home
 from companion.errors import LinkLostError, OperatorTookOver, SafetyTrip
@@ -168,7 +168,7 @@ class TelemetryHub:
                 still_waiting.append((predicate, future))
         self._waiters = still_waiting
 
-    def update(self, **changes: object) -> Telemetry:
+    def update(self, **changes: Any) -> Telemetry:
         """Publish the latest snapshot with some fields replaced."""
         telemetry = replace(self._latest, **changes)
         self.publish(telemetry)

@@ -393,8 +393,9 @@ class MavsdkVehicle(Vehicle):
 
     def _safe_mode_call(self, mode: SafeMode) -> Callable[[], Any]:
         action = self._plugins["action"]
-        return {SafeMode.HOLD: action.hold, SafeMode.RETURN: action.return_to_launch,
-                SafeMode.LAND: action.land}[mode]  # fmt: skip
+        calls: dict[SafeMode, Callable[[], Any]] = {SafeMode.HOLD: action.hold,
+            SafeMode.RETURN: action.return_to_launch, SafeMode.LAND: action.land}  # fmt: skip
+        return calls[mode]
 
     async def enter_safe_mode(self, mode: SafeMode) -> None:
         self._refuse_after_takeover()

@@ -49,6 +49,8 @@ def fit_axis(samples: list[tuple[int, float]], moving: float) -> AxisFit:
 
 def _velocity(vehicle: TelloVehicle, axis: str) -> float:
     t = vehicle.telemetry
+    if t.velocity_ned is None or t.attitude is None:
+        raise RuntimeError("no Tello state received yet (velocity and attitude)")
     if axis == "horizontal":
         v, yaw = t.velocity_ned, t.attitude.yaw_rad
         return v.north_m_s * math.cos(yaw) + v.east_m_s * math.sin(yaw)  # along the nose

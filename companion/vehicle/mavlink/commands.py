@@ -27,9 +27,9 @@ log = logging.getLogger(__name__)
 PARAM_READ_TIMEOUT_S = 1.0  # per batch of PARAM_REQUEST_READ, sent twice at most
 
 
-def result_name(result: int) -> str:
-    """MAV_RESULT's name for `result` ('' when it has none, e.g. -1: no answer)."""
-    entry = mavlink2.enums["MAV_RESULT"].get(result)
+def result_name(result: int | None) -> str:
+    """MAV_RESULT's name for `result` ('' when it has none, e.g. -1 or None: no answer)."""
+    entry = None if result is None else mavlink2.enums["MAV_RESULT"].get(result)
     return entry.name if entry is not None else ""
 
 
@@ -240,6 +240,8 @@ class CommandClient:
                     mavlink2.MAV_RESULT_ACCEPTED,  # accepted, then undone (ArduCopter at boot)
                 )
                 if not retryable or self._clock() >= deadline_s:
+                    if error.command is None or error.result is None:
+                        raise  # not a COMMAND_ACK's refusal: nothing to add
                     reason = "; ".join(self._status_texts()[-2:]) or str(error)
                     raise VehicleRejected.mavlink(error.command, error.result, reason) from None
                 await asyncio.sleep(0.5)

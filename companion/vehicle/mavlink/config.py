@@ -59,7 +59,7 @@ class MavlinkVehicleConfig(StrictConfig):
     def _renamed(cls, value: object, info: ValidationInfo) -> None:
         new = {"system_id": "autopilot_system_id", "component_id": "companion_component_id"}
         raise ValueError(
-            f"renamed: '{new[info.field_name]}' (the autopilot's id is 'autopilot_system_id', "
+            f"renamed: '{new[str(info.field_name)]}' (the autopilot's id is 'autopilot_system_id', "
             "the companion's own 'companion_system_id', default the same)"
         )
 

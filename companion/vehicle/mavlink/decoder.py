@@ -112,7 +112,7 @@ class TelemetryDecoder:
             max(values) - min(values)
             for values in zip(*((p.north_m, p.east_m, p.down_m) for p in samples), strict=True)
         )
-        return spread <= READY_STEADY_SPREAD_M
+        return bool(spread <= READY_STEADY_SPREAD_M)
 
     # --- one decoder per message -----------------------------------------------------------
 

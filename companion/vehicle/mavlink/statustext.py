@@ -11,7 +11,8 @@ STATUSTEXT_MAX_CHUNKS = 8
 
 def severity_level(severity: str) -> int:
     """'info', 'warning', ... -> MAV_SEVERITY_*; INFO for a name MAVLink does not know."""
-    return getattr(mavlink2, f"MAV_SEVERITY_{severity.upper()}", mavlink2.MAV_SEVERITY_INFO)
+    level: int = getattr(mavlink2, f"MAV_SEVERITY_{severity.upper()}", mavlink2.MAV_SEVERITY_INFO)
+    return level
 
 
 class StatusTextChunker:

@@ -75,7 +75,8 @@ class UdpTransport(Transport):
 
     @property
     def local_address(self) -> Address:
-        return self._sock.getsockname()
+        address: Address = self._sock.getsockname()
+        return address
 
     @property
     def peer(self) -> Address | None:

@@ -293,7 +293,9 @@ class MavlinkVehicle(Vehicle):
         """PARAM_SET a float parameter and wait for the PARAM_VALUE echo; returns the value."""
         return await self._commands.set_param(name, value)
 
-    async def read_params(self, names: list[str], timeout_s: float = PARAM_READ_TIMEOUT_S) -> dict:
+    async def read_params(
+        self, names: list[str], timeout_s: float = PARAM_READ_TIMEOUT_S
+    ) -> dict[str, float]:
         """PARAM_REQUEST_READ each name; the values heard, by name."""
         return await self._commands.read_params(names, timeout_s)
 
