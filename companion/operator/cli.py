@@ -19,11 +19,12 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import ConfigError
+from companion.operator.commands import MQTT_COMMANDS
 from companion.operator.config import MqttConfig, MqttTlsConfig
 from companion.operator.mqtt_link import make_client
 from companion.profile import load_profile
 
-COMMANDS = ("pause", "resume", "abort", "land", "status", "confirm")
+COMMANDS = MQTT_COMMANDS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

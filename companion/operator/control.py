@@ -10,31 +10,19 @@ after the command's transition (PAUSED for a pause), not the one before it.
 
 from __future__ import annotations
 
-import enum
 import logging
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.operator.commands import OperatorCommand, Outcome
 from companion.safety.failsafe import State, Trigger
 from companion.safety.supervisor import SafetySupervisor
 from companion.safety.supervisor_report import Phase
 
 log = logging.getLogger(__name__)
 
-
-class OperatorCommand(enum.StrEnum):
-    PAUSE = "pause"  # hover in the companion's mode and keep control, until resumed
-    RESUME = "resume"  # end an operator's pause: the navigator flies again
-    ABORT = "abort"  # end the mission as a first SIGINT does (hover, then safety.stop.action)
-    LAND = "land"  # hand to the autopilot's land now
-    STATUS = "status"  # what the mission is doing
-
-
-class Outcome(enum.StrEnum):
-    ACCEPTED = "accepted"  # done (a pause: hovering; in take-off, once the climb ends)
-    IN_PROGRESS = "in_progress"  # started; the mission ends when the autopilot has landed/held
-    REJECTED = "rejected"  # refused, with the reason
+__all__ = ["OperatorCommand", "OperatorControl", "OperatorReply", "Outcome"]
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
+from companion.operator.commands import CONFIRM, OperatorCommand, Outcome
 from companion.operator.config import MqttConfig
 from companion.operator.mqtt_link import make_client
 from companion.operator.schema import CommandRejected, CommandReply, CommandValidator
@@ -107,18 +108,18 @@ async def _answer(
     choice: int | None = None
     try:
         command = validator.parse(bytes(payload), now)
-        if command.command == "abort":
-            command = command.model_copy(update={"command": "confirm", "choice": 0})
-        if command.command != "confirm":
+        if command.command == OperatorCommand.ABORT:
+            command = command.model_copy(update={"command": CONFIRM, "choice": 0})
+        if command.command != CONFIRM:
             raise CommandRejected("not_now", "waiting for a goal confirmation", command.id,
                                   command.command)  # fmt: skip
         if command.choice is None or not 0 <= command.choice <= count:
-            raise CommandRejected("invalid", f"choice must be 0-{count}", command.id, "confirm")
+            raise CommandRejected("invalid", f"choice must be 0-{count}", command.id, CONFIRM)
         choice = command.choice
         reply = CommandReply(
             id=command.id,
-            command="confirm",
-            outcome="accepted",
+            command=CONFIRM,
+            outcome=str(Outcome.ACCEPTED),
             reason="refused: not flying" if choice == 0 else f"flying to choice {choice}",
             time=now,
         )

@@ -22,34 +22,53 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.operator.control import OperatorCommand, OperatorControl, Outcome
+from companion.operator.commands import OperatorCommand, Outcome
+from companion.operator.control import OperatorControl
 from companion.vehicle.mavlink.inbound import InboundCommand, InboundReply
 
 log = logging.getLogger(__name__)
 
-_PAUSE_COMMANDS = (mavlink.MAV_CMD_DO_PAUSE_CONTINUE, mavlink.MAV_CMD_OVERRIDE_GOTO)
-_RESULT = {
+#: Each operator command as the MAVLink commands that mean it: (command id, param1), where a
+#: param1 of None means any. Keyed by the vocabulary, and checked to cover it.
+MAVLINK_COMMANDS: dict[OperatorCommand, tuple[tuple[int, float | None], ...]] = {
+    OperatorCommand.PAUSE: (
+        (mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0.0),
+        (mavlink.MAV_CMD_OVERRIDE_GOTO, 0.0),  # MAV_GOTO_DO_HOLD
+    ),
+    OperatorCommand.RESUME: (
+        (mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 1.0),
+        (mavlink.MAV_CMD_OVERRIDE_GOTO, 1.0),  # MAV_GOTO_DO_CONTINUE
+    ),
+    OperatorCommand.ABORT: ((mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, None),),
+    OperatorCommand.LAND: ((mavlink.MAV_CMD_NAV_LAND, None),),
+    OperatorCommand.STATUS: (
+        (mavlink.MAV_CMD_REQUEST_MESSAGE, float(mavlink.MAVLINK_MSG_ID_HEARTBEAT)),
+    ),
+}
+assert set(MAVLINK_COMMANDS) == set(OperatorCommand), "a command without its MAVLink form"
+#: A reply's outcome as the ACK's MAV_RESULT.
+MAV_RESULT: dict[Outcome, int] = {
     Outcome.ACCEPTED: mavlink.MAV_RESULT_ACCEPTED,
     Outcome.IN_PROGRESS: mavlink.MAV_RESULT_IN_PROGRESS,
     Outcome.REJECTED: mavlink.MAV_RESULT_DENIED,
+}
+assert set(MAV_RESULT) == set(Outcome), "an outcome without its MAV_RESULT"
+
+_MEANING = {form: c for c, forms in MAVLINK_COMMANDS.items() for form in forms}
+# Commands whose param1 chooses pause or continue: another param1 is malformed.
+_PAUSE_COMMANDS = {
+    cmd for c in (OperatorCommand.PAUSE, OperatorCommand.RESUME) for cmd, _ in MAVLINK_COMMANDS[c]
 }
 
 
 def operator_command_for(inbound: InboundCommand) -> OperatorCommand | str:
     """The operator command a MAVLink command means, or why it means none (a str)."""
     cmd, p = inbound.command, inbound.params
+    meaning = _MEANING.get((cmd, None)) or _MEANING.get((cmd, p[0]))
+    if meaning is not None:
+        return meaning
     if cmd in _PAUSE_COMMANDS:
-        if p[0] == 0.0:
-            return OperatorCommand.PAUSE
-        if p[0] == 1.0:
-            return OperatorCommand.RESUME
         return f"param1 must be 0 (pause) or 1 (continue), got {p[0]!r}"
-    if cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-        return OperatorCommand.ABORT
-    if cmd == mavlink.MAV_CMD_NAV_LAND:
-        return OperatorCommand.LAND
-    if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and p[0] == float(mavlink.MAVLINK_MSG_ID_HEARTBEAT):
-        return OperatorCommand.STATUS
     return "unsupported"
 
 
@@ -81,7 +100,7 @@ class MavlinkCommandDesk:
             return InboundReply(mavlink.MAV_RESULT_DENIED, text, "warning")
         source = f"GCS {inbound.source[0]}/{inbound.source[1]}"
         reply = self.control.handle(meaning, source)
-        result = _RESULT[reply.outcome]
+        result = MAV_RESULT[reply.outcome]
         if meaning is OperatorCommand.STATUS:
             self.send_heartbeat()
             return InboundReply(result, f"VLFly {reply.reason}"[:200])

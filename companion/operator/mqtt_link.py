@@ -22,8 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import ConfigError
+from companion.operator.commands import CONFIRM, OperatorCommand
 from companion.operator.config import MqttConfig
-from companion.operator.control import OperatorCommand, OperatorControl
+from companion.operator.control import OperatorControl
 from companion.operator.schema import CommandRejected, CommandReply, CommandValidator
 
 log = logging.getLogger(__name__)
@@ -287,7 +288,7 @@ class MqttOperatorLink:
         now = self.wall_clock()
         try:
             message = self.validator.parse(payload, now)
-            if message.command == "confirm":
+            if message.command == CONFIRM:
                 raise CommandRejected(
                     "not_now", "nothing to confirm: the goal is chosen before take-off",
                     message.id, message.command,

@@ -16,11 +16,19 @@ from __future__ import annotations
 
 import json
 from collections import OrderedDict
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from companion.errors import CommandRejected as CommandRejected  # re-exported: its old home
+from companion.operator.commands import MQTT_COMMANDS, OUTCOMES, Outcome
+
+if TYPE_CHECKING:
+    CommandName = str
+    OutcomeName = str
+else:  # the literals pydantic validates, derived from the vocabulary (`operator.commands`)
+    CommandName = Literal[MQTT_COMMANDS]
+    OutcomeName = Literal[OUTCOMES]
 
 MAX_PAYLOAD_BYTES = 4096
 
@@ -31,7 +39,7 @@ class CommandMessage(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     id: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$")
-    command: Literal["pause", "resume", "abort", "land", "status", "confirm"]
+    command: CommandName
     timestamp: float = Field(description="unix time the operator sent it (stale ones refused)")
     choice: int | None = Field(default=None, description="confirm: the candidate, 1-based; 0 no")
 
@@ -39,7 +47,7 @@ class CommandMessage(BaseModel):
 class CommandReply(BaseModel):
     id: str | None  # None: the payload had no readable id
     command: str | None
-    outcome: Literal["accepted", "in_progress", "rejected"]
+    outcome: OutcomeName
     reason: str
     status: dict[str, Any] = Field(default_factory=dict)
     time: float
@@ -49,7 +57,7 @@ class CommandReply(BaseModel):
         return cls(
             id=rejected.id,
             command=rejected.command,
-            outcome="rejected",
+            outcome=str(Outcome.REJECTED),
             reason=rejected.text,
             time=now_unix_s,
         )
