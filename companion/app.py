@@ -29,6 +29,7 @@ from companion.builders import (
 from companion.camera.base import Frame, FrameSource
 from companion.control import Navigator
 from companion.control.config import VintPlannerConfig
+from companion.events import EventFanOut
 from companion.mission import MissionResult, MissionRunner
 from companion.profile import MissionProfile
 from companion.vehicle.base import Vehicle
@@ -252,14 +253,14 @@ async def _fly_mission(
     recording: Path | None = None,
 ) -> tuple[MissionResult, CameraLog | None]:
     printer = progress or (lambda text: log.info("%s", text))
-    listeners: list[Callable[[str], None]] = [printer]
     recorder = None
     if recording is not None and profile.recorder.enabled:
         recorder = start_recorder(profile, navigator, recording, goal)
-        listeners.append(recorder.log)
+    # The progress line, then the recording's /log and records; the MQTT link joins later.
+    events = EventFanOut(printer, recorder=recorder)
     try:
         result, camera_log = await _fly_connected(
-            profile, navigator, sdp_path, camera_wait_s, signals, goal, listeners, recorder
+            profile, navigator, sdp_path, camera_wait_s, signals, goal, events, recorder
         )
         if recorder is not None:
             recorder.result(result.summary())
@@ -278,14 +279,10 @@ async def _fly_connected(
     camera_wait_s: float,
     signals: StopSignals,
     goal: dict[str, Any] | None,
-    listeners: list[Callable[[str], None]],
+    events: EventFanOut,
     recorder: Any,
 ) -> tuple[MissionResult, CameraLog | None]:
-
-    def say(text: str) -> None:
-        for listener in listeners:
-            listener(text)
-
+    say = events.announce
     camera = build_camera(profile, sdp_path)
     camera_log = CameraLog() if camera else None
     async with AsyncExitStack() as stack:
@@ -316,14 +313,14 @@ async def _fly_connected(
             frame_provider=camera.latest if camera and uses_camera else None,
             camera=camera,
             uses_camera=uses_camera,
-            progress=say,
+            events=events,
             recorder=recorder,
         )
         signals.runner = runner
         desk = _attach_mavlink_desk(profile, vehicle, runner)
         mqtt = await _start_mqtt_link(profile, runner, goal, stack)
         if mqtt is not None:
-            listeners.append(mqtt.event)
+            events.listen(mqtt.event)
         try:
             result = await runner.run()
         finally:

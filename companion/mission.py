@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 from companion.control import Navigator
 from companion.control.worker import NavigatorWorker
 from companion.errors import OperatorTookOver, SafetyTrip
+from companion.events import EventFanOut, MissionEvents
 from companion.operator.control import OperatorCommand, OperatorControl
 from companion.operator.rc import StickWatcher
 from companion.profile import MissionProfile
@@ -110,24 +111,28 @@ class MissionRunner:
         *,
         camera: Any = None,
         uses_camera: bool = False,
-        progress: Callable[[str], None] | None = None,
+        events: MissionEvents | None = None,
         clock: Callable[[], float] = time.monotonic,
         recorder: FlightRecorder | None = None,
     ) -> None:
+        """`events`: where progress lines, transitions and operator commands are told (by
+        default: logged); `recorder`: the flight recorder for the telemetry, camera frames and
+        the navigator's commands (the events reach it through `events`)."""
         self.profile = profile
         self.vehicle = vehicle
         self.navigator = navigator
         self.frame_provider = frame_provider or (lambda: None)
         self.clock = clock
-        self.progress = progress or (lambda text: log.info("%s", text))
+        self.events = events or EventFanOut(lambda text: log.info("%s", text))
+        self.progress = self.events.announce  # a progress line, for every listener
         self.recorder = recorder
         config = supervisor_config(
             profile, uses_camera=uses_camera, autopilot=vehicle.autopilot_limits
         )
         self.supervisor = SafetySupervisor(
-            vehicle, config, camera=camera, clock=clock, announce=self.progress, recorder=recorder
+            vehicle, config, camera=camera, clock=clock, events=self.events
         )
-        self.operator = OperatorControl(self.supervisor)
+        self.operator = OperatorControl(self.supervisor, self.events)
         self.track: list[TrackPoint] = []
         self.arrival_distance_m = math.nan
         self._worker = NavigatorWorker()
@@ -217,7 +222,9 @@ class MissionRunner:
                 continue
             if config.action == "pause":
                 self.operator.handle(OperatorCommand.PAUSE, f"RC sticks ({moved})")
-            elif self.supervisor.post_event(Trigger.RC_TAKEOVER, f"pilot's sticks: {moved}"):
+                continue
+            after = self.supervisor.post_event(Trigger.RC_TAKEOVER, f"pilot's sticks: {moved}")
+            if after is not None:  # None: posted before
                 self.progress(f"pilot's sticks moved ({moved}): handing over")
 
     def abandon(self) -> None:

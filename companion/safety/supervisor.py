@@ -22,8 +22,9 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 from types import TracebackType
-from typing import TYPE_CHECKING, Any, Self
+from typing import Any, Self
 
+from companion.events import MissionEvents
 from companion.safety.command_filter import SupervisorConfig, fence_hover, filter_command
 from companion.safety.failsafe import Action, Decision, Failsafe, State, Trigger
 from companion.safety.hand_over import HandOver
@@ -41,14 +42,12 @@ from companion.safety.supervisor_report import (
     Phase,
     SupervisorCounters,
     SupervisorReport,
+    SupervisorStatus,
     transition_notice,
 )
 from companion.streamer import SetpointStreamer
 from companion.types import PositionNed, VelocityCommand
 from companion.vehicle.base import Vehicle
-
-if TYPE_CHECKING:
-    from companion.recorder import FlightRecorder
 
 log = logging.getLogger(__name__)
 
@@ -63,13 +62,11 @@ class SafetySupervisor:
         *,
         camera: Any = None,
         clock: Callable[[], float] = time.monotonic,
-        announce: Callable[[str], None] | None = None,
-        recorder: FlightRecorder | None = None,
+        events: MissionEvents | None = None,
     ) -> None:
         self.vehicle = vehicle
-        self.recorder = recorder  # the flight recorder: every command sent, every transition
-        # Where transitions and hand-overs are told (the CLI's progress lines); always logged.
-        self.announce = announce or (lambda text: None)
+        # Where transitions, hand-overs and the setpoints sent are told (always logged too).
+        self.events = events or MissionEvents()
         self.config = config
         self.camera = camera
         self.clock = clock
@@ -98,7 +95,7 @@ class SafetySupervisor:
             was_in_air=lambda: self._was_in_air,
             link_lost=lambda: Trigger.LINK in self._conditions,
             finish=self._finish,
-            announce=lambda text: self.announce(text),
+            announce=self.events.announce,
         )
         self._last_sent: VelocityCommand | None = None
         self._end = ""
@@ -186,26 +183,45 @@ class SafetySupervisor:
         self.streamer.tick_now()
         return self._stop_requests
 
-    def post_event(self, trigger: Trigger, reason: str) -> bool:
+    def post_event(self, trigger: Trigger, reason: str) -> SupervisorStatus | None:
         """An operator's command (abort, land): latched like a stop, decided at once (an extra
-        tick, not the next one); False if already posted."""
+        tick, not the next one); the status after it, or None if already posted."""
         if trigger in self._events:
-            return False
+            return None
         self._events[trigger] = reason
         self._latch_if_final(trigger, reason)
         self.decide_now()
-        return True
+        return self.status()
 
-    def hold_condition(self, trigger: Trigger, reason: str) -> None:
-        """A condition an operator holds (a pause) until `release_condition`; decided at once."""
+    def hold_condition(self, trigger: Trigger, reason: str) -> SupervisorStatus:
+        """A condition an operator holds (a pause) until `release_condition`; decided at once;
+        the status after it."""
         self._held[trigger] = reason
         self.decide_now()
+        return self.status()
 
-    def release_condition(self, trigger: Trigger) -> bool:
-        released = self._held.pop(trigger, None) is not None
-        if released:
+    def release_condition(self, trigger: Trigger) -> SupervisorStatus:
+        """Release a held condition (decided at once, if it was held); the status after it."""
+        if self._held.pop(trigger, None) is not None:
             self.decide_now()
-        return released
+        return self.status()
+
+    def status(self) -> SupervisorStatus:
+        """The state now, read-only: what an operator's command is decided on and answered
+        with (after `post_event`, `hold_condition`, `release_condition`: the state it led to)."""
+        fs = self.failsafe
+        return SupervisorStatus(
+            state=fs.state,
+            action=fs.action,
+            trigger=fs.trigger,
+            reason=fs.reason,
+            phase=self.phase,
+            conditions=dict(self._conditions),
+            posted=frozenset(self._events),
+            held=frozenset(self._held),
+            handed_over=fs.is_final,
+            over=self.final.is_set(),
+        )
 
     def decide_now(self) -> None:
         """Decide what an operator's command changes now, in the caller: one tick of its own
@@ -225,12 +241,6 @@ class SafetySupervisor:
         if policy is not None and policy.action.hands_over:
             self.vehicle.latch_hand_over(f"{trigger}: {reason}")
 
-    def is_held(self, trigger: Trigger) -> bool:
-        return trigger in self._held
-
-    def is_posted(self, trigger: Trigger) -> bool:
-        return trigger in self._events
-
     @property
     def is_ending(self) -> bool:
         """An arrival, stop, abort, land or error was posted: the mission is on its way out."""
@@ -245,11 +255,6 @@ class SafetySupervisor:
     def ended_in_known_state(self) -> bool:
         """Over, and landed or in the autopilot's hold (what an operator's abort asks for)."""
         return self.final.is_set() and (self._end == "landed" or self._end.startswith("in "))
-
-    @property
-    def is_over(self) -> bool:
-        """Nothing an operator sends can change the mission any more (or it is being ended)."""
-        return self.final.is_set() or self.failsafe.is_final
 
     # --- the tick ------------------------------------------------------------------------------
 
@@ -285,8 +290,7 @@ class SafetySupervisor:
         if command.is_hover:
             self.counters.hover_ticks += 1
         self._last_sent = command
-        if self.recorder is not None:
-            self.recorder.command("sent", command)
+        self.events.command_sent(command)
         return command
 
     def _decide(self, now_s: float, telemetry: Any) -> Decision:
@@ -373,9 +377,7 @@ class SafetySupervisor:
         assert transition is not None
         notice = transition_notice(transition)
         log.info("failsafe: %s", notice.text)
-        self.announce(f"failsafe: {notice.text}")
-        if self.recorder is not None:
-            self.recorder.transition(transition)
+        self.events.transition(transition, f"failsafe: {notice.text}")
         self.vehicle.set_health(notice.health)
         self.vehicle.send_statustext(notice.severity, "VLFly " + notice.text)
 
@@ -388,7 +390,7 @@ class SafetySupervisor:
             if decision.transition is not None:
                 self._announce(decision)
         log.info("mission over: %s", end)
-        self.announce(f"mission over: {end}")
+        self.events.announce(f"mission over: {end}")
         self.final.set()
 
     # --- report ----------------------------------------------------------------------------

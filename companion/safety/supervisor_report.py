@@ -1,13 +1,15 @@
-"""What the safety supervisor keeps and tells: its phases, its counters, the mission report's
-failsafe block, and what a failsafe transition says to the GCS."""
+"""What the safety supervisor keeps and tells: its phases, its counters, its status as an
+operator sees it, the mission report's failsafe block, and what a failsafe transition says to
+the GCS."""
 
 from __future__ import annotations
 
 import enum
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from companion.safety.failsafe import Action, State, Transition
+from companion.safety.failsafe import Action, State, Transition, Trigger
 from companion.vehicle.base import CompanionHealth, SafeMode
 
 #: The autopilot modes the hand-over actions give the vehicle to.
@@ -32,6 +34,34 @@ class SupervisorCounters:
     refused_commands: int = 0  # NaN, inf, time stamps in the future
     hover_ticks: int = 0
     internal_errors: int = 0  # the supervisor's own tick raised (it then holds)
+
+
+@dataclass(frozen=True)
+class SupervisorStatus:
+    """The supervisor's state at one moment, read-only (`SafetySupervisor.status`): what an
+    operator's command is decided on, and what its answer reports. A snapshot: it does not
+    follow the supervisor afterwards."""
+
+    state: State  # the failsafe's
+    action: Action
+    trigger: Trigger | None
+    reason: str
+    phase: Phase
+    conditions: Mapping[Trigger, str]  # found at the last tick (posted and held ones included)
+    posted: frozenset[Trigger]  # latched events: arrival, stop, abort, land, error
+    held: frozenset[Trigger]  # held by an operator until released (a pause)
+    handed_over: bool  # the failsafe is final: a hand-over, the pilot, or done
+    over: bool  # the mission has reached its final state (`SafetySupervisor.final`)
+
+    @property
+    def is_over(self) -> bool:
+        """Nothing an operator sends can change the mission any more (or it is being ended)."""
+        return self.over or self.handed_over
+
+    @property
+    def is_ending(self) -> bool:
+        """An arrival, stop, abort, land or error was posted: the mission is on its way out."""
+        return bool(self.posted)
 
 
 @dataclass

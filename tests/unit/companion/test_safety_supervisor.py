@@ -219,15 +219,16 @@ def test_an_operators_abort_is_decided_at_once_and_answered_with_the_state_after
         await navigate(supervisor, forward(0.5), 0.6)
         assert supervisor.failsafe.state is State.NOMINAL
         before, t0 = len(vehicle.setpoints), now()
-        assert supervisor.post_event(Trigger.ABORT, "operator: abort")
-        # No await in between: the caller reads the state after the abort's transition.
+        after = supervisor.post_event(Trigger.ABORT, "operator: abort")
+        # Answered with the state after the abort's transition (no await in between).
+        assert after is not None and after.state is State.HOLD and after.is_ending
+        assert Trigger.ABORT in after.posted and not after.is_over
         assert supervisor.failsafe.state is State.HOLD and supervisor.is_ending
-        assert supervisor.is_posted(Trigger.ABORT) and not supervisor.is_over
         assert supervisor.last_sent is not None and supervisor.last_sent.is_hover
         await when(lambda: len(vehicle.setpoints) > before)
         sent_at, first = vehicle.setpoints[before]
         assert first.is_hover and sent_at - t0 < 0.1  # sent between two ticks
-        assert not supervisor.post_event(Trigger.ABORT, "again")  # posted once
+        assert supervisor.post_event(Trigger.ABORT, "again") is None  # posted once
         await ended(supervisor)
 
     vehicle, supervisor = flying(cfg, body)
