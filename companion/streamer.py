@@ -8,9 +8,11 @@ stop the vehicle, not leave the last command applied, which is a gap in the pape
 
 With a `source` (the safety supervisor), each tick asks it what to send instead: the supervisor
 decides on the streamer's timer, so a decision reaches the wire in the same tick, and `None`
-sends nothing (the operator has the vehicle, or the autopilot's own mode does). An operator's
-command is decided at once, outside the schedule: the source runs one tick then (so the answer
-describes the state it led to) and hands its setpoint to `send_now`, sent between two ticks.
+sends nothing (the operator has the vehicle, or the autopilot's own mode does). The stream only
+paces: it knows its source as that one callable. An operator's command (or a stop request) is
+decided at once, outside the schedule, by the source's owner (one tick of its own, so the
+answer describes the state it led to), which hands the setpoint to `send_now`: sent between
+two ticks.
 
 Timing: ticks are scheduled on absolute deadlines (`next += period`) so the rate does not drift
 with the send time; if the loop was blocked for more than a whole period, the missed ticks are
@@ -53,7 +55,7 @@ class StreamerStats:
     interval_error_max_s: float
     interval_max_s: float  # the longest time between two sends
     lateness_p99_s: float  # how far after its deadline a send happened
-    extra_ticks: int = 0  # sends between ticks (`tick_now`: an operator's command)
+    extra_ticks: int = 0  # sends between ticks (`send_now`: an operator's command, a stop)
 
 
 def _percentile(sorted_values: list[float], q: float) -> float:
@@ -133,14 +135,6 @@ class SetpointStreamer:
         if self.stop_reason is None:
             self._stop("closed")
 
-    def tick_now(self) -> None:
-        """Send one setpoint now, between two ticks, and keep the schedule: what the source
-        decided on an operator's command then reaches the wire at once, not a period later.
-        The source decides afresh, so a `send_now` setpoint not yet sent is superseded."""
-        if self._sleeping is not None:
-            self._decided = None
-            _wake(self._sleeping, True)
-
     def send_now(self, command: VelocityCommand | None) -> None:
         """Send `command`, which the source has just decided outside the schedule (one tick of
         its own, on an operator's command), between two ticks and keeping the schedule; None
@@ -155,8 +149,8 @@ class SetpointStreamer:
 
     async def _sleep_until(self, loop: asyncio.AbstractEventLoop, deadline: float) -> bool:
         """Sleep to an absolute loop time (`call_at` on the deadline itself, so the time spent
-        computing a relative delay never accumulates); True when `tick_now` or `send_now` woke
-        it early, or `send_now` has a setpoint waiting."""
+        computing a relative delay never accumulates); True when `send_now` woke it early, or
+        has a setpoint waiting."""
         if self._decided is not None:
             return True
         future: asyncio.Future[bool] = loop.create_future()
@@ -223,8 +217,7 @@ class SetpointStreamer:
                 await self._extra_tick()
 
     async def _extra_tick(self) -> None:
-        """One `tick_now` / `send_now` send; outside the schedule, so not in the interval
-        statistics."""
+        """One `send_now` send; outside the schedule, so not in the interval statistics."""
         decided, self._decided = self._decided, None
         try:
             if await self._send_one(decided):

@@ -51,6 +51,8 @@ from companion.vehicle.base import Vehicle
 
 log = logging.getLogger(__name__)
 
+DISARMED = "DISARMED"  # the take-over "mode" of a vehicle disarmed by someone else in flight
+
 
 class SafetySupervisor:
     """Async context manager owning the setpoint stream; see the module docstring."""
@@ -180,7 +182,7 @@ class SafetySupervisor:
         else:
             self._events[Trigger.STOP_NOW] = "second stop request: hold now"
             self._latch_if_final(Trigger.STOP_NOW, self._events[Trigger.STOP_NOW])
-        self.streamer.tick_now()
+        self.decide_now()
         return self._stop_requests
 
     def post_event(self, trigger: Trigger, reason: str) -> SupervisorStatus | None:
@@ -224,11 +226,12 @@ class SafetySupervisor:
         )
 
     def decide_now(self) -> None:
-        """Decide what an operator's command changes now, in the caller: one tick of its own
-        (the same `_tick` as the stream's), whose setpoint the stream sends between two ticks
-        without deciding again (`SetpointStreamer.send_now`). So the failsafe's state, and the
-        operator's answer built from it, is the state after the command's transition. Only
-        while the stream runs (before or after it nothing ticks, and the next tick decides)."""
+        """Decide what an operator's command or a stop request changes now, in the caller: one
+        tick of its own (the same `_tick` as the stream's), whose setpoint the stream sends
+        between two ticks without deciding again (`SetpointStreamer.send_now`). So the
+        failsafe's state, and the operator's answer built from it, is the state after the
+        command's transition. Only while the stream runs (before or after it nothing ticks,
+        and the next tick decides)."""
         if self.streamer.running:
             self.streamer.send_now(self._tick(self.clock()))
 
@@ -261,15 +264,16 @@ class SafetySupervisor:
     def _tick(self, now_s: float) -> VelocityCommand | None:
         self.counters.ticks += 1
         try:
-            return self._decide_and_apply(now_s)
+            # Read once: every check of this tick, and the command filter, see the same sample.
+            telemetry = self.vehicle.telemetry
+            return self._decide_and_apply(now_s, telemetry)
         except Exception:  # a bug here must not leave the last command in force
             self.counters.internal_errors += 1
             log.exception("safety supervisor tick failed: holding")
             self._hand_over.start(Action.HOLD, "supervisor error", Trigger.MISSION_ERROR)
             return None if self._hand_over.mode_reached else VelocityCommand.hover(now_s)
 
-    def _decide_and_apply(self, now_s: float) -> VelocityCommand | None:
-        telemetry = self.vehicle.telemetry
+    def _decide_and_apply(self, now_s: float, telemetry: Any) -> VelocityCommand | None:
         decision = self._decide(now_s, telemetry)
         if decision.transition is not None:
             self._announce(decision)
@@ -293,13 +297,23 @@ class SafetySupervisor:
         self.events.command_sent(command)
         return command
 
-    def _decide(self, now_s: float, telemetry: Any) -> Decision:
+    def _taken_over(self, telemetry: Any) -> tuple[str | None, bool]:
+        """Whether someone else has the vehicle (the one place a take-over is seen): the mode
+        the vehicle reports a pilot took it into (None: nobody), and whether it was disarmed
+        in flight, not by our own landing or ground stop (then the mode is DISARMED)."""
         if self._was_armed and not telemetry.armed and self.failsafe.state is not State.DONE:
             handed = self._hand_over.action
             ours = self._hand_over.disarming or (handed.hands_over and handed is not Action.HOLD)
             if not ours:
-                # Disarmed while flying and not by our own landing: someone else did it.
-                return self.failsafe.update(now_s, {}, takeover="DISARMED")
+                return DISARMED, True
+        if self.vehicle.operator_took_over.is_set():
+            return self.vehicle.takeover_mode, False
+        return None, False
+
+    def _decide(self, now_s: float, telemetry: Any) -> Decision:
+        takeover, disarmed = self._taken_over(telemetry)
+        if disarmed:  # disarmed while flying, by someone else: nothing else counts
+            return self.failsafe.update(now_s, {}, takeover=takeover)
         self._was_armed = self._was_armed or telemetry.armed
         self._was_in_air = self._was_in_air or (telemetry.armed and telemetry.in_air)
         camera = self._camera_status(now_s, telemetry)
@@ -333,7 +347,6 @@ class SafetySupervisor:
         conditions.update(self._held)
         conditions = {k: v for k, v in conditions.items() if k in self.config.policies}
         self._conditions = conditions
-        takeover = self.vehicle.takeover_mode if self.vehicle.operator_took_over.is_set() else None
         return self.failsafe.update(
             now_s, conditions, takeover=takeover, can_hover=self.phase is Phase.MISSION
         )

@@ -209,13 +209,9 @@ def test_a_decision_made_on_a_command_is_sent_once_and_not_decided_again():
             assert link.sent[2].forward_m_s == 0.5 and link.sent[3] is decided
             await asyncio.sleep(0.05)
             assert len(link.sent) == 4 and len(calls) == 2
-            stream.send_now(decided)
-            stream.tick_now()  # asks the source afresh (a signal's stop): that one goes out
-            await asyncio.sleep(0.05)
-            assert len(link.sent) == 5 and len(calls) == 3 and link.sent[4].forward_m_s == 0.5
-        assert stream.stats.extra_ticks == 3 and stream.stats.silent_ticks == 1
+        assert stream.stats.extra_ticks == 2 and stream.stats.silent_ticks == 1
         stream.send_now(decided)  # closed: nothing is sent, nothing waits
-        assert len(link.sent) == 5
+        assert len(link.sent) == 4
 
     asyncio.run(main())
 
