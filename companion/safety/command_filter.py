@@ -62,7 +62,8 @@ def filter_command(
     stopping = config.fence_stopping_time_s
     altitude = altitude_above_home_m(position, home)
     command, band = enforce_altitude_band(command, altitude, config.limits, stopping)
-    margin, cut = math.inf, []
+    margin = math.inf
+    cut: list[str] = []  # why the fence cut the command, if it did
     if config.fence.enabled and home is not None:
         rel = position_relative_to_home(position, home)
         # An uncertain (dead-reckoned) position: the fence is that much nearer horizontally,
