@@ -52,7 +52,7 @@ grounding:
   on_ambiguous: refuse       # refuse | ask
 planner:
   type: vint
-  # checkpoint: models/planner/checkpoints/vint_lite_sitl.pt   # the default
+  # checkpoint: models/planner/checkpoints/vint_lite_sitl_multigoal.pt   # the default
   # route: routes/box_3                # from `vlfly route record --scenario box --seed 3 --out routes/box_3`
   close_threshold: 5.0                 # advance to the next node below this temporal distance
   goal_threshold: 0.5                  # arrive when the goal image is nearer than this

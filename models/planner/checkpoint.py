@@ -36,8 +36,13 @@ from models.planner.vint import ViNT, ViNTConfig, build_vint
 from vlfly_common.errors import ModelUnavailable
 
 FORMAT = "vlfly-vint-1"
-# The checkpoint trained in the simulator and committed with its model card.
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "vint_lite_sitl.pt"
+CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
+# The checkpoints trained in the simulator and committed with their model card. The default
+# (since 2026-12-24, issue 31) is the one-goal file fine-tuned on rooms with three goals: the
+# mission from a sentence flies in such rooms, and the one-goal table held (MODEL_CARD.md).
+DEFAULT_CHECKPOINT = CHECKPOINTS / "vint_lite_sitl_multigoal.pt"
+# Trained on one-goal rooms only: the default's parent, kept for paired comparisons.
+ONE_GOAL_CHECKPOINT = CHECKPOINTS / "vint_lite_sitl.pt"
 DEFAULT_PLAN_HZ = 4.0  # sitl.datagen's recording rate, for checkpoints that do not record one
 
 # Upstream's layout moved between releases (vint_train/models/vint.py ->

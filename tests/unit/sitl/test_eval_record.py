@@ -22,33 +22,47 @@ from sitl.eval.record import compact_summary
 
 ROOT = Path(__file__).resolve().parents[3]
 RECORD = ROOT / "models" / "planner" / "checkpoints" / "vint_lite_sitl_eval_seed0.json"
+# The default checkpoint's row (issue 31): `vint_lite_sitl_multigoal.pt`, the same layouts.
+DEFAULT_RECORD = RECORD.with_name("vint_lite_sitl_multigoal_eval_seed0.json")
 SCENARIOS = ("box", "furniture", "barrier", "partition")
-# docs/evaluation.md table rows (first cell, bold removed) -> the record's method.
+# docs/evaluation.md table rows (first cell, bold removed) -> (record, the record's method).
 ROWS = {
-    "apf (hybrid APF)": "apf",
-    "apf_plain (no escape; 2026-12-14)": "apf_plain",
-    "vlfly (route, committed checkpoint, take-off scan + mirror averaging: the defaults; "
-    "2026-12-15)": "vlfly",
+    "apf (hybrid APF)": (RECORD, "apf"),
+    "apf_plain (no escape; 2026-12-14)": (RECORD, "apf_plain"),
+    "vlfly (route, the one-goal checkpoint vint_lite_sitl.pt, take-off scan + mirror "
+    "averaging; 2026-12-15)": (RECORD, "vlfly"),
+    "vlfly (route, the default checkpoint vint_lite_sitl_multigoal.pt, take-off scan + mirror "
+    "averaging: the defaults; 2026-12-24)": (DEFAULT_RECORD, "vlfly"),
 }
+KEYS = [(record, method, s) for record, method in ROWS.values() for s in SCENARIOS]
 
 
 @functools.cache
-def summaries() -> dict[tuple[str, str], dict]:
-    """The record by (method, scenario), read once for all tests (do not modify)."""
-    return {(s["method"], s["scenario"]): s for s, _ in load_summaries(RECORD)}
+def summaries(record: Path = RECORD) -> dict[tuple[str, str], dict]:
+    """A record by (method, scenario), read once for all tests (do not modify)."""
+    return {(s["method"], s["scenario"]): s for s, _ in load_summaries(record)}
 
 
-def test_record_covers_the_main_rows_on_200_evaluation_layouts():
-    record = summaries()
-    assert set(record) == {(m, s) for m in ROWS.values() for s in SCENARIOS}
-    for summary in record.values():
-        seeds = [row["layout_seed"] for row in summary["per_episode"]]
-        assert seeds == list(range(100000, 100200))
+def test_records_cover_the_main_rows_on_200_evaluation_layouts():
+    for record in (RECORD, DEFAULT_RECORD):
+        wanted = {(m, s) for r, m in ROWS.values() if r == record for s in SCENARIOS}
+        assert set(summaries(record)) == wanted, record.name
+        for summary in summaries(record).values():
+            seeds = [row["layout_seed"] for row in summary["per_episode"]]
+            assert seeds == list(range(100000, 100200))
 
 
-@pytest.mark.parametrize("key", [(m, s) for m in ROWS.values() for s in SCENARIOS])
+def test_the_default_row_flew_the_default_checkpoint():
+    from models.planner.checkpoint import DEFAULT_CHECKPOINT
+
+    for summary in summaries(DEFAULT_RECORD).values():
+        assert summary["planner"] == {"checkpoint": str(DEFAULT_CHECKPOINT.relative_to(ROOT))}
+
+
+@pytest.mark.parametrize("key", KEYS, ids=[f"{r.stem}-{m}-{s}" for r, m, s in KEYS])
 def test_each_summary_is_the_aggregate_of_its_rows(key):
-    summary = summaries()[key]
+    record, method, scenario = key
+    summary = summaries(record)[(method, scenario)]
     fields = [f.name for f in dataclasses.fields(EpisodeMetrics)]
     rows = [EpisodeMetrics(**{f: row[f] for f in fields}) for row in summary["per_episode"]]
     again = aggregate(rows)
@@ -64,15 +78,17 @@ def _cell(summary: dict) -> str:
 
 
 def test_readme_table_rows_are_the_records_figures():
-    record = summaries()
     table = {}
     for line in (ROOT / "docs" / "evaluation.md").read_text().splitlines():
-        cells = [c.strip().replace("**", "") for c in line.strip().strip("|").split("|")]
+        cells = [
+            c.strip().replace("**", "").replace("`", "") for c in line.strip().strip("|").split("|")
+        ]
         if len(cells) == 5 and cells[0] in ROWS:
-            table[ROWS[cells[0]]] = cells[1:]
-    assert set(table) == set(ROWS.values())
-    for method, cells in table.items():
-        assert cells == [_cell(record[(method, s)]) for s in SCENARIOS], method
+            table[cells[0]] = cells[1:]
+    assert set(table) == set(ROWS)
+    for row, cells in table.items():
+        record, method = ROWS[row]
+        assert cells == [_cell(summaries(record)[(method, s)]) for s in SCENARIOS], row
 
 
 def test_readme_paired_counts_against_our_apf_are_the_records():
@@ -128,3 +144,23 @@ def test_record_command_refuses_a_file_that_is_not_an_eval_json(tmp_path, capsys
     out = tmp_path / "record.json"
     assert eval_main(["record", "--out", str(out), str(tmp_path / "bad.json")]) == 2
     assert "bad.json" in capsys.readouterr().err and not out.exists()
+
+
+def test_docs_paired_counts_of_the_default_against_the_one_goal_file_are_the_records():
+    """docs/evaluation.md: the default checkpoint against its parent, layout by layout."""
+    text = " ".join((ROOT / "docs" / "evaluation.md").read_text().split())
+    pairs = {
+        c.scenario: c
+        for c in compare_files(DEFAULT_RECORD, RECORD)
+        # one method on both sides: each side is named by its file
+        if (c.method_a, c.method_b) == (f"vlfly ({DEFAULT_RECORD.name})", f"vlfly ({RECORD.name})")
+    }
+    said = re.search(
+        r"the default alone succeeds on (\d+) / (\d+) / (\d+) / (\d+) layouts and the one-goal "
+        r"file alone on (\d+) / (\d+) / (\d+) / (\d+)",
+        text,
+    )
+    assert said, "the sentence is gone from docs/evaluation.md"
+    counts = [int(n) for n in said.groups()]
+    assert counts[:4] == [pairs[s].a_only for s in SCENARIOS]
+    assert counts[4:] == [pairs[s].b_only for s in SCENARIOS]

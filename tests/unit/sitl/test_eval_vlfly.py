@@ -192,23 +192,29 @@ def test_closed_loop_episode_with_the_committed_checkpoint_reaches_the_goal(monk
 
 
 @pytest.mark.render
-def test_the_multi_goal_candidate_is_a_fine_tune_of_the_committed_file_and_flies_a_room(
+def test_the_default_is_a_multi_goal_fine_tune_of_the_one_goal_file_and_flies_a_room(
     monkeypatch,
 ):
-    """`vint_lite_sitl_multigoal.pt` (issue 31, not the default yet): the committed file
-    fine-tuned on multi-goal rooms; it loads, names its parent, and flies by camera to one of
-    three goals of a validation room (the first goal of box 9000: reached by both files)."""
-    from models.planner.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint_with_meta
+    """The default `vint_lite_sitl_multigoal.pt` (issue 31): the one-goal file fine-tuned on
+    multi-goal rooms; it loads, names its parent, and flies by camera to one of three goals of
+    a validation room (the first goal of box 9000: reached by both files)."""
+    from models.planner.checkpoint import (
+        DEFAULT_CHECKPOINT,
+        ONE_GOAL_CHECKPOINT,
+        load_checkpoint_with_meta,
+    )
     from sitl.world import generate_layout
 
-    candidate = DEFAULT_CHECKPOINT.with_name("vint_lite_sitl_multigoal.pt")
-    assert candidate.stat().st_size < 20 * 2**20
-    model, meta = load_checkpoint_with_meta(candidate)
+    assert DEFAULT_CHECKPOINT.name == "vint_lite_sitl_multigoal.pt"
+    assert ONE_GOAL_CHECKPOINT.stat().st_size < 20 * 2**20
+    model, meta = load_checkpoint_with_meta(DEFAULT_CHECKPOINT)
     assert model.config.obs_encoder == "efficientnet-lite0"
-    assert meta["init"]["file"] == "models/planner/checkpoints/vint_lite_sitl.pt"
+    assert meta["init"]["file"] == "models/planner/checkpoints/" + ONE_GOAL_CHECKPOINT.name
     assert any("mg_" in folder for folder in meta["data"])  # the multi-goal data
+    parent, _ = load_checkpoint_with_meta(ONE_GOAL_CHECKPOINT)  # the parent still loads
+    assert parent.config == model.config
     room = generate_layout("box", 9000, 3)
-    monkeypatch.setenv("VLFLY_VINT_CHECKPOINT", str(candidate))
+    monkeypatch.delenv("VLFLY_VINT_CHECKPOINT", raising=False)  # the default file
     spec = MethodSpec(VlflyPolicy, needs_camera=True)
     result = run_episode(spec, "box", 9000, EpisodeOptions(40.0), layout=room)
     assert not result.crashed and result.final_distance_m <= 0.5, result
