@@ -18,14 +18,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-from companion.builders import (
-    build_camera,
-    build_goal_seeker,
-    build_navigator,
-    build_vehicle,
-    build_vlfly_navigator,
-    planner_uses_camera,
-)
+from companion.builders import build_camera, build_vehicle, planner_uses_camera
 from companion.camera.base import Frame, FrameSource
 from companion.control import Navigator
 from companion.control.config import VintPlannerConfig
@@ -38,21 +31,6 @@ if TYPE_CHECKING:
     from companion.operator.mavlink_desk import MavlinkCommandDesk
     from companion.operator.mqtt_link import MqttOperatorLink
     from companion.vehicle.mavlink.vehicle import MavlinkVehicle
-
-__all__ = [
-    "CameraLog",
-    "StopSignals",
-    "build_camera",
-    "build_goal_seeker",
-    "build_navigator",
-    "build_vehicle",
-    "build_vlfly_navigator",
-    "fly_mission",
-    "planner_record",
-    "planner_uses_camera",
-    "recording_path",
-    "start_recorder",
-]
 
 log = logging.getLogger(__name__)
 

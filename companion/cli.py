@@ -112,7 +112,8 @@ def _fly_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
-    from companion.app import build_navigator, fly_mission, recording_path
+    from companion.app import fly_mission, recording_path
+    from companion.builders import build_navigator
     from companion.flight_grounding import ground_for_flight, with_grounded_route
     from companion.profile import load_profile
 

@@ -125,7 +125,7 @@ class Doctor:
     # --- the link, its telemetry, the camera -------------------------------------------------
 
     async def check_vehicle_and_camera(self) -> None:
-        from companion.app import build_vehicle
+        from companion.builders import build_vehicle
 
         profile = self.profile
         assert profile is not None
@@ -251,7 +251,7 @@ class Doctor:
             )
 
     async def check_camera(self, vehicle: Vehicle | None) -> None:
-        from companion.app import build_camera, planner_uses_camera
+        from companion.builders import build_camera, planner_uses_camera
 
         profile = self.profile
         needs = planner_uses_camera(profile)
@@ -344,7 +344,7 @@ class Doctor:
         if profile.planner.type != "vint":
             self._add("planner", "skip", f"planner {profile.planner.type} loads no model")
             return
-        from companion.app import build_vlfly_navigator
+        from companion.builders import build_vlfly_navigator
 
         started = time.perf_counter()
         try:

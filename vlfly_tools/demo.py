@@ -25,7 +25,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from companion.app import CameraLog, build_goal_seeker, build_vlfly_navigator, fly_mission
+from companion.app import CameraLog, fly_mission
+from companion.builders import build_goal_seeker, build_vlfly_navigator
 from companion.cli import write_json
 from companion.control import Navigator
 from companion.control.config import GoalSeekerPlannerConfig, VintPlannerConfig
