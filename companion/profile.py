@@ -26,7 +26,6 @@ from companion.operator.config import OperatorConfig
 from companion.recorder.config import RecorderConfig
 from companion.safety.config import LimitsConfig, SafetyConfig
 from companion.safety.geofence import fastest_stoppable_m_s, stopping_distance_m
-from companion.sim_config import SimScenario as SimScenario  # re-exported for cli.py
 from companion.sim_config import SitlConfig
 from companion.vehicle.kinds import VehicleConfig
 

@@ -182,7 +182,7 @@ def encoder_config(name: str):
 
 def main(argv: Sequence[str] | None = None) -> int:
     from companion.grounding import Grounder
-    from companion.profile import GroundingConfig
+    from companion.grounding_config import GroundingConfig
     from models.instruction import load_grounding_set
 
     ap = argparse.ArgumentParser(

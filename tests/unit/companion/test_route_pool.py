@@ -13,7 +13,8 @@ import pytest
 from companion.control.route import load_route, save_route
 from companion.flight_grounding import with_grounded_route
 from companion.grounding import Grounder
-from companion.profile import GroundingConfig, MissionProfile, load_profile
+from companion.grounding_config import GroundingConfig
+from companion.profile import MissionProfile, load_profile
 from models.retrieval import GoalPool
 from sitl.eval.instructions import outcome_of, pick_instructions, summarise
 
