@@ -16,7 +16,9 @@ With ``--goals N`` (N > 1) each layout is the multi-goal room of `sitl.world.goa
 evaluation's rooms from a sentence): N goal panels of distinct items, and one demonstration to
 each of them from the same start, named ``<scenario>_<seed>_g<i>``. The other panels are
 obstacles on the way and distractors in view, so the planner learns that the goal image, not
-"the panel ahead", says where to go.
+"the panel ahead", says where to go. ``--switch`` adds what those demonstrations never show:
+the expert flying toward another goal's panel and turning away from it to the target
+(`sitl.goal_switch`), named ``<scenario>_<seed>_g<j>_from<i>``.
 
 ``<DIR>/dataset.json`` records what the pkl cannot: frame rate, metric spacing between frames
 (expert speed / rate), camera, and which layout seeds were flown (for the held-out audit).
@@ -38,6 +40,7 @@ from PIL import Image
 from sitl.env import NavigationEnv
 from sitl.eval.baselines import EXPERTS, MAX_SPEED_M_S, ExpertPolicy, expert_class
 from sitl.eval.seeds import HELD_OUT_SCENARIOS, data_seed_range, train_seeds
+from sitl.goal_switch import fly_switch_episode, switch_pairs
 from sitl.recovery import fly_recovery_episode
 from sitl.world import SCENARIOS, CameraConfig, Layout, generate_layout
 
@@ -174,17 +177,23 @@ def generate(
     learner_checkpoint: str | None = None,
     expert: str = "holonomic",
     goals: int = 1,
+    switch: bool = False,
 ) -> list[EpisodeRecord]:
     """Fly ``episodes`` layouts per scenario (training seeds ``seed .. seed+episodes-1``).
 
     With ``learner_checkpoint``, each episode is a recovery demonstration instead
     (`sitl.recovery`): VLFly with that checkpoint flies until the expert takes over. With
-    ``goals`` > 1 each layout is a multi-goal room, flown once to each of its goals.
+    ``goals`` > 1 each layout is a multi-goal room, flown once to each of its goals, or with
+    ``switch`` once for each (target, decoy) pair of its goals (`sitl.goal_switch`).
     """
     if rate_hz <= 0:
         raise ValueError("rate must be positive")
     if goals < 1:
         raise ValueError(f"goals must be at least 1, got {goals}")
+    if switch and goals < 2:
+        raise ValueError("--switch needs a room with several goals (--goals 2 or more)")
+    if switch and (learner_checkpoint is not None or noise):
+        raise ValueError("--switch is an expert flight: it takes neither --learner nor --noise")
     expert_cls = expert_class(expert)
     camera = camera or CameraConfig()
     records: list[EpisodeRecord] = []
@@ -216,6 +225,11 @@ def generate(
         env = NavigationEnv(scenario, camera, control_hz=control_hz, max_episode_s=max_episode_s)
         try:
             for layout_seed in seeds:
+                if switch:
+                    records += _fly_switches(
+                        env, scenario, layout_seed, goals, rate_hz, out, expert_cls, hand_overs
+                    )
+                    continue
                 for index, layout in enumerate(episode_layouts(scenario, layout_seed, goals)):
                     name = f"{scenario}_{layout_seed}" + ("" if layout is None else f"_g{index}")
                     if learner is None:
@@ -244,6 +258,7 @@ def generate(
         "metric_waypoint_spacing_m": MAX_SPEED_M_S / rate_hz,
         "command_noise": noise,
         "goals": goals,
+        "goal_switch": switch,
         "expert": expert,
         "learner_checkpoint": learner_checkpoint,
         "hand_overs": hand_overs,
@@ -263,6 +278,45 @@ def generate(
         ],
     }
     (out / "dataset.json").write_text(json.dumps(meta, indent=1))
+    return records
+
+
+def _fly_switches(
+    env: NavigationEnv,
+    scenario: str,
+    layout_seed: int,
+    goals: int,
+    rate_hz: float,
+    out: Path,
+    expert: type[ExpertPolicy],
+    hand_overs: dict[str, dict[str, object]],
+) -> list[EpisodeRecord]:
+    """Every goal-switch demonstration of one multi-goal room, written as it is flown."""
+    room = generate_layout(scenario, layout_seed, goals)
+    records = []
+    for target, decoy in switch_pairs(room):
+        name = f"{scenario}_{layout_seed}_g{target}_from{decoy}"
+        episode = fly_switch_episode(env, room, target, decoy, rate_hz, expert=expert)
+        hand_overs[name] = {
+            "why": "switch",
+            "decoy_item": room.goals[decoy].item,
+            "hand_over_frame": episode.switch_frame,
+            "switch_distance_m": None
+            if episode.switch_frame < 0
+            else round(episode.switch_distance_m, 3),
+        }
+        path = None
+        if episode.reached and len(episode.frames) >= 2:
+            poses = zip(episode.positions_ned, episode.yaws_ned, strict=True)
+            converted = [ned_to_vint(p, y) for p, y in poses]
+            positions = np.array([p for p, _ in converted])
+            yaws = np.array([y for _, y in converted])
+            path = out / name
+            write_trajectory(path, episode.frames, positions, yaws)
+        item = room.goals[target].item
+        records.append(
+            EpisodeRecord(scenario, layout_seed, episode.reached, len(episode.frames), path, item)
+        )
     return records
 
 
@@ -300,6 +354,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="goal panels per room (sitl.world.goals); with more than 1, each room is flown "
         "once to each goal, the other panels obstacles and distractors",
     )
+    ap.add_argument(
+        "--switch",
+        action="store_true",
+        help="goal-switch demonstrations (with --goals N > 1): the expert flies toward another "
+        "goal's panel, then turns away to the target; only the part after the switch is "
+        "labelled (sitl/goal_switch.py)",
+    )
     args = ap.parse_args(argv)
     try:
         records = generate(
@@ -315,6 +376,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.learner,
             args.expert,
             args.goals,
+            args.switch,
         )
     except ValueError as exc:
         print(f"datagen: {exc}", file=sys.stderr)
