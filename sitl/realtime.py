@@ -14,15 +14,12 @@ the simulator's ground truth (collisions, track) on exit (SIGINT/SIGTERM or --du
 from __future__ import annotations
 
 import argparse
-import json
 import logging
-import math
 import signal
 import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
 
 from companion.vehicle.tello_protocol import COMMAND_PORT, STATE_PORT, VIDEO_PORT
 from sitl.autopilot.runner import (
@@ -34,6 +31,14 @@ from sitl.autopilot.runner import (
     signing_key_from,
 )
 from sitl.autopilot.transport import LinkSpec
+from sitl.realtime_follow import add_follow_arguments
+from sitl.sim_output import (
+    GroundTruthRecorder,
+    finish_run,
+    run_summary,
+    scene_description,
+    write_json_atomic,
+)
 from sitl.tello.drone import EmulatedTello
 from sitl.tello.server import TelloServer
 from sitl.world import SCENARIOS, CameraConfig, World, generate_layout
@@ -41,34 +46,6 @@ from sitl.world import SCENARIOS, CameraConfig, World, generate_layout
 log = logging.getLogger("sitl.realtime")
 
 SEVERITY_WARNING = 4
-
-
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    """Atomically, so a reader polling for the file never sees half of it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    tmp.replace(path)
-
-
-class GroundTruthRecorder:
-    """Samples the simulator's own pose and collision events for the run summary."""
-
-    def __init__(self, world: World, period_s: float = 0.1) -> None:
-        self.world = world
-        self.period_s = period_s
-        self.track: list[tuple[float, float, float, float]] = []
-        self.collision_points: list[tuple[float, float]] = []
-        self._next_s = 0.0
-
-    def sample(self, now_s: float, result_collided: bool) -> None:
-        st = self.world.state
-        if result_collided:
-            self.collision_points.append((float(st.position_ned[0]), float(st.position_ned[1])))
-        if now_s >= self._next_s:
-            self._next_s = now_s + self.period_s
-            north, east, down = (float(v) for v in st.position_ned)
-            self.track.append((round(st.time_s, 3), north, east, down))
 
 
 class SimulatedVehicle:
@@ -145,7 +122,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--duration", type=float, default=None, help="exit after this many s")
     ap.add_argument("--log-level", default="WARNING")
     add_fault_arguments(ap)
-    return ap.parse_args(argv)
+    add_follow_arguments(ap)
+    args = ap.parse_args(argv)
+    if args.follow and args.vehicle == "tello":
+        ap.error("--follow renders at a MAVLink autopilot's pose: it does not take --vehicle tello")
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -176,6 +157,10 @@ def main(argv: list[str] | None = None) -> int:
         if autopilot is not None:
             autopilot.send_statustext(SEVERITY_WARNING, text)
 
+    if args.follow:
+        from sitl.realtime_follow import run_following
+
+        return run_following(args, world, recorder, camera)
     vehicle = SimulatedVehicle(world, on_collision)
     if args.vehicle == "tello":
         return _run_tello(args, world, vehicle, recorder, camera)
@@ -212,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         if streamer is not None:
             sdp = str(args.sdp) if args.sdp else None
             video = {"host": args.video_host, "port": args.video_port, "sdp": sdp}
-        _write_json(args.scene_json, _scene(args, world, video))
+        write_json_atomic(args.scene_json, scene_description(args, world, video))
     print(
         f"READY {args.vehicle} scenario={args.scenario} seed={args.seed} "
         f"goal={layout.goal_item!r} at N{layout.goal_north_m:.1f} E{layout.goal_east_m:.1f}",
@@ -240,73 +225,14 @@ def main(argv: list[str] | None = None) -> int:
         video = None
         if streamer is not None:
             video = {"frames_sent": streamer.frames_sent, "frames_dropped": streamer.frames_dropped}
-        summary = _summary(args, world, recorder, started, video)
+        summary = run_summary(args, world, recorder, started, video)
         summary["autopilot_stats"] = stats.as_dict() if hasattr(stats, "as_dict") else vars(stats)
         if streamer is not None:
             streamer.close()
         autopilot.close()
         world.close()
-        _finish(args, summary)
+        finish_run(args, summary)
     return 0
-
-
-def _summary(
-    args: argparse.Namespace,
-    world: World,
-    recorder: GroundTruthRecorder,
-    started: float,
-    video: dict[str, int] | None,
-) -> dict[str, Any]:
-    """The simulator's ground truth for the run summary (before the world closes)."""
-    return {
-        "scenario": args.scenario,
-        "seed": args.seed,
-        "vehicle": args.vehicle,
-        "wall_time_s": time.monotonic() - started,
-        "sim_time_s": world.state.time_s,
-        "collisions": world.collisions,
-        "collision_points_world_ne": recorder.collision_points,
-        "track_world": recorder.track,
-        "final_world_ned": [float(v) for v in world.state.position_ned],
-        "video": video,
-    }
-
-
-def _finish(args: argparse.Namespace, summary: dict[str, Any]) -> None:
-    if args.summary_json:
-        _write_json(args.summary_json, summary)
-    print(
-        "SUMMARY " + json.dumps({k: summary[k] for k in ("collisions", "sim_time_s")}),
-        flush=True,
-    )
-
-
-def _scene(
-    args: argparse.Namespace,
-    world: World,
-    video: dict[str, Any] | None,
-    local_frame_yaw_rad: float = 0.0,
-) -> dict[str, Any]:
-    """What the companion's side needs to know about the world, in the vehicle's local frame:
-    the autopilots' is north/east from home; the Tello's has x along its power-on heading."""
-    layout = world.layout
-    home = [float(v) for v in world.state.position_ned]
-    c, s = math.cos(local_frame_yaw_rad), math.sin(local_frame_yaw_rad)
-
-    def local(north: float, east: float) -> list[float]:
-        dn, de = north - home[0], east - home[1]
-        return [c * dn + s * de, -s * dn + c * de]
-
-    return {
-        "vehicle": args.vehicle,
-        "layout": layout.to_dict(),
-        "home_world_ned": home,
-        "local_frame_yaw_rad": local_frame_yaw_rad,
-        "goal_local_ne": local(layout.goal_north_m, layout.goal_east_m),
-        "goals_local_ne": {g.item: local(g.north_m, g.east_m) for g in layout.goals},
-        "reference_path_local_ne": [local(n, e) for n, e in layout.reference_path_ned],
-        "video": video,
-    }
 
 
 def _run_tello(
@@ -327,9 +253,9 @@ def _run_tello(
         return 2
     video = {"port": args.video_port, "format": "raw-h264"} if args.video_port else None
     if args.scene_json:
-        scene = _scene(args, world, video, drone.power_on_yaw_rad)
+        scene = scene_description(args, world, video, drone.power_on_yaw_rad)
         scene["tello"] = {"command_port": server.command_port, "state_port": server.state_port}
-        _write_json(args.scene_json, scene)
+        write_json_atomic(args.scene_json, scene)
     layout = world.layout
     print(
         f"READY tello scenario={args.scenario} seed={args.seed} command_port="
@@ -374,10 +300,10 @@ def _run_tello(
             streamer.close()
         server.close()
         video = {"frames_sent": frames_sent, "frames_dropped": frames_dropped}
-        summary = _summary(args, world, recorder, started, video)
+        summary = run_summary(args, world, recorder, started, video)
         summary["tello_stats"] = server.summary()
         world.close()
-        _finish(args, summary)
+        finish_run(args, summary)
     return 0
 
 

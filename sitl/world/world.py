@@ -322,6 +322,39 @@ class World:
                 self._touching = False
         return StepResult(collided, new, self._collisions, self.vehicle.state.time_s)
 
+    def follow_pose(
+        self,
+        position_ned: tuple[float, float, float],
+        yaw_rad: float,
+        time_s: float,
+        velocity_ned: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> StepResult:
+        """Put the vehicle where an external autopilot says it is, and check it for contact.
+
+        For pose following (`sitl.pose_follow`): the autopilot's own physics moved the vehicle,
+        so nothing is undone here; a contact is counted once per event, as in `step`, and the
+        vehicle may well fly on through the obstacle (the autopilot cannot know it is there).
+        """
+        self.vehicle.state = MultirotorState(
+            time_s=float(time_s),
+            position_ned=np.array(position_ned, dtype=float),
+            velocity_ned=np.array(velocity_ned, dtype=float),
+            yaw_rad=float(yaw_rad),
+            on_ground=position_ned[2] >= 0.0,
+        )
+        self._pose_to_mujoco(self.vehicle.state)
+        clearance = self._hull_clearance_m()
+        collided = new = False
+        if clearance < 0.0:
+            collided = True
+            if not self._touching:
+                self._touching = True
+                self._collisions += 1
+                new = True
+        elif clearance == float("inf"):
+            self._touching = False
+        return StepResult(collided, new, self._collisions, float(time_s))
+
     def render(self) -> np.ndarray:
         """The drone's forward camera image, (height, width, 3) uint8."""
         if self.camera is None:
