@@ -201,6 +201,7 @@ def vint_navigator(
         carry_waypoint=config.carry_waypoint,
         takeoff_scan=TakeoffScan(max_yaw_rate_rad_s) if config.takeoff_scan else None,
         mirror_average=config.mirror_average,
+        goal_approach_m_s=config.goal_approach_m_s,
         ensemble=WaypointEnsemble(config.ensemble_plans, controller.scale_m, 1.0 / plan_hz)
         if config.ensemble_plans
         else None,

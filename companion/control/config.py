@@ -44,6 +44,10 @@ class VintPlannerConfig(StrictConfig):
     goal_stop_waypoint: float | None = Field(default=0.3, gt=0, le=5)
     goal_stop_plans: int = Field(default=1, ge=1, le=20)
     carry_waypoint: bool = False
+    # Forward speed cap once the goal node is the closest route node (the last metre or so);
+    # None: no cap. A real autopilot brakes slower than the simulator: PX4 SIH took about 1 s
+    # and 0.4 m to stop from 0.7 m/s, past the goal and into its panel (docs/simulator.md).
+    goal_approach_m_s: float | None = Field(default=None, gt=0, le=10)
     # Forward speed x cos(heading error), not in the deploy code; validation 9000-9199,
     # furniture: 94.0 -> 93.5 %, so off.
     slow_in_turns: bool = False

@@ -14,6 +14,7 @@ batches its window).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -42,6 +43,10 @@ SCAN_NODE = 1
 # plans 0.25 or 0.30 s apart by that jitter. No tick of the lockstep rates (15 Hz: every 4
 # ticks, 0.267 s; 16 Hz) or of 10 Hz falls inside the slack, so their cadence is unchanged.
 PLAN_PERIOD_SLACK = 0.1
+# The take-off scan begins once the vehicle is this close under the route's altitude (m), or
+# after this long climbing to it (s) (`VlflyNavigator._climbing_to_scan`).
+SCAN_ALTITUDE_TOLERANCE_M = 0.15
+SCAN_CLIMB_MAX_S = 10.0
 
 
 def plan_due_after_s(plan_period_s: float) -> float:
@@ -187,8 +192,12 @@ class VlflyNavigator:
         takeoff_scan: TakeoffScan | None = None,
         mirror_average: bool = False,
         ensemble: WaypointEnsemble | None = None,
+        goal_approach_m_s: float | None = None,
     ) -> None:
         self.route = route
+        # Forward speed cap while the goal node is the closest (None: none), so that the
+        # vehicle's own braking after arrival stays short of whatever stands behind the goal.
+        self.goal_approach_m_s = goal_approach_m_s
         self.follower = RouteFollower(route)
         self.controller = controller
         # A VintPlanner (duck-typed: has .model) is wrapped; any other callable is used as is.
@@ -225,6 +234,7 @@ class VlflyNavigator:
         self._last_now_s: float | None = None
         self._last_plan_s: float | None = None
         self._last_sequence: int | None = None
+        self._climb_started_s: float | None = None  # when it began waiting for the altitude
 
     def reset(self) -> None:
         """New episode: back to the first node, empty planner context, fresh PID state."""
@@ -241,6 +251,7 @@ class VlflyNavigator:
         self._last_plan_s = None
         self._last_sequence = None
         self._last_command = None
+        self._climb_started_s = None
         self.plan_latencies_s.clear()
         self.plan_times_s.clear()
         self.route_trace.clear()
@@ -294,6 +305,11 @@ class VlflyNavigator:
             self.stale_frames += 1
             return self._hover(now_s)
         if self.takeoff_scan is not None and not self.takeoff_scan.done:
+            if self._climbing_to_scan(telemetry, now_s):
+                self._last_now_s = now_s
+                command = self.controller.turn_in_place(0.0, _altitude_of(telemetry), now_s)
+                self._last_command = command
+                return command
             # Scored on every new frame, not at the plan rate: the context is this frame alone
             # (no frame spacing to keep), and a finer heading grid stops nearer the best one.
             sequence = getattr(frame, "sequence", None)
@@ -345,8 +361,33 @@ class VlflyNavigator:
         dt = None if self._last_now_s is None else now_s - self._last_now_s
         self._last_now_s = now_s
         command = self.controller.command(self.last_waypoint, _altitude_of(telemetry), now_s, dt)
+        cap = self.goal_approach_m_s
+        if cap is not None and self._goal_is_closest() and command.forward_m_s > cap:
+            command = dataclasses.replace(command, forward_m_s=cap)
         self._last_command = command
         return command
+
+    def _climbing_to_scan(self, telemetry: Telemetry, now_s: float) -> bool:
+        """Before its scan begins, the vehicle climbs to the route's altitude first.
+
+        Why: a real autopilot may end its take-off well short of the target (PX4 ends
+        AUTO.TAKEOFF within NAV_MC_ALT_RAD, 0.8 m by default), and a scan scored while still
+        climbing compares views from different heights: on PX4 SIH it never found its best
+        heading again, turned twice and gave up. Waits at most `SCAN_CLIMB_MAX_S`.
+        """
+        scan, target = self.takeoff_scan, self.controller.altitude_m
+        altitude = _altitude_of(telemetry)
+        if scan is None or scan.started_s is not None or target is None or altitude is None:
+            return False
+        if self._climb_started_s is None:
+            self._climb_started_s = now_s
+        if now_s - self._climb_started_s >= SCAN_CLIMB_MAX_S:
+            return False
+        return altitude < target - SCAN_ALTITUDE_TOLERANCE_M
+
+    def _goal_is_closest(self) -> bool:
+        step = self.last_step
+        return step is not None and step.closest_node == self.route.goal_node
 
     def _trace(self, now_s: float, step: RouteStep, telemetry: Telemetry) -> None:
         true = math.nan

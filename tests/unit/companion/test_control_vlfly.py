@@ -12,7 +12,7 @@ import pytest
 
 from companion.control.route import RouteFollower, TopologicalRoute, decide, load_route
 from companion.control.takeoff_scan import TakeoffScan
-from companion.control.vlfly_navigator import VlflyNavigator, plan_interval_s
+from companion.control.vlfly_navigator import SCAN_CLIMB_MAX_S, VlflyNavigator, plan_interval_s
 from companion.control.waypoint_controller import HeadingPidGains, WaypointController
 from companion.types import PositionNed, Telemetry
 
@@ -225,6 +225,24 @@ def test_navigator_end_to_end_with_scripted_planner() -> None:
     assert not nav.arrived and nav.follower.closest_node == 0
     bare = VlflyNavigator(planner, route, _controller())
     assert math.isnan(bare.distance_to_goal_m(PositionNed(0, 0, 0)))
+
+
+def test_goal_approach_caps_forward_speed_only_once_the_goal_node_is_closest() -> None:
+    route = TopologicalRoute(_images(3), radius=1, close_threshold=5.0)
+    # node 0 close -> advance to 1; node 1 close -> the goal node (2) is the closest
+    script = [{0: 8}, {0: 3}, {1: 3}, {2: 7}]
+    tel = Telemetry(position_ned=PositionNed(0, 0, -1.5))
+    frame = np.zeros((24, 32, 3), dtype=np.uint8)
+    capped = VlflyNavigator(ScriptedPlanner(script), route, _controller(), goal_approach_m_s=0.1)
+    free = VlflyNavigator(ScriptedPlanner(script), route, _controller())
+    for nav in (capped, free):
+        speeds = [nav.command(tel, 0.1 * i, frame).forward_m_s for i in range(1, 5)]
+        closest = nav.follower.closest_node
+        assert closest == route.goal_node and not nav.arrived
+        if nav is capped:
+            assert speeds[:2] == pytest.approx([MAX_V, MAX_V]) and speeds[-1] == pytest.approx(0.1)
+        else:
+            assert speeds == pytest.approx([MAX_V] * 4)
 
 
 def test_real_random_vint_wiring_and_batched_scoring_matches_planner() -> None:
@@ -507,7 +525,7 @@ def test_navigator_scans_in_place_before_following_the_route() -> None:
     scorer = TurningScorer(MAX_W, tick_hz, best)
     scan = TakeoffScan(MAX_W)
     nav = VlflyNavigator(scorer, route, _controller(), plan_period_s=0.25, takeoff_scan=scan)
-    tel = Telemetry(position_ned=PositionNed(0, 0, -1.0))
+    tel = Telemetry(position_ned=PositionNed(0, 0, -1.4))  # within 0.15 m of the route's 1.5
     frame = np.zeros((24, 32, 3), dtype=np.uint8)
     commands = [nav.command(tel, i / tick_hz, frame) for i in range(8 * 30)]  # 30 s
     assert scan.done and scan.duration_s is not None
@@ -519,7 +537,7 @@ def test_navigator_scans_in_place_before_following_the_route() -> None:
     assert scorer.calls[:n_scan] == [[1]] * n_scan  # only node 1 is scored while scanning
     turning = commands[: n_scan - 1]  # the last scoring tick already follows the route
     assert all(c.forward_m_s == 0 and c.yaw_rate_rad_s == pytest.approx(MAX_W) for c in turning)
-    assert all(c.down_m_s < 0 for c in turning)  # altitude held while turning (1.0 -> 1.5 m)
+    assert all(c.down_m_s < 0 for c in turning)  # altitude held while turning (1.4 -> 1.5 m)
     # Route following begins on the frame the scan ended on, from a fresh context at node 0,
     # then plans at its own rate (every 0.25 s: every other tick).
     assert commands[n_scan - 1].forward_m_s > 0 and nav.plans > 0
@@ -534,6 +552,28 @@ def test_navigator_scans_in_place_before_following_the_route() -> None:
     assert len(framed.predict.calls) == 3  # type: ignore[attr-defined]
     nav.reset()
     assert not scan.done
+
+
+def test_the_scan_waits_for_the_routes_altitude_climbing_without_turning() -> None:
+    route = TopologicalRoute(_images(3), radius=1, close_threshold=-1.0)
+    scorer = TurningScorer(MAX_W, 8.0, 1.0)
+    scan = TakeoffScan(MAX_W)
+    nav = VlflyNavigator(scorer, route, _controller(), takeoff_scan=scan)
+    frame = np.zeros((24, 32, 3), dtype=np.uint8)
+    low = Telemetry(position_ned=PositionNed(0, 0, -0.8))  # a take-off that ended short
+    climbing = [nav.command(low, i / 8.0, frame) for i in range(16)]  # 2 s
+    assert scorer.calls == [] and scan.started_s is None  # nothing scored below the altitude
+    assert all(c.yaw_rate_rad_s == 0 and c.forward_m_s == 0 and c.down_m_s < 0 for c in climbing)
+    there = Telemetry(position_ned=PositionNed(0, 0, -1.45))
+    assert nav.command(there, 2.0, frame).yaw_rate_rad_s == pytest.approx(MAX_W)
+    assert scan.started_s == 2.0 and scorer.calls == [[1]]
+    # A vehicle that never gets there scans anyway after SCAN_CLIMB_MAX_S.
+    stuck_scan = TakeoffScan(MAX_W)
+    stuck = VlflyNavigator(TurningScorer(MAX_W, 8.0, 1.0), route, _controller(),
+                           takeoff_scan=stuck_scan)  # fmt: skip
+    for i in range(int(SCAN_CLIMB_MAX_S * 8) + 2):
+        stuck.command(low, i / 8.0, frame)
+    assert stuck_scan.started_s == pytest.approx(SCAN_CLIMB_MAX_S)
 
 
 def test_single_goal_mode_skips_the_takeoff_scan() -> None:
