@@ -29,6 +29,9 @@ from sitl.world import CameraConfig, World
 log = logging.getLogger("sitl.realtime")
 
 AT_REST_M_S = 0.2  # the anchoring pose must be this still: the vehicle is on its start
+SETTLE_S = 3.0  # ... and its estimate must have stayed within these for this long
+SETTLED_M = 0.05
+SETTLED_RAD = 0.02
 
 
 def add_follow_arguments(ap: argparse.ArgumentParser) -> None:
@@ -51,19 +54,38 @@ def add_follow_arguments(ap: argparse.ArgumentParser) -> None:
         "--follow-timeout",
         type=float,
         default=120.0,
-        help="s to wait for the autopilot's first pose at rest",
+        help="s to wait for the autopilot's pose to settle at rest (its start)",
     )
 
 
-def _wait_for_rest(link: MavlinkPoseLink, timeout_s: float, stop: threading.Event) -> Pose | None:
+def _wait_for_settled_pose(
+    link: MavlinkPoseLink, timeout_s: float, stop: threading.Event, settle_s: float = SETTLE_S
+) -> Pose | None:
+    """The first pose after ``settle_s`` of the vehicle at rest with a still estimate.
+
+    Why still: a real autopilot's local position moves for a while after boot with the vehicle
+    on the ground (PX4 SIH: about 2.5 m in the 3 s after "Ready for takeoff", 0.3 m after 10 s;
+    `../shared/sitl-bin/README.md`). Anchored earlier, the layout would be that far off.
+    """
     deadline = time.monotonic() + timeout_s
+    window: list[Pose] = []
     last: Pose | None = None
     while not stop.is_set() and time.monotonic() < deadline:
         pose = link.wait_for_pose(0.5, newer_than=last)
         if pose is None:
             continue
         last = pose
-        if math.hypot(*pose.velocity_ned) <= AT_REST_M_S:
+        if math.hypot(*pose.velocity_ned) > AT_REST_M_S:
+            window.clear()
+            continue
+        window.append(pose)
+        window = [p for p in window if p.boot_time_s >= pose.boot_time_s - settle_s]
+        first = window[0]
+        moved = math.dist(first.local_ned, pose.local_ned)
+        turned = abs(math.remainder(pose.yaw_rad - first.yaw_rad, 2 * math.pi))
+        if moved > SETTLED_M or turned > SETTLED_RAD:
+            window = [pose]
+        elif pose.boot_time_s - first.boot_time_s >= settle_s * 0.95:
             return pose
     return None
 
@@ -82,12 +104,12 @@ def run_following(
         world.close()
         return 2
     layout = world.layout
-    print(f"following {args.follow}: waiting for the autopilot's pose at rest", flush=True)
-    first = _wait_for_rest(link, args.follow_timeout, stop)
+    print(f"following {args.follow}: waiting for the autopilot's pose to settle", flush=True)
+    first = _wait_for_settled_pose(link, args.follow_timeout, stop)
     if first is None:
         seen = link.stats.positions
         print(
-            f"error: no pose at rest from {args.follow} within {args.follow_timeout:.0f} s "
+            f"error: no settled pose from {args.follow} within {args.follow_timeout:.0f} s "
             f"({seen} LOCAL_POSITION_NED seen): is the autopilot running, and this its port?",
             flush=True,
         )

@@ -35,6 +35,10 @@ def _demo_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--instruction", default=None,
                         help="ground this sentence first; refuse if it is ambiguous or names "
                         "something other than the scenario's goal")  # fmt: skip
+    parser.add_argument("--follow", metavar="URL", default=None,
+                        help="fly a real autopilot you started (PX4 SIH, ArduCopter SITL): the "
+                        "simulator only renders the camera at its pose read from this MAVLink "
+                        "URL (docs/simulator.md)")  # fmt: skip
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -64,6 +68,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         grounding,
         planner=args.planner,
         progress=onboard.progress_printer(),
+        follow=args.follow,
     )
     print("mission finished:\n" + format_report(report, args.out))
     if report["outcome"] == "stopped":

@@ -39,6 +39,8 @@ from vlfly_tools.report import plot_trajectory
 
 log = logging.getLogger(__name__)
 
+FOLLOW_TIMEOUT_S = 150.0  # an ArduCopter SITL is armable about 40 s after boot, PX4 after ~10
+
 
 def _port_of(url: str) -> int:
     try:
@@ -226,10 +228,14 @@ def run_demo(
     grounding: GroundingOutcome | None = None,
     planner: str | None = None,
     progress: Callable[[str], None] | None = None,
+    follow: str | None = None,
 ) -> dict[str, Any]:
     """Start the simulator, fly the mission, write the report; returns the report dict.
 
-    ``planner`` ("goal_seeker" / "vint") overrides the profile's `planner.type`.
+    ``planner`` ("goal_seeker" / "vint") overrides the profile's `planner.type`. ``follow`` (a
+    MAVLink URL) flies against an autopilot the user started (a real PX4 or ArduCopter SITL):
+    the simulator emulates none and renders the camera at that autopilot's pose read there
+    (`sitl.pose_follow`), and the companion connects to it as the profile says.
     """
     profile = load_profile(profile_path)
     if planner == "vint" and profile.planner.type != "vint":
@@ -250,8 +256,13 @@ def run_demo(
         "--scene-json", str(scene_path), "--summary-json", str(summary_path),
         "--camera-width", str(sitl.camera_width), "--camera-height", str(sitl.camera_height),
         "--camera-fov", str(sitl.camera_fov_deg), "--camera-fps", str(sitl.camera_fps),
-        *sim_link_args(profile, gcs_port),
     ]  # fmt: skip
+    if follow is not None:
+        if profile.vehicle.type == "tello":
+            raise ConfigError("--follow renders at a MAVLink autopilot's pose: not for a Tello")
+        args += ["--follow", follow, "--follow-timeout", str(FOLLOW_TIMEOUT_S)]
+    else:
+        args += sim_link_args(profile, gcs_port)
     if profile.camera.type == "rtp":
         args += ["--video-port", str(profile.camera.port), "--sdp", str(sdp_path)]
     elif profile.camera.type == "tello":
@@ -260,7 +271,8 @@ def run_demo(
         args += ["--video-port", "0"]
     started = time.monotonic()
     with SimulatorProcess(args, out_dir / "sim.log") as sim:
-        scene = sim.wait_for_file(scene_path, timeout_s=60)
+        # Following, the scene is written once the autopilot's first pose at rest is in.
+        scene = sim.wait_for_file(scene_path, timeout_s=60 + (FOLLOW_TIMEOUT_S if follow else 0))
         goal_item = scene["layout"]["goal_item"]
         route = grounded_route(grounding)
         if route is not None:  # grounded over the scene's route pool: fly the chosen route
@@ -314,7 +326,11 @@ def run_demo(
         "probability": grounding.ranking.best.p if grounding else None,
         "goals": sitl.goals,
         "planner": _planner_report(navigator),
-        "simulator": {k: summary.get(k) for k in ("sim_time_s", "autopilot_stats", "video")},
+        "simulator": {
+            k: summary[k]
+            for k in ("sim_time_s", "autopilot_stats", "video", "pose_link", "pose_age_ms")
+            if k in summary
+        },
     }
     # A camera-only navigator decides "arrived" itself; success is judged on the truth, where
     # it arrived (the landing that follows may drift a little).
