@@ -47,6 +47,9 @@ PLAN_PERIOD_SLACK = 0.1
 # after this long climbing to it (s) (`VlflyNavigator._climbing_to_scan`).
 SCAN_ALTITUDE_TOLERANCE_M = 0.15
 SCAN_CLIMB_MAX_S = 10.0
+# Station keeping during the scan (`VlflyNavigator._keep_station`): m/s per m of drift, and a cap.
+SCAN_STATION_GAIN_PER_S = 1.0
+SCAN_STATION_MAX_M_S = 0.3
 
 
 def plan_due_after_s(plan_period_s: float) -> float:
@@ -235,6 +238,7 @@ class VlflyNavigator:
         self._last_plan_s: float | None = None
         self._last_sequence: int | None = None
         self._climb_started_s: float | None = None  # when it began waiting for the altitude
+        self._station_ne: tuple[float, float] | None = None  # where the scan began (N, E)
 
     def reset(self) -> None:
         """New episode: back to the first node, empty planner context, fresh PID state."""
@@ -252,6 +256,7 @@ class VlflyNavigator:
         self._last_sequence = None
         self._last_command = None
         self._climb_started_s = None
+        self._station_ne = None
         self.plan_latencies_s.clear()
         self.plan_times_s.clear()
         self.route_trace.clear()
@@ -327,7 +332,9 @@ class VlflyNavigator:
                 self._last_now_s = now_s
                 altitude = _altitude_of(telemetry)
                 rate = self.takeoff_scan.yaw_rate_rad_s  # what `update` says while it turns
-                command = self.controller.turn_in_place(rate, altitude, now_s)
+                command = self._keep_station(
+                    self.controller.turn_in_place(rate, altitude, now_s), telemetry
+                )
                 self._last_command = command
                 return command
             self._last_sequence = None  # plan on this frame: route following begins now
@@ -384,6 +391,29 @@ class VlflyNavigator:
         if now_s - self._climb_started_s >= SCAN_CLIMB_MAX_S:
             return False
         return altitude < target - SCAN_ALTITUDE_TOLERANCE_M
+
+    def _keep_station(self, command: VelocityCommand, telemetry: Telemetry) -> VelocityCommand:
+        """While turning in place for the scan, push back toward where the scan began.
+
+        Why: an autopilot flying velocity setpoints holds no position. PX4 SIH drifted 0.8-2.9 m
+        (0.07-0.14 m/s) during the 11-21 s scan, into an obstacle once; ArduCopter 0.00 m. The
+        correction uses the autopilot's own position estimate, as its hold mode would, and only
+        here: route following steers by the camera alone. Without position and heading (the
+        lockstep evaluation passes only an altimeter) the command is left as it is.
+        """
+        position, attitude = telemetry.position_ned, telemetry.attitude
+        if position is None or attitude is None:
+            return command
+        if self._station_ne is None:
+            self._station_ne = (position.north_m, position.east_m)
+            return command
+        vn = SCAN_STATION_GAIN_PER_S * (self._station_ne[0] - position.north_m)
+        ve = SCAN_STATION_GAIN_PER_S * (self._station_ne[1] - position.east_m)
+        speed = math.hypot(vn, ve)
+        if speed > SCAN_STATION_MAX_M_S:
+            vn, ve = vn * SCAN_STATION_MAX_M_S / speed, ve * SCAN_STATION_MAX_M_S / speed
+        c, s = math.cos(attitude.yaw_rad), math.sin(attitude.yaw_rad)
+        return dataclasses.replace(command, forward_m_s=c * vn + s * ve, right_m_s=-s * vn + c * ve)
 
     def _goal_is_closest(self) -> bool:
         step = self.last_step

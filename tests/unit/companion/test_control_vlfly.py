@@ -14,7 +14,7 @@ from companion.control.route import RouteFollower, TopologicalRoute, decide, loa
 from companion.control.takeoff_scan import TakeoffScan
 from companion.control.vlfly_navigator import SCAN_CLIMB_MAX_S, VlflyNavigator, plan_interval_s
 from companion.control.waypoint_controller import HeadingPidGains, WaypointController
-from companion.types import PositionNed, Telemetry
+from companion.types import Attitude, PositionNed, Telemetry
 
 MAX_V, MAX_W, HZ = 0.3, 0.6, 10.0  # VLFly's deploy settings
 
@@ -574,6 +574,36 @@ def test_the_scan_waits_for_the_routes_altitude_climbing_without_turning() -> No
     for i in range(int(SCAN_CLIMB_MAX_S * 8) + 2):
         stuck.command(low, i / 8.0, frame)
     assert stuck_scan.started_s == pytest.approx(SCAN_CLIMB_MAX_S)
+
+
+def test_the_scan_keeps_station_against_drift_with_the_autopilots_position() -> None:
+    route = TopologicalRoute(_images(3), radius=1, close_threshold=-1.0)
+    nav = VlflyNavigator(
+        TurningScorer(MAX_W, 8.0, 1.0), route, _controller(), takeoff_scan=TakeoffScan(MAX_W)
+    )
+    frame = np.zeros((24, 32, 3), dtype=np.uint8)
+    facing_east = Attitude(0.0, 0.0, math.pi / 2)
+
+    def at(north: float, east: float) -> Telemetry:
+        return Telemetry(position_ned=PositionNed(north, east, -1.5), attitude=facing_east)
+
+    first = nav.command(at(0.0, 0.0), 0.0, frame)  # the scan begins here
+    assert first.forward_m_s == 0 and first.right_m_s == 0
+    drifted = nav.command(at(0.2, 0.0), 0.125, frame)  # 0.2 m north of it, facing east
+    assert drifted.yaw_rate_rad_s == pytest.approx(MAX_W)
+    # back south: for a vehicle facing east that is to its right
+    assert drifted.forward_m_s == pytest.approx(0.0, abs=1e-9)
+    assert drifted.right_m_s == pytest.approx(0.2)
+    far = nav.command(at(0.0, -2.0), 0.25, frame)  # 2 m west: capped at 0.3 m/s, forward
+    assert far.forward_m_s == pytest.approx(0.3) and far.right_m_s == pytest.approx(0.0, abs=1e-9)
+    # Without heading (the lockstep evaluation's altimeter only), nothing is added.
+    blind = VlflyNavigator(
+        TurningScorer(MAX_W, 8.0, 1.0), route, _controller(), takeoff_scan=TakeoffScan(MAX_W)
+    )
+    altimeter = Telemetry(position_ned=PositionNed(0.0, 0.0, -1.5))
+    blind.command(altimeter, 0.0, frame)
+    moved = Telemetry(position_ned=PositionNed(0.3, 0.0, -1.5))  # drifted, but no heading
+    assert blind.command(moved, 0.125, frame).right_m_s == 0
 
 
 def test_single_goal_mode_skips_the_takeoff_scan() -> None:
