@@ -13,6 +13,7 @@ import argparse
 import logging
 import math
 import signal
+import sys
 import threading
 import time
 
@@ -100,7 +101,7 @@ def run_following(
     try:
         link = MavlinkPoseLink(args.follow, rate_hz=args.pose_rate).start()
     except (OSError, ValueError) as error:
-        print(f"error: cannot open the pose link {args.follow!r}: {error}", flush=True)
+        print(f"error: cannot open the pose link {args.follow!r}: {error}", file=sys.stderr)
         world.close()
         return 2
     layout = world.layout
@@ -111,7 +112,7 @@ def run_following(
         print(
             f"error: no settled pose from {args.follow} within {args.follow_timeout:.0f} s "
             f"({seen} LOCAL_POSITION_NED seen): is the autopilot running, and this its port?",
-            flush=True,
+            file=sys.stderr,
         )
         link.close()
         world.close()
