@@ -42,6 +42,9 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MSG_ATTITUDE = 30
 MSG_LOCAL_POSITION_NED = 32
+MSG_HIL_STATE_QUATERNION = 115
+POSE_SOURCES = ("estimate", "truth")
+EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial: flat-earth offsets over a room are exact enough
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,7 @@ class PoseLinkStats:
 
     positions: int = 0
     attitudes: int = 0
+    truths: int = 0  # HIL_STATE_QUATERNION (the simulator's own state)
     bad_messages: int = 0  # malformed or undecodable: dropped and counted
     other_messages: int = 0
     interval_requests: int = 0
@@ -147,11 +151,16 @@ class MavlinkPoseLink:
         source_system: int = 1,
         source_component: int = MAV_COMP_ID_CAMERA,
         request_period_s: float = 1.0,
+        source: str = "estimate",
     ) -> None:
         from pymavlink import mavutil  # the simulator's link; imported when following
 
         if rate_hz <= 0:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        if source not in POSE_SOURCES:
+            raise ValueError(f"pose source must be one of {POSE_SOURCES}, got {source!r}")
+        self.source = source
+        self._truth_origin: tuple[float, float, float] | None = None  # lat, lon (deg), alt (m)
         self.url, self.rate_hz = url, rate_hz
         self.request_period_s = request_period_s
         self.conn = mavutil.mavlink_connection(
@@ -171,6 +180,7 @@ class MavlinkPoseLink:
         self._recent: dict[int, deque[float]] = {
             MSG_LOCAL_POSITION_NED: deque(maxlen=64),
             MSG_ATTITUDE: deque(maxlen=64),
+            MSG_HIL_STATE_QUATERNION: deque(maxlen=64),
         }
         self._thread = threading.Thread(target=self._run, name="pose-link", daemon=True)
 
@@ -242,7 +252,12 @@ class MavlinkPoseLink:
     def _request_streams(self) -> None:
         """Ask again for each pose message that does not yet arrive at 80 % of the rate."""
         system = int(self.stats.autopilot_system or 1)
-        for msg_id in (MSG_LOCAL_POSITION_NED, MSG_ATTITUDE):
+        wanted = (
+            (MSG_HIL_STATE_QUATERNION,)
+            if self.source == "truth"
+            else (MSG_LOCAL_POSITION_NED, MSG_ATTITUDE)
+        )
+        for msg_id in wanted:
             if self.measured_rate_hz(msg_id) >= 0.8 * self.rate_hz:
                 continue
             self.stats.interval_requests += 1
@@ -268,7 +283,10 @@ class MavlinkPoseLink:
             self.stats.other_messages += 1
             return
         now_mono, now_wall = time.monotonic(), time.time()
-        if kind == "ATTITUDE":
+        if kind in ("ATTITUDE", "LOCAL_POSITION_NED") and self.source == "truth":
+            self.stats.attitudes += kind == "ATTITUDE"
+            self.stats.positions += kind == "LOCAL_POSITION_NED"
+        elif kind == "ATTITUDE":
             self.stats.attitudes += 1
             self._recent[MSG_ATTITUDE].append(now_mono)
             if math.isfinite(msg.yaw):
@@ -292,10 +310,46 @@ class MavlinkPoseLink:
             with self._new:
                 self._latest = pose
                 self._new.notify_all()
+        elif kind == "HIL_STATE_QUATERNION":
+            self.stats.truths += 1
+            self._recent[MSG_HIL_STATE_QUATERNION].append(now_mono)
+            if self.source == "truth":
+                self._handle_truth(msg, now_wall)
         elif kind == "COMMAND_ACK" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL:
             self.stats.interval_acks["SET_MESSAGE_INTERVAL"] = int(msg.result)
         else:
             self.stats.other_messages += 1
+
+    def _handle_truth(self, msg, now_wall: float) -> None:
+        """HIL_STATE_QUATERNION: the simulator's own state (PX4 SIH sends it on its display
+        link), as metres north/east/down of its first position, and the yaw of its quaternion."""
+        lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
+        q = msg.attitude_quaternion
+        if not all(math.isfinite(v) for v in (lat, lon, alt, *q)):
+            return
+        if self._truth_origin is None:
+            self._truth_origin = (lat, lon, alt)
+        lat0, lon0, alt0 = self._truth_origin
+        north = math.radians(lat - lat0) * EARTH_RADIUS_M
+        east = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        w, x, y, z = (float(v) for v in q)
+        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        if msg.time_usec:
+            boot_s = msg.time_usec / 1e6
+            wall_s = self.clock.observe(boot_s, now_wall)
+        else:  # PX4 SIH leaves time_usec 0: stamped on arrival (localhost: well under 1 ms)
+            boot_s, wall_s = time.monotonic(), now_wall
+        pose = Pose(
+            (north, east, alt0 - alt),
+            (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0),
+            yaw,
+            boot_s,
+            wall_s,
+            now_wall,
+        )
+        with self._new:
+            self._latest = pose
+            self._new.notify_all()
 
 
 def percentile(values: list[float], q: float) -> float | None:

@@ -17,7 +17,7 @@ import sys
 import threading
 import time
 
-from sitl.pose_follow import MavlinkPoseLink, Pose, PoseAnchor, percentile
+from sitl.pose_follow import POSE_SOURCES, MavlinkPoseLink, Pose, PoseAnchor, percentile
 from sitl.sim_output import (
     GroundTruthRecorder,
     finish_run,
@@ -50,6 +50,14 @@ def add_follow_arguments(ap: argparse.ArgumentParser) -> None:
         default=100.0,
         help="LOCAL_POSITION_NED and ATTITUDE rate asked, Hz (PX4 SIH under load: pose age "
         "p95 47 ms at 50 Hz, 40 ms at 100 Hz)",
+    )
+    group.add_argument(
+        "--pose-source",
+        choices=POSE_SOURCES,
+        default="estimate",
+        help="estimate: LOCAL_POSITION_NED + ATTITUDE (what the autopilot believes); truth: "
+        "HIL_STATE_QUATERNION, the simulator's own state (PX4 SIH's display link sends it), "
+        "where the camera physically is",
     )
     group.add_argument(
         "--follow-timeout",
@@ -99,7 +107,7 @@ def run_following(
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        link = MavlinkPoseLink(args.follow, rate_hz=args.pose_rate).start()
+        link = MavlinkPoseLink(args.follow, rate_hz=args.pose_rate, source=args.pose_source).start()
     except (OSError, ValueError) as error:
         print(f"error: cannot open the pose link {args.follow!r}: {error}", file=sys.stderr)
         world.close()
@@ -193,8 +201,10 @@ def run_following(
             "url": args.follow,
             **link.stats.as_dict(),
             "rate_asked_hz": args.pose_rate,
+            "source": args.pose_source,
             "position_rate_hz": round(link.measured_rate_hz(32), 1),
             "attitude_rate_hz": round(link.measured_rate_hz(30), 1),
+            "truth_rate_hz": round(link.measured_rate_hz(115), 1),
         }
         summary["pose_age_ms"] = {
             "frames": len(ages_ms),

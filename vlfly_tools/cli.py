@@ -39,6 +39,10 @@ def _demo_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fly a real autopilot you started (PX4 SIH, ArduCopter SITL): the "
                         "simulator only renders the camera at its pose read from this MAVLink "
                         "URL (docs/simulator.md)")  # fmt: skip
+    parser.add_argument("--pose-source", choices=("estimate", "truth"), default="estimate",
+                        help="with --follow: render at the autopilot's estimate, or at its "
+                        "simulator's own state (truth: PX4 SIH's HIL_STATE_QUATERNION)",
+                        )  # fmt: skip
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -69,6 +73,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         planner=args.planner,
         progress=onboard.progress_printer(),
         follow=args.follow,
+        pose_source=args.pose_source,
     )
     print("mission finished:\n" + format_report(report, args.out))
     if report["outcome"] == "stopped":

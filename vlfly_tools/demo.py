@@ -17,6 +17,7 @@ import asyncio
 import json
 import logging
 import math
+import shutil
 import signal
 import subprocess
 import sys
@@ -200,7 +201,10 @@ def record_scene_routes(profile_path: Path, out_dir: Path, scenario: str | None,
     if sitl.goals <= 1:
         return None
     scenario, seed = scenario or sitl.scenario, sitl.seed if seed is None else seed
-    return record_pool_in_sim(scenario, seed, sitl.goals, out_dir / "routes",
+    routes = out_dir / "routes"
+    if routes.is_dir():  # the demo's own output from an earlier run: recorded afresh
+        shutil.rmtree(routes)
+    return record_pool_in_sim(scenario, seed, sitl.goals, routes,
                               camera=sitl_camera(sitl))  # fmt: skip
 
 
@@ -229,13 +233,15 @@ def run_demo(
     planner: str | None = None,
     progress: Callable[[str], None] | None = None,
     follow: str | None = None,
+    pose_source: str = "estimate",
 ) -> dict[str, Any]:
     """Start the simulator, fly the mission, write the report; returns the report dict.
 
     ``planner`` ("goal_seeker" / "vint") overrides the profile's `planner.type`. ``follow`` (a
     MAVLink URL) flies against an autopilot the user started (a real PX4 or ArduCopter SITL):
     the simulator emulates none and renders the camera at that autopilot's pose read there
-    (`sitl.pose_follow`), and the companion connects to it as the profile says.
+    (`sitl.pose_follow`; ``pose_source`` "estimate" or "truth"), and the companion connects
+    to it as the profile says.
     """
     profile = load_profile(profile_path)
     if planner == "vint" and profile.planner.type != "vint":
@@ -261,6 +267,7 @@ def run_demo(
         if profile.vehicle.type == "tello":
             raise ConfigError("--follow renders at a MAVLink autopilot's pose: not for a Tello")
         args += ["--follow", follow, "--follow-timeout", str(FOLLOW_TIMEOUT_S)]
+        args += ["--pose-source", pose_source]
     else:
         args += sim_link_args(profile, gcs_port)
     if profile.camera.type == "rtp":

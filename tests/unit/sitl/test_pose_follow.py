@@ -137,3 +137,31 @@ def test_the_pose_link_reads_poses_drops_garbage_and_asks_for_its_rate() -> None
     assert stats.bad_messages >= 1  # the garbage datagram, dropped and counted
     asked = {msg_id for msg_id, interval_us in autopilot.requests if interval_us == 20000}
     assert asked == {30, 32}  # ATTITUDE and LOCAL_POSITION_NED at 50 Hz
+
+
+def test_the_truth_source_reads_the_simulators_state_in_metres_from_its_first_fix() -> None:
+    port = _free_port()
+    link = MavlinkPoseLink(f"udpin:127.0.0.1:{port}", rate_hz=50.0, source="truth")
+    autopilot = _Autopilot(port)
+    link.start()
+    lat0, lon0 = 473977420, 85455940  # 1e-7 degrees
+    yaw = 0.8
+    quaternion = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+    try:
+        for k in range(30):
+            # 0.1 m north a frame (1e-7 deg units); PX4 SIH sends time_usec 0
+            lat = lat0 + round(k / 10 * 1e7 / 111319.49)
+            msg = mavlink2.MAVLink_hil_state_quaternion_message(
+                0, quaternion, 0, 0, 0, lat, lon0, 500000 + 10 * k, 100, 0, -5, 0, 0, 0, 0, 0
+            )
+            autopilot.send(msg)
+            autopilot.read_requests()
+            time.sleep(0.02)
+        pose = link.wait_for_pose(1.0)
+    finally:
+        link.close()
+    assert pose is not None and pose.yaw_rad == pytest.approx(yaw, abs=1e-6)
+    assert pose.local_ned == pytest.approx((2.9, 0.0, -0.29), abs=0.02)  # up is minus down
+    assert pose.velocity_ned == pytest.approx((1.0, 0.0, -0.05))
+    assert abs(pose.wall_time_s - pose.received_wall_s) < 1e-6  # stamped on arrival
+    assert link.stats.truths >= 25 and {m for m, _ in autopilot.requests} == {115}
