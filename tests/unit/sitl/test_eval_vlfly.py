@@ -152,7 +152,10 @@ def test_act_never_reads_the_pose_apart_from_altitude(
         )
 
     rng = np.random.default_rng(1)
-    down = -0.8  # below the 1.2 m hold altitude: the altimeter must show in the down command
+    # Below the 1.2 m hold altitude: the altimeter must show in the down command. Within the
+    # scan's 0.15 m altitude tolerance, so the scan turns from the first tick (further below, it
+    # first climbs without turning: test_control_vlfly.py).
+    down = -1.1
     true_pos = [np.array([0.0, 0.0, down])] * len(frames)
     fake_pos = [np.array([*rng.uniform(-5, 5, 2), down]) for _ in frames]
     a = fly(true_pos, [0.0] * len(frames))
