@@ -210,6 +210,10 @@ class FrozenPictureDetector:
     A camera that moves must see change; a hovering one may not (a rendered scene is exactly
     still), so time counts only while the vehicle moves or turns. The picture is compared on a
     coarse grey thumbnail with a tolerance, which ignores codec noise but not a repeated frame.
+
+    Each frame is compared with the last picture that counted as a change, not with the frame
+    before it: a slow drift (PX4 braking at 0.2 m/s, a textureless wall close by) changes each
+    frame by less than the tolerance, but its change adds up, while a frozen camera's does not.
     """
 
     def __init__(
@@ -250,8 +254,8 @@ class FrozenPictureDetector:
                 or thumb.shape != self._thumbnail.shape
                 or float(np.abs(thumb - self._thumbnail).mean()) > self.tolerance
             )
-            self._thumbnail = thumb
             if changed:
+                self._thumbnail = thumb  # the new reference picture
                 self.frozen_s = 0.0
                 return self.frozen_s
         if self._thumbnail is not None and _moving(

@@ -1,0 +1,64 @@
+"""The frozen-camera detector: a repeated picture trips it, a slowly changing one must not.
+
+The slow case is what PX4 SIH flew into: braking at 0.1-0.2 m/s after a hover, each rendered
+frame differed from the one before by less than the tolerance, and a detector that compared
+neighbouring frames called the live camera frozen in 4 of 10 demo flights.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.safety.monitors import FrozenPictureDetector
+from companion.types import Attitude, Telemetry, VelocityNed
+
+FPS = 15.0
+
+
+def _telemetry(speed_m_s: float, yaw_rate_rad_s: float = 0.0) -> Telemetry:
+    return Telemetry(
+        velocity_ned=VelocityNed(speed_m_s, 0.0, 0.0),
+        attitude=Attitude(0.0, 0.0, 0.0, yaw_rate_rad_s),
+    )
+
+
+def _fly(detector: FrozenPictureDetector, frames: list[np.ndarray], tel: Telemetry) -> float:
+    """Feed frames at the camera's rate; return the longest frozen time seen."""
+    longest = 0.0
+    for i, frame in enumerate(frames):
+        longest = max(longest, detector.update(i / FPS, frame, i, tel))
+    return longest
+
+
+def _grey(level: float) -> np.ndarray:
+    return np.full((120, 160, 3), level, dtype=np.float32).astype(np.uint8)
+
+
+def test_a_repeated_picture_while_moving_counts_as_frozen() -> None:
+    frames = [_grey(100.0)] * int(2 * FPS)
+    longest = _fly(FrozenPictureDetector(), frames, _telemetry(0.5))
+    assert longest >= 1.8
+
+
+def test_a_repeated_picture_while_hovering_does_not_count() -> None:
+    frames = [_grey(100.0)] * int(2 * FPS)
+    assert _fly(FrozenPictureDetector(), frames, _telemetry(0.05)) == 0.0
+
+
+def test_turning_in_place_counts_as_motion() -> None:
+    frames = [_grey(100.0)] * int(2 * FPS)
+    assert _fly(FrozenPictureDetector(), frames, _telemetry(0.0, yaw_rate_rad_s=0.4)) >= 1.8
+
+
+def test_a_slow_drift_that_changes_each_frame_by_less_than_the_tolerance_is_not_frozen() -> None:
+    # Each frame is brighter by 0.2 grey levels: under the 0.5 tolerance frame to frame, but
+    # 3 grey levels a second. Compared with its neighbour, every frame looks unchanged.
+    frames = [np.full((120, 160, 3), 100.0 + 0.2 * i, dtype=np.float32) for i in range(45)]
+    assert _fly(FrozenPictureDetector(), frames, _telemetry(0.2)) < 0.5
+
+
+def test_a_change_after_a_freeze_resets_the_count() -> None:
+    detector = FrozenPictureDetector()
+    frozen = _fly(detector, [_grey(100.0)] * 15, _telemetry(0.5))
+    assert frozen > 0.8
+    assert detector.update(2.0, _grey(140.0), 99, _telemetry(0.5)) == 0.0
