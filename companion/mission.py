@@ -19,7 +19,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 from companion.control import Navigator
@@ -296,6 +296,11 @@ class MissionRunner:
         next_status = started + STATUS_EVERY_S
         while not sup.failsafe.is_final:
             telemetry = self.vehicle.telemetry
+            home = self.vehicle.home
+            if home is not None and telemetry.home_ned != home:
+                # The navigator holds its height above home (`Telemetry.height_m`): the
+                # vehicle's home (where it armed), not HOME_POSITION, whose z PX4 moves in flight.
+                telemetry = replace(telemetry, home_ned=home)
             now = self.clock()
             if now >= next_status:
                 next_status += STATUS_EVERY_S

@@ -115,3 +115,17 @@ class Telemetry:
     # 1-sigma horizontal error of position_ned: 0 where the autopilot's estimator owns it, the
     # dead-reckoning filter's where only velocity is measured (Tello).
     position_uncertainty_m: float = 0.0
+
+    @property
+    def height_m(self) -> float | None:
+        """Height above home (the take-off point) where home is known, else above the local
+        frame's origin; None without a position.
+
+        Altitude holds fly this, not ``-down_m``: PX4's local origin is where its estimator
+        started, not the ground (on SIH it sat 0.14 m under to 0.49 m above the vehicle at rest),
+        so a hold on ``-down_m`` flew the camera at 0.7 m instead of the route's 1.2 m.
+        """
+        if self.position_ned is None:
+            return None
+        ground = 0.0 if self.home_ned is None else self.home_ned.down_m
+        return ground - self.position_ned.down_m

@@ -103,7 +103,8 @@ class GoalSeeker:
         forward = min(lim.max_forward_m_s, g.speed_gain_per_s * distance) * alignment
         right = _clip(g.cross_track_gain_per_s * distance * math.sin(error), lim.max_lateral_m_s)
         right *= alignment
-        altitude_error = self.altitude_m - (-position.down_m)
+        height = telemetry.height_m
+        altitude_error = 0.0 if height is None else self.altitude_m - height
         down = _clip(-g.altitude_gain_per_s * altitude_error, lim.max_vertical_m_s)
         yaw_rate = _clip(g.yaw_gain_per_s * error, lim.max_yaw_rate_rad_s)
         return VelocityCommand(forward, right, down, yaw_rate, now_s)

@@ -158,8 +158,7 @@ def _image_of(frame: Any) -> np.ndarray | None:
 
 
 def _altitude_of(telemetry: Telemetry) -> float | None:
-    position = telemetry.position_ned
-    return None if position is None else -position.down_m
+    return telemetry.height_m
 
 
 class VlflyNavigator:

@@ -99,3 +99,14 @@ def test_altitude_band_is_predictive_and_lets_the_vehicle_back_in():
     assert at_floor.down_m_s == 0.0
     fine, reasons = enforce_altitude_band(VelocityCommand(1, 0, 0, 0, 0), 1.2, SAFETY, 1.0)
     assert fine.forward_m_s == 1.0 and not reasons
+
+
+def test_seeker_holds_its_height_above_home_not_above_the_local_origin():
+    # PX4 SIH: the estimator's origin 0.49 m below the vehicle at rest (home z = -0.49). At
+    # z = -1.2 the vehicle is 0.71 m above the ground: the seeker must climb.
+    seeker = GoalSeeker([(5.0, 0.0)], altitude_m=1.2, limits=LIMITS)
+    tel = telemetry(altitude=1.2)
+    assert seeker.command(tel, 1.0).down_m_s == pytest.approx(0.0)
+    above_home = Telemetry(**{**vars(tel), "home_ned": PositionNed(0.0, 0.0, -0.49)})
+    assert above_home.height_m == pytest.approx(0.71)
+    assert seeker.command(above_home, 1.0).down_m_s < -0.2

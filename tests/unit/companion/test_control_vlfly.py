@@ -576,6 +576,19 @@ def test_the_scan_waits_for_the_routes_altitude_climbing_without_turning() -> No
     assert stuck_scan.started_s == pytest.approx(SCAN_CLIMB_MAX_S)
 
 
+def test_the_altitude_hold_flies_the_height_above_home() -> None:
+    """PX4's local origin is where its estimator started, not the ground: holding -down_m flew
+    the camera half a metre under the route's height on SIH."""
+    route = TopologicalRoute(_images(3), radius=1, close_threshold=-1.0)
+    nav = VlflyNavigator(TurningScorer(MAX_W, 8.0, 1.0), route, _controller(),
+                         takeoff_scan=TakeoffScan(MAX_W))  # fmt: skip
+    frame = np.zeros((24, 32, 3), dtype=np.uint8)
+    # z = -1.5 is the route's height above the origin, but home sits 0.5 m above the origin.
+    tel = Telemetry(position_ned=PositionNed(0, 0, -1.5), home_ned=PositionNed(0, 0, -0.5))
+    command = nav.command(tel, 0.0, frame)
+    assert command.down_m_s < 0 and command.yaw_rate_rad_s == 0  # climbs before it scans
+
+
 def test_the_scan_keeps_station_against_drift_with_the_autopilots_position() -> None:
     route = TopologicalRoute(_images(3), radius=1, close_threshold=-1.0)
     nav = VlflyNavigator(

@@ -90,11 +90,11 @@ class ScriptedNavigator:
         return NavigatorInfo(goal=self.goal)
 
 
-def fly(profile_, navigator, during=None, timeout_s: float = 40.0):
+def fly(profile_, navigator, during=None, timeout_s: float = 40.0, vehicle_class=VehicleDouble):
     """Fly the mission; `during(vehicle, runner)` runs as a task alongside (the fault)."""
 
     async def main():
-        vehicle = VehicleDouble(link_timeout_s=0.5)
+        vehicle = vehicle_class(link_timeout_s=0.5)
         await vehicle.connect()
         runner = MissionRunner(profile_, vehicle, navigator)
         fault = asyncio.create_task(during(vehicle, runner)) if during else None
@@ -330,3 +330,27 @@ def test_a_navigator_steering_at_the_fence_is_held_inside_it():
     assert result.failsafe["counters"]["fence_cuts"] > 10
     assert math.hypot(vehicle.north, vehicle.east) < 3.0
     assert result.outcome == "timeout"
+
+
+def test_the_navigator_holds_height_above_the_vehicles_home():
+    """The navigator is given the vehicle's home (where it armed), so its altitude hold flies
+    above the take-off point even where the autopilot's local origin is elsewhere (PX4)."""
+
+    class RaisedHome(VehicleDouble):
+        @property
+        def home(self) -> PositionNed:
+            return PositionNed(0.0, 0.0, -0.5)
+
+    heights: list[float | None] = []
+
+    class Recording(ScriptedNavigator):
+        def command(self, telemetry: Telemetry, now_s: float, frame: Any = None):
+            heights.append(telemetry.height_m)
+            return super().command(telemetry, now_s, frame)
+
+    navigator = Recording()
+    navigator.goal = (0.6, 0.0)  # reached in about a second
+    fly(profile(), navigator, vehicle_class=RaisedHome)
+    assert heights and all(h is not None for h in heights)
+    # The double flies at its take-off altitude (1.0 m above its local origin): 0.5 m above home.
+    assert heights[-1] == pytest.approx(0.5, abs=0.15)
