@@ -205,30 +205,40 @@ def _navigation_problems(inputs: MonitorInputs, th: MonitorThresholds) -> dict[T
 
 
 class FrozenPictureDetector:
-    """How long the camera's picture has not changed while the vehicle was moving.
+    """How long the camera's picture has not changed although the vehicle moved.
 
     A camera that moves must see change; a hovering one may not (a rendered scene is exactly
-    still), so time counts only while the vehicle moves or turns. The picture is compared on a
-    coarse grey thumbnail with a tolerance, which ignores codec noise but not a repeated frame.
+    still). The picture is compared on a coarse grey thumbnail with a tolerance, which ignores
+    codec noise but not a repeated frame, and always with the last picture that counted as a
+    change (not the frame before: a slow drift changes each frame by less than the tolerance,
+    but its change adds up, while a frozen camera's does not).
 
-    Each frame is compared with the last picture that counted as a change, not with the frame
-    before it: a slow drift (PX4 braking at 0.2 m/s, a textureless wall close by) changes each
-    frame by less than the tolerance, but its change adds up, while a frozen camera's does not.
+    Whether the vehicle moved is judged on its pose since that picture: at least
+    ``min_move_m`` away or ``min_turn_rad`` turned. Velocity alone misleads: PX4's estimate
+    reads 0.2 m/s back and forth while it hovers, and called a live camera frozen in 4 of 10
+    demo flights. Without a position or heading the speed and yaw rate decide, and the time
+    counts only while they say the vehicle moves.
     """
 
     def __init__(
         self,
         *,
+        min_move_m: float = 0.2,
+        min_turn_rad: float = 0.2,
         min_speed_m_s: float = 0.2,
         min_yaw_rate_rad_s: float = 0.2,
         tolerance: float = 0.5,
         grid: int = 16,
     ) -> None:
+        self.min_move_m = min_move_m
+        self.min_turn_rad = min_turn_rad
         self.min_speed_m_s = min_speed_m_s
         self.min_yaw_rate_rad_s = min_yaw_rate_rad_s
         self.tolerance = tolerance
         self.grid = grid
-        self._thumbnail: np.ndarray | None = None
+        self._thumbnail: np.ndarray | None = None  # the last picture that counted as a change
+        self._changed_s = 0.0  # when it came
+        self._pose: tuple[PositionNed, float] | None = None  # the vehicle's pose then
         self._sequence: int | None = None
         self._last_s: float | None = None
         self.frozen_s = 0.0
@@ -249,20 +259,32 @@ class FrozenPictureDetector:
         if image_rgb is not None and sequence != self._sequence:
             self._sequence = sequence
             thumb = self.thumbnail(image_rgb)
-            changed = (
+            if (
                 self._thumbnail is None
                 or thumb.shape != self._thumbnail.shape
                 or float(np.abs(thumb - self._thumbnail).mean()) > self.tolerance
-            )
-            if changed:
-                self._thumbnail = thumb  # the new reference picture
+            ):
+                self._thumbnail, self._changed_s = thumb, now_s
+                self._pose = _pose_of(telemetry)
                 self.frozen_s = 0.0
                 return self.frozen_s
-        if self._thumbnail is not None and _moving(
-            telemetry, self.min_speed_m_s, self.min_yaw_rate_rad_s
-        ):
+        if self._thumbnail is None:
+            return self.frozen_s
+        pose = _pose_of(telemetry)
+        if self._pose is not None and pose is not None:
+            (then, yaw_then), (now, yaw_now) = self._pose, pose
+            turned = abs(math.remainder(yaw_now - yaw_then, math.tau))
+            moved = then.horizontal_distance_to(now) >= self.min_move_m
+            self.frozen_s = now_s - self._changed_s if moved or turned >= self.min_turn_rad else 0.0
+        elif _moving(telemetry, self.min_speed_m_s, self.min_yaw_rate_rad_s):
             self.frozen_s += dt
         return self.frozen_s
+
+
+def _pose_of(t: Telemetry) -> tuple[PositionNed, float] | None:
+    if t.position_ned is None or t.attitude is None:
+        return None
+    return t.position_ned, t.attitude.yaw_rad
 
 
 def _moving(t: Telemetry, min_speed: float, min_yaw_rate: float) -> bool:

@@ -1,16 +1,18 @@
 """The frozen-camera detector: a repeated picture trips it, a slowly changing one must not.
 
-The slow case is what PX4 SIH flew into: braking at 0.1-0.2 m/s after a hover, each rendered
-frame differed from the one before by less than the tolerance, and a detector that compared
-neighbouring frames called the live camera frozen in 4 of 10 demo flights.
+What PX4 SIH flew into: braking at 0.1-0.2 m/s, each rendered frame differed from the one before
+by less than the tolerance; and hovering, its estimate's velocity read 0.2 m/s back and forth.
+A detector that compared neighbouring frames and trusted the velocity called the live camera
+frozen in 4 of 10 demo flights.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from companion.safety.monitors import FrozenPictureDetector
-from companion.types import Attitude, Telemetry, VelocityNed
+from companion.types import Attitude, PositionNed, Telemetry, VelocityNed
 
 FPS = 15.0
 
@@ -62,3 +64,34 @@ def test_a_change_after_a_freeze_resets_the_count() -> None:
     frozen = _fly(detector, [_grey(100.0)] * 15, _telemetry(0.5))
     assert frozen > 0.8
     assert detector.update(2.0, _grey(140.0), 99, _telemetry(0.5)) == 0.0
+
+
+def _at(north: float, yaw: float = 0.0, speed: float = 0.0) -> Telemetry:
+    return Telemetry(
+        position_ned=PositionNed(north, 0.0, -1.2),
+        velocity_ned=VelocityNed(speed, 0.0, 0.0),
+        attitude=Attitude(0.0, 0.0, yaw, 0.0),
+    )
+
+
+def test_with_a_pose_a_repeated_picture_is_frozen_once_the_vehicle_has_moved() -> None:
+    detector = FrozenPictureDetector()
+    frozen = [detector.update(i / FPS, _grey(100.0), i, _at(0.5 * i / FPS)) for i in range(30)]
+    assert frozen[5] == 0.0  # 0.17 m: not yet moved far enough to tell
+    assert frozen[-1] == pytest.approx(29 / FPS)  # since the picture last changed
+
+
+def test_with_a_pose_a_repeated_picture_while_turning_is_frozen() -> None:
+    detector = FrozenPictureDetector()
+    frozen = [detector.update(i / FPS, _grey(100.0), i, _at(0.0, 0.4 * i / FPS)) for i in range(30)]
+    assert frozen[-1] > 1.5
+
+
+def test_a_hover_whose_estimate_velocity_swings_is_not_motion() -> None:
+    # PX4 SIH hovering: the estimate's velocity swings +-0.25 m/s, the position stays put.
+    detector = FrozenPictureDetector()
+    frozen = [
+        detector.update(i / FPS, _grey(100.0), i, _at(0.02 * (i % 2), speed=0.25 * (-1) ** i))
+        for i in range(60)
+    ]
+    assert max(frozen) == 0.0
