@@ -240,6 +240,7 @@ class FrozenPictureDetector:
         self._changed_s = 0.0  # when it came
         self._pose: tuple[PositionNed, float] | None = None  # the vehicle's pose then
         self._sequence: int | None = None
+        self._frame_s = 0.0  # when the newest frame came
         self._last_s: float | None = None
         self.frozen_s = 0.0
 
@@ -257,7 +258,7 @@ class FrozenPictureDetector:
         dt = 0.0 if self._last_s is None else max(0.0, now_s - self._last_s)
         self._last_s = now_s
         if image_rgb is not None and sequence != self._sequence:
-            self._sequence = sequence
+            self._sequence, self._frame_s = sequence, now_s
             thumb = self.thumbnail(image_rgb)
             if (
                 self._thumbnail is None
@@ -275,7 +276,9 @@ class FrozenPictureDetector:
             (then, yaw_then), (now, yaw_now) = self._pose, pose
             turned = abs(math.remainder(yaw_now - yaw_then, math.tau))
             moved = then.horizontal_distance_to(now) >= self.min_move_m
-            self.frozen_s = now_s - self._changed_s if moved or turned >= self.min_turn_rad else 0.0
+            # Up to the newest frame: no frames at all is the stale camera's case, not this one.
+            since = self._frame_s - self._changed_s
+            self.frozen_s = since if moved or turned >= self.min_turn_rad else 0.0
         elif _moving(telemetry, self.min_speed_m_s, self.min_yaw_rate_rad_s):
             self.frozen_s += dt
         return self.frozen_s

@@ -95,3 +95,13 @@ def test_a_hover_whose_estimate_velocity_swings_is_not_motion() -> None:
         for i in range(60)
     ]
     assert max(frozen) == 0.0
+
+
+def test_a_gap_without_frames_is_not_a_frozen_picture() -> None:
+    # Frames stop for 2 s while the vehicle turns (a starved renderer): the stale-camera
+    # monitor's case; the picture itself never repeated.
+    detector = FrozenPictureDetector()
+    detector.update(0.0, _grey(100.0), 0, _at(0.0, 0.0))
+    gap = [detector.update(t, None, None, _at(0.0, 0.4 * t)) for t in (0.5, 1.0, 1.5, 2.0)]
+    assert max(gap) == 0.0
+    assert detector.update(2.1, _grey(140.0), 1, _at(0.0, 0.84)) == 0.0
