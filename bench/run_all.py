@@ -19,6 +19,7 @@ BENCHES = (
     "bench_geofence.py",
     "bench_operator.py",
     "bench_tello.py",
+    "bench_engine.py",
 )
 
 

@@ -27,16 +27,19 @@ the expert flying toward another goal's panel and turning away from it to the ta
 from __future__ import annotations
 
 import argparse
+import io
 import json
+import os
 import pickle
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
+from sitl.engine import Engine, EngineError, add_engine_arguments
 from sitl.env import NavigationEnv
 from sitl.eval.baselines import EXPERTS, MAX_SPEED_M_S, ExpertPolicy, expert_class
 from sitl.eval.seeds import HELD_OUT_SCENARIOS, data_seed_range, train_seeds
@@ -153,15 +156,111 @@ def episode_layouts(scenario: str, layout_seed: int, goals: int) -> list[Layout 
     return [room.with_goal(goal.item) for goal in room.goals]
 
 
+def encode_trajectory(
+    frames: Sequence[np.ndarray], positions: np.ndarray, yaws: np.ndarray
+) -> dict[str, bytes]:
+    """One demonstration's files (``0.jpg``, ..., ``traj_data.pkl``) as bytes: encoded where it
+    was flown, written where the dataset is (the two differ on a cluster)."""
+    files = {}
+    for i, frame in enumerate(frames):
+        buffer = io.BytesIO()
+        Image.fromarray(frame).save(buffer, format="JPEG", quality=95)
+        files[f"{i}.jpg"] = buffer.getvalue()
+    data = {"position": positions.astype(np.float64), "yaw": yaws.astype(np.float64)}
+    files["traj_data.pkl"] = pickle.dumps(data)
+    return files
+
+
 def write_trajectory(
     folder: Path, frames: Sequence[np.ndarray], positions: np.ndarray, yaws: np.ndarray
 ) -> None:
+    write_files(folder, encode_trajectory(frames, positions, yaws))
+
+
+def write_files(folder: Path, files: dict[str, bytes]) -> None:
     folder.mkdir(parents=True, exist_ok=True)
-    for i, frame in enumerate(frames):
-        Image.fromarray(frame).save(folder / f"{i}.jpg", quality=95)
-    data = {"position": positions.astype(np.float64), "yaw": yaws.astype(np.float64)}
-    with open(folder / "traj_data.pkl", "wb") as f:
-        pickle.dump(data, f)
+    for name, data in files.items():
+        (folder / name).write_bytes(data)
+
+
+@dataclass(frozen=True)
+class DatagenConfig:
+    """What every layout's job flies with (`generate`'s options)."""
+
+    rate_hz: float = 4.0
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    max_episode_s: float = 60.0
+    noise: float = 0.0
+    learner_checkpoint: str | os.PathLike[str] | None = None
+    expert: str = "holonomic"
+    goals: int = 1
+    switch: bool = False
+
+    @property
+    def control_hz(self) -> float:
+        return control_hz_for(self.rate_hz)
+
+
+@dataclass(frozen=True)
+class FlownDemo:
+    """One demonstration as a job returns it: its record, files (None when skipped), why."""
+
+    name: str
+    scenario: str
+    layout_seed: int
+    reached_goal: bool
+    frames: int
+    goal_item: str
+    files: dict[str, bytes] | None
+    hand_over: dict[str, object] | None = None
+
+
+# Kept per worker process (one Ray actor, or this process), as one generate() loop kept them:
+# a world per scenario, the learner's loaded checkpoint.
+_ENVS: dict[tuple[str, DatagenConfig], NavigationEnv] = {}
+_LEARNERS: dict[str, object] = {}
+
+
+def _env_for(scenario: str, cfg: DatagenConfig) -> NavigationEnv:
+    key = (scenario, cfg)
+    if key not in _ENVS:
+        _ENVS[key] = NavigationEnv(
+            scenario, cfg.camera, control_hz=cfg.control_hz, max_episode_s=cfg.max_episode_s
+        )
+    return _ENVS[key]
+
+
+def _learner_for(cfg: DatagenConfig):
+    from sitl.eval.vlfly_method import VlflyPolicy
+
+    checkpoint = os.fspath(cfg.learner_checkpoint)  # type: ignore[arg-type]
+    if checkpoint not in _LEARNERS:
+        _LEARNERS[checkpoint] = VlflyPolicy(checkpoint=checkpoint, camera=cfg.camera)
+    return _LEARNERS[checkpoint]
+
+
+def record_layout(scenario: str, layout_seed: int, cfg: DatagenConfig) -> list[FlownDemo]:
+    """Every demonstration of one layout seed (a job: `sitl.engine` runs it anywhere)."""
+    env = _env_for(scenario, cfg)
+    expert_cls = expert_class(cfg.expert)
+    if cfg.switch:
+        return _fly_switches(env, scenario, layout_seed, cfg.goals, cfg.rate_hz, expert_cls)
+    demos = []
+    for index, layout in enumerate(episode_layouts(scenario, layout_seed, cfg.goals)):
+        name = f"{scenario}_{layout_seed}" + ("" if layout is None else f"_g{index}")
+        why = None
+        if cfg.learner_checkpoint is None:
+            ok, frames, pos, yaw = fly_episode(
+                env, layout_seed, cfg.rate_hz, cfg.noise, expert_cls, layout
+            )
+        else:
+            ok, frames, pos, yaw, why = fly_recovery_episode(
+                env, layout_seed, cfg.rate_hz, _learner_for(cfg), expert=expert_cls, layout=layout
+            )
+        files = encode_trajectory(frames, pos, yaw) if ok and len(frames) >= 2 else None
+        item = "" if layout is None else layout.goal_item
+        demos.append(FlownDemo(name, scenario, layout_seed, ok, len(frames), item, files, why))
+    return demos
 
 
 def generate(
@@ -178,13 +277,16 @@ def generate(
     expert: str = "holonomic",
     goals: int = 1,
     switch: bool = False,
+    engine: Engine | None = None,
 ) -> list[EpisodeRecord]:
     """Fly ``episodes`` layouts per scenario (training seeds ``seed .. seed+episodes-1``).
 
     With ``learner_checkpoint``, each episode is a recovery demonstration instead
     (`sitl.recovery`): VLFly with that checkpoint flies until the expert takes over. With
     ``goals`` > 1 each layout is a multi-goal room, flown once to each of its goals, or with
-    ``switch`` once for each (target, decoy) pair of its goals (`sitl.goal_switch`).
+    ``switch`` once for each (target, decoy) pair of its goals (`sitl.goal_switch`). Layouts
+    are jobs on ``engine`` (`sitl.engine`; default: this process); each demonstration is
+    written as its layout lands.
     """
     if rate_hz <= 0:
         raise ValueError("rate must be positive")
@@ -194,24 +296,26 @@ def generate(
         raise ValueError("--switch needs a room with several goals (--goals 2 or more)")
     if switch and (learner_checkpoint is not None or noise):
         raise ValueError("--switch is an expert flight: it takes neither --learner nor --noise")
-    expert_cls = expert_class(expert)
+    expert_class(expert)  # an unknown expert fails now
     camera = camera or CameraConfig()
-    records: list[EpisodeRecord] = []
     out.mkdir(parents=True, exist_ok=True)
     control_hz = control_hz_for(rate_hz)
-    hand_overs: dict[str, dict[str, object]] = {}
-    learner = None
+    own_engine = engine is None
+    engine = engine or Engine()
+    shipped: str | os.PathLike[str] | None = None
     if learner_checkpoint is not None:
         if noise:
             raise ValueError("--noise and --learner do not combine: the learner flies undisturbed")
         from companion.errors import ModelUnavailable
-        from sitl.eval.vlfly_method import VlflyPolicy, load_model
+        from sitl.eval.vlfly_method import load_model
 
         try:  # a missing or unreadable file fails now, not at the first layout
             load_model(learner_checkpoint)
         except ModelUnavailable as exc:
             raise ValueError(f"--learner: {exc}") from exc
-        learner = VlflyPolicy(checkpoint=learner_checkpoint, camera=camera)
+        shipped = engine.ship(learner_checkpoint)
+    cfg = DatagenConfig(rate_hz, camera, max_episode_s, noise, shipped, expert, goals, switch)
+    jobs = []
     for scenario in scenarios:
         if scenario in HELD_OUT_SCENARIOS:
             if not allow_held_out:
@@ -222,35 +326,23 @@ def generate(
             seeds = data_seed_range(seed, episodes)
         else:
             seeds = train_seeds(scenario, episodes, seed)
-        env = NavigationEnv(scenario, camera, control_hz=control_hz, max_episode_s=max_episode_s)
-        try:
-            for layout_seed in seeds:
-                if switch:
-                    records += _fly_switches(
-                        env, scenario, layout_seed, goals, rate_hz, out, expert_cls, hand_overs
-                    )
-                    continue
-                for index, layout in enumerate(episode_layouts(scenario, layout_seed, goals)):
-                    name = f"{scenario}_{layout_seed}" + ("" if layout is None else f"_g{index}")
-                    if learner is None:
-                        ok, frames, pos, yaw = fly_episode(
-                            env, layout_seed, rate_hz, noise, expert_cls, layout
-                        )
-                    else:
-                        ok, frames, pos, yaw, why = fly_recovery_episode(
-                            env, layout_seed, rate_hz, learner, expert=expert_cls, layout=layout
-                        )
-                        hand_overs[name] = why
-                    path = None
-                    if ok and len(frames) >= 2:
-                        path = out / name
-                        write_trajectory(path, frames, pos, yaw)
-                    item = "" if layout is None else layout.goal_item
-                    records.append(
-                        EpisodeRecord(scenario, layout_seed, ok, len(frames), path, item)
-                    )
-        finally:
-            env.close()
+        jobs += [(scenario, layout_seed, cfg) for layout_seed in seeds]
+    flown: dict[int, list[FlownDemo]] = {}
+    try:
+        for index, demos in engine.run(record_layout, jobs):
+            for demo in demos:
+                if demo.files is not None:
+                    write_files(out / demo.name, demo.files)
+            flown[index] = demos
+    finally:
+        if own_engine:
+            engine.close()
+    demos = [d for index in range(len(jobs)) for d in flown[index]]
+    records = [
+        EpisodeRecord(d.scenario, d.layout_seed, d.reached_goal, d.frames,
+                      None if d.files is None else out / d.name, d.goal_item)
+        for d in demos
+    ]  # fmt: skip
     meta = {
         "format": "vint-traj",
         "rate_hz": rate_hz,
@@ -261,7 +353,7 @@ def generate(
         "goal_switch": switch,
         "expert": expert,
         "learner_checkpoint": learner_checkpoint,
-        "hand_overs": hand_overs,
+        "hand_overs": {d.name: d.hand_over for d in demos if d.hand_over is not None},
         "camera": {"width": camera.width, "height": camera.height, "fov_deg": camera.fov_deg},
         "frame": "position=[north, -east] m, yaw=-yaw_ned rad (x forward, y left labels)",
         "trajectories": [
@@ -287,17 +379,15 @@ def _fly_switches(
     layout_seed: int,
     goals: int,
     rate_hz: float,
-    out: Path,
     expert: type[ExpertPolicy],
-    hand_overs: dict[str, dict[str, object]],
-) -> list[EpisodeRecord]:
-    """Every goal-switch demonstration of one multi-goal room, written as it is flown."""
+) -> list[FlownDemo]:
+    """Every goal-switch demonstration of one multi-goal room."""
     room = generate_layout(scenario, layout_seed, goals)
-    records = []
+    demos = []
     for target, decoy in switch_pairs(room):
         name = f"{scenario}_{layout_seed}_g{target}_from{decoy}"
         episode = fly_switch_episode(env, room, target, decoy, rate_hz, expert=expert)
-        hand_overs[name] = {
+        hand_over: dict[str, object] = {
             "why": "switch",
             "decoy_item": room.goals[decoy].item,
             "hand_over_frame": episode.switch_frame,
@@ -305,19 +395,19 @@ def _fly_switches(
             if episode.switch_frame < 0
             else round(episode.switch_distance_m, 3),
         }
-        path = None
+        files = None
         if episode.reached and len(episode.frames) >= 2:
             poses = zip(episode.positions_ned, episode.yaws_ned, strict=True)
             converted = [ned_to_vint(p, y) for p, y in poses]
             positions = np.array([p for p, _ in converted])
             yaws = np.array([y for _, y in converted])
-            path = out / name
-            write_trajectory(path, episode.frames, positions, yaws)
+            files = encode_trajectory(episode.frames, positions, yaws)
         item = room.goals[target].item
-        records.append(
-            EpisodeRecord(scenario, layout_seed, episode.reached, len(episode.frames), path, item)
+        frames = len(episode.frames)
+        demos.append(
+            FlownDemo(name, scenario, layout_seed, episode.reached, frames, item, files, hand_over)
         )
-    return records
+    return demos
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -361,24 +451,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         "goal's panel, then turns away to the target; only the part after the switch is "
         "labelled (sitl/goal_switch.py)",
     )
+    add_engine_arguments(ap)
     args = ap.parse_args(argv)
+    if args.workers < 1:
+        ap.error("--workers must be at least 1")
     try:
-        records = generate(
-            args.out,
-            args.scenario,
-            args.episodes,
-            args.seed,
-            args.rate,
-            CameraConfig(width=args.width, height=args.height),
-            args.max_seconds,
-            args.allow_held_out,
-            args.noise,
-            args.learner,
-            args.expert,
-            args.goals,
-            args.switch,
-        )
-    except ValueError as exc:
+        with Engine(args.workers, args.address) as engine:
+            records = generate(
+                args.out,
+                args.scenario,
+                args.episodes,
+                args.seed,
+                args.rate,
+                CameraConfig(width=args.width, height=args.height),
+                args.max_seconds,
+                args.allow_held_out,
+                args.noise,
+                args.learner,
+                args.expert,
+                args.goals,
+                args.switch,
+                engine,
+            )
+    except (ValueError, EngineError) as exc:
         print(f"datagen: {exc}", file=sys.stderr)
         return 2
     kept = sum(r.path is not None for r in records)

@@ -7,21 +7,26 @@ import functools
 import json
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from sitl.engine import Engine, EngineError, add_engine_arguments
 from sitl.eval.paired import compare_files, paired_comparisons
 from sitl.eval.record import write_record
+from sitl.eval.results_log import Progress, ResultsLog, ResumeError, lines_path
 from sitl.eval.runner import (
     METHODS,
     EpisodeOptions,
+    EpisodeResult,
     MethodSpec,
     format_table,
     plot_comparison,
     plot_failures,
     run_eval,
+    summarize,
 )
 from sitl.world import SCENARIOS
 
@@ -92,6 +97,33 @@ def record_main(argv: list[str]) -> int:
     return 0
 
 
+def _shipped(planner: dict[str, Any], engine: Engine) -> dict[str, Any]:
+    """The overrides as the workers get them: a checkpoint file travels to a cluster's nodes."""
+    if "checkpoint" not in planner or not planner["checkpoint"]:
+        return planner
+    return {**planner, "checkpoint": engine.ship(planner["checkpoint"])}
+
+
+def _interrupted(args: argparse.Namespace, log: ResultsLog | None, run: dict, label) -> int:
+    """Ctrl-C: what finished is in the .jsonl; the --json gets a summary of it, marked partial."""
+    if log is None:
+        print("interrupted (no --json: nothing kept)", file=sys.stderr)
+        return 130
+    partial = []
+    for scenario in args.scenario:
+        for method in args.method:
+            rows = sorted((k[2], v) for k, v in log.done.items() if k[:2] == (scenario, method))
+            if rows:
+                results = [EpisodeResult.from_json(v) for _, v in rows]
+                summary = summarize(results, label(method), scenario)
+                partial.append(summary | {"partial": True, "episodes_planned": args.episodes})
+    with open(args.json, "w") as f:
+        json.dump({"partial": True, "run": run, "summaries": partial}, f, indent=1)
+    print(f"interrupted: {len(log.done)} episodes kept in {log.path}; the same command with "
+          "--resume goes on from them", file=sys.stderr)  # fmt: skip
+    return 130
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "compare":
@@ -127,7 +159,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0, help="offset into the evaluation seeds")
-    ap.add_argument("--workers", type=int, default=1)
+    add_engine_arguments(ap)
+    ap.add_argument("--resume", action="store_true",
+                    help="go on from the episodes already in the --json's .jsonl beside it "
+                    "(the same command, cut short)")  # fmt: skip
     ap.add_argument("--max-episode-s", type=float, default=60.0)
     ap.add_argument(
         "--continue-on-collision",
@@ -180,35 +215,78 @@ def main(argv: list[str] | None = None) -> int:
         stop_at_goal=not args.self_stop,
         vehicle=args.vehicle,
     )
+    if args.resume and not args.json:
+        ap.error("--resume needs --json: the finished episodes are in the .jsonl beside it")
+    run = {"command": "eval", "scenarios": args.scenario, "methods": args.method,
+           "episodes": args.episodes, "seed": args.seed, "options": asdict(options),
+           "planner": planner}  # fmt: skip
+    try:
+        log = ResultsLog(lines_path(args.json), run, resume=args.resume) if args.json else None
+    except (ResumeError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if log is not None and log.dropped_lines:
+        print(f"--resume: {log.dropped_lines} cut-short lines dropped (flown again)",
+              file=sys.stderr)  # fmt: skip
+    label = lambda method: method if args.vehicle == "mavlink" else f"{method} ({args.vehicle})"  # noqa: E731
+    engine = Engine(args.workers, args.address)
+    total = len(args.scenario) * len(args.method) * args.episodes
+    progress = Progress(total, "vlfly eval", done=len(log.done) if log else 0)
     summaries = []
-    for scenario in args.scenario:
-        for method in args.method:
-            t0 = time.monotonic()
-            s = run_eval(
-                _with_planner(method, planner),
-                scenario,
-                args.episodes,
-                seed=args.seed,
-                workers=args.workers,
-                options=options,
-                keep_trajectories=args.n_plots if args.plots else 0,
-                name=method if args.vehicle == "mavlink" else f"{method} ({args.vehicle})",
-            )
-            if planner and method in PLANNER_METHODS:
-                s["planner"] = planner
-            s["wall_s"] = round(time.monotonic() - t0, 2)
-            summaries.append(s)
-            print(
-                f"{scenario}/{method}: {args.episodes} episodes in {s['wall_s']} s", file=sys.stderr
-            )
-        if args.plots:
-            written = plot_comparison(summaries, scenario, args.plots, args.n_plots)
-            for summary in summaries:
-                if summary["scenario"] == scenario:
-                    folder = f"{args.plots}/failures"
-                    written += plot_failures(summary, folder, args.n_failure_plots)
-            for p in written:
-                print(f"wrote {p}", file=sys.stderr)
+    try:
+        job_planner = _shipped(planner, engine)
+        for scenario in args.scenario:
+            for method in args.method:
+                t0 = time.monotonic()
+                done = {
+                    key[2]: EpisodeResult.from_json(value)
+                    for key, value in (log.done.items() if log else ())
+                    if key[:2] == (scenario, method)
+                }
+
+                def finished(result: EpisodeResult, scenario=scenario, method=method) -> None:
+                    if log is not None:
+                        log.append((scenario, method, result.layout_seed), result.to_json())
+                    progress.update(result.metrics().success)
+
+                s = run_eval(
+                    _with_planner(method, job_planner),
+                    scenario,
+                    args.episodes,
+                    seed=args.seed,
+                    options=options,
+                    keep_trajectories=args.n_plots if args.plots else 0,
+                    name=label(method),
+                    engine=engine,
+                    done=done,
+                    on_result=finished,
+                )
+                if planner and method in PLANNER_METHODS:
+                    s["planner"] = planner
+                s["wall_s"] = round(time.monotonic() - t0, 2)
+                s["engine"] = engine.stats.as_dict()
+                summaries.append(s)
+                print(f"{scenario}/{method}: {args.episodes} episodes in {s['wall_s']} s "
+                      f"({len(done)} from --resume)", file=sys.stderr)  # fmt: skip
+            if args.plots:
+                written = plot_comparison(summaries, scenario, args.plots, args.n_plots)
+                for summary in summaries:
+                    if summary["scenario"] == scenario:
+                        folder = f"{args.plots}/failures"
+                        written += plot_failures(summary, folder, args.n_failure_plots)
+                for p in written:
+                    print(f"wrote {p}", file=sys.stderr)
+    except KeyboardInterrupt:
+        progress.close()
+        return _interrupted(args, log, run, label)
+    except EngineError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        progress.close()
+        engine.close()
+        if log is not None:
+            log.close()
     print(format_table(summaries))
     for comparison in paired_comparisons(summaries):
         print(comparison.describe())

@@ -32,10 +32,11 @@ never flown for data) instead of the evaluation seeds, for choosing anything.
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
+import io
 import json
-import multiprocessing
+import shutil
 import sys
+import tarfile
 import tempfile
 import time
 from collections.abc import Sequence
@@ -45,7 +46,9 @@ from typing import Any
 
 import numpy as np
 
+from sitl.engine import Engine, EngineError, add_engine_arguments
 from sitl.eval.metrics import spl
+from sitl.eval.results_log import Progress, ResultsLog, ResumeError, lines_path
 from sitl.eval.runner import EpisodeOptions
 from sitl.eval.seeds import eval_seeds, validation_seeds
 from sitl.world import GOAL_ITEMS
@@ -78,9 +81,12 @@ def fly_layout(
     workdir: str,
     planner: dict[str, Any] | None = None,
     options: EpisodeOptions | None = None,
+    return_pool: bool = False,
 ) -> dict[str, Any]:
     """Routes and a flight to every goal of one multi-goal layout (runs in a worker);
-    ``planner`` overrides the navigator's profile fields, ``options`` the episode rules."""
+    ``planner`` overrides the navigator's profile fields, ``options`` the episode rules.
+    ``return_pool`` adds the route pool as a tar archive (``pool_archive``, bytes), for a
+    worker on another machine than the one that grounds over it."""
     from companion.control.route import load_route
     from sitl.eval.metrics import SUCCESS_RADIUS_M
     from sitl.eval.runner import MethodSpec, run_episode
@@ -89,7 +95,10 @@ def fly_layout(
     from sitl.world import generate_layout
 
     layout = generate_layout(scenario, seed, goals)
-    pool = record_pool_in_sim(scenario, seed, goals, Path(workdir) / f"{scenario}_{seed}")
+    name = f"{scenario}_{seed}"
+    # On another machine the pool is recorded in a scratch folder and travels back as data.
+    base = Path(tempfile.mkdtemp(prefix="vlfly-pool-")) if return_pool else Path(workdir)
+    pool = record_pool_in_sim(scenario, seed, goals, base / name)
     flights = []
     for goal in layout.goals:
         policy = VlflyPolicy(**(planner or {}))
@@ -111,17 +120,35 @@ def fly_layout(
                 result.stopped,
             )
         )
-    return {
+    flown = {
         "scenario": scenario,
         "seed": seed,
-        "pool": str(pool),
+        "pool": str(Path(workdir) / name),
         "items": [g.item for g in layout.goals],
         "flights": [asdict(f) for f in flights],
     }
+    if return_pool:
+        flown["pool_archive"] = _archive(pool)
+        shutil.rmtree(base, ignore_errors=True)
+    return flown
 
 
-def _fly_job(args: tuple) -> dict[str, Any]:
-    return fly_layout(*args)
+def _archive(folder: Path) -> bytes:
+    buffer = io.BytesIO()
+    with tarfile.open(fileobj=buffer, mode="w") as tar:
+        tar.add(folder, arcname=".")
+    return buffer.getvalue()
+
+
+def _unpack_pool(layout: dict[str, Any]) -> None:
+    """A pool flown on another node, written where this machine grounds over it."""
+    archive = layout.pop("pool_archive", None)
+    pool = Path(layout["pool"])
+    if archive is None or pool.is_dir():
+        return
+    pool.mkdir(parents=True)
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(pool, filter="data")
 
 
 def pick_instructions(items: list[str], seed: int, examples) -> tuple[str, dict[str, str]]:
@@ -180,6 +207,41 @@ def encoder_config(name: str):
     }[name]
 
 
+def fly_layouts(
+    units: list[tuple[str, int]],
+    args: argparse.Namespace,
+    run: dict[str, Any],
+    planner: dict[str, Any],
+    options: EpisodeOptions,
+    workdir: Path,
+) -> list[dict[str, Any]]:
+    """Every (scenario, seed) room flown on the engine, in ``units`` order; each appended to
+    the .jsonl beside ``--json`` as it lands, and those already there (``--resume``) kept."""
+    log = ResultsLog(lines_path(args.json), run, resume=args.resume) if args.json else None
+    done: dict[tuple, dict[str, Any]] = dict(log.done) if log else {}
+    progress = Progress(len(units), "vlfly eval --instructions", done=len(done))
+    engine = Engine(args.workers, args.address)
+    try:
+        job_planner = planner
+        if planner.get("checkpoint"):
+            job_planner = {**planner, "checkpoint": engine.ship(planner["checkpoint"])}
+        jobs = [(sc, s, args.goals, str(workdir), job_planner, options, engine.remote_nodes)
+                for sc, s in units if (sc, s) not in done]  # fmt: skip
+        for _, layout in engine.run(fly_layout, jobs):
+            _unpack_pool(layout)
+            key = (layout["scenario"], layout["seed"])
+            done[key] = layout
+            if log is not None:
+                log.append(key, layout)
+            progress.update(all(f["reached"] for f in layout["flights"]))
+    finally:
+        progress.close()
+        engine.close()
+        if log is not None:
+            log.close()
+    return [done[unit] for unit in units]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from companion.grounding import Grounder
     from companion.grounding_config import GroundingConfig
@@ -194,11 +256,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0, help="offset into the evaluation seeds")
     ap.add_argument("--goals", type=int, default=3)
-    ap.add_argument("--workers", type=int, default=1)
+    add_engine_arguments(ap)
+    ap.add_argument("--resume", action="store_true",
+                    help="go on from the layouts already in the --json's .jsonl (the same "
+                    "command, cut short; its route pools are in --workdir)")  # fmt: skip
     encoders = ("embedding", "none", "llama_cpp", "llama_cpp_constrained")
     ap.add_argument("--encoder", action="append", default=None, choices=encoders)
     ap.add_argument("--instruction-set", choices=tuple(INSTRUCTION_SETS), default="held-out")
-    ap.add_argument("--workdir", type=Path, default=None, help="keep the route pools here")
+    ap.add_argument("--workdir", type=Path, default=None,
+                    help="keep the route pools here (default: beside --json, else a temporary "
+                    "folder)")  # fmt: skip
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--self-stop", action="store_true",
                     help="entering the success radius does not end a flight: the navigator "
@@ -225,9 +292,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(str(exc))
     options = EpisodeOptions(stop_at_goal=not args.self_stop)
     seeds = validation_seeds if args.validation else eval_seeds
-    workdir = args.workdir or Path(tempfile.mkdtemp(prefix="vlfly-instructions-"))
-    jobs = [(sc, s, args.goals, str(workdir), planner, options) for sc in scenarios
-            for s in seeds(sc, args.episodes, args.seed)]  # fmt: skip
+    if args.resume and (args.json is None or args.flights is not None):
+        ap.error("--resume needs --json (the flown layouts are in the .jsonl beside it) and "
+                 "flies: it does not combine with --flights")  # fmt: skip
+    workdir = args.workdir or (
+        args.json.with_suffix(".pools") if args.json is not None
+        else Path(tempfile.mkdtemp(prefix="vlfly-instructions-"))
+    ).resolve()  # fmt: skip
     started = time.monotonic()
     if args.flights is not None:
         earlier = json.loads(args.flights.read_text())
@@ -237,12 +308,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"error: --flights: {len(missing)} route pools are gone ({missing[0]}, ...): "
                   "run again with --workdir", file=sys.stderr)  # fmt: skip
             return 2
-    elif args.workers <= 1:
-        layouts = [_fly_job(j) for j in jobs]
     else:
-        ctx = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
-            layouts = list(pool.map(_fly_job, jobs))
+        units = [(sc, s) for sc in scenarios for s in seeds(sc, args.episodes, args.seed)]
+        run = {"command": "eval --instructions", "scenarios": scenarios,
+               "episodes": args.episodes, "seed": args.seed, "goals": args.goals,
+               "planner": planner, "options": asdict(options), "validation": args.validation,
+               "workdir": str(workdir)}  # fmt: skip
+        try:
+            layouts = fly_layouts(units, args, run, planner, options, workdir)
+        except (ResumeError, EngineError, OSError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"interrupted: the layouts flown so far are in {lines_path(args.json)}; the "
+                  "same command with --resume goes on from them" if args.json else
+                  "interrupted (no --json: nothing kept)", file=sys.stderr)  # fmt: skip
+            return 130
     flown_s = time.monotonic() - started
     results: dict[str, Any] = {"flights_s": flown_s, "instruction_set": args.instruction_set,
                                "goals": args.goals, "self_stop": args.self_stop,

@@ -15,16 +15,15 @@ as a real vehicle with no position fix must; success is still judged on the fina
 
 from __future__ import annotations
 
-import concurrent.futures
-import multiprocessing
-from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
+from sitl.engine import Engine
 from sitl.env import NavigationEnv
 from sitl.eval.baselines import (
     ExpertPolicy,
@@ -75,6 +74,20 @@ class EpisodeResult:
     sim_time_s: float
     shortest_path_m: float
     stopped: bool = False  # the policy declared arrival (outside the success radius)
+
+    def to_json(self) -> dict[str, Any]:
+        """Every field, the trajectory as lists of floats (exact: JSON floats round-trip)."""
+        row = {f.name: getattr(self, f.name) for f in fields(self)}
+        row["trajectory_ned"] = self.trajectory_ned.tolist()
+        row["goal_ne"] = list(self.goal_ne)
+        return row
+
+    @classmethod
+    def from_json(cls, row: dict[str, Any]) -> EpisodeResult:
+        values = dict(row)
+        values["trajectory_ned"] = np.array(row["trajectory_ned"], dtype=float)
+        values["goal_ne"] = (float(row["goal_ne"][0]), float(row["goal_ne"][1]))
+        return cls(**values)
 
     def metrics(self) -> EpisodeMetrics:
         return episode_metrics(
@@ -206,10 +219,6 @@ def run_episode(
         env.close()
 
 
-def _episode_job(args: tuple) -> EpisodeResult:
-    return run_episode(*args)
-
-
 def run_episodes(
     method: str | MethodSpec,
     scenario: str,
@@ -218,18 +227,33 @@ def run_episodes(
     workers: int = 1,
     options: EpisodeOptions = EpisodeOptions(),
     name: str | None = None,
+    *,
+    engine: Engine | None = None,
+    done: Mapping[int, EpisodeResult] | None = None,
+    on_result: Callable[[EpisodeResult], None] | None = None,
 ) -> list[EpisodeResult]:
-    """Episodes on ``eval_seeds(scenario, episodes, seed)``, in order, in ``workers``
-    spawned processes when > 1 (spawn, not fork: a parent holding a GL context or torch
-    threads must not be forked). ``name`` labels a `MethodSpec` (default "custom")."""
+    """Episodes on ``eval_seeds(scenario, episodes, seed)``, in seed order.
+
+    They run on ``engine`` (`sitl.engine`: here, a local Ray or a cluster), else on one made for
+    this call with ``workers``. ``done`` (layout seed -> result, from a resumed run) is not
+    flown again; ``on_result`` sees each new episode as it finishes. ``name`` labels a
+    `MethodSpec` (default "custom")."""
     spec = resolve_method(method)
     name = _label(method, name)
-    jobs = [(spec, scenario, s, options, name) for s in eval_seeds(scenario, episodes, seed)]
-    if workers <= 1:
-        return [_episode_job(j) for j in jobs]
-    ctx = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        return list(pool.map(_episode_job, jobs))
+    seeds = eval_seeds(scenario, episodes, seed)
+    results: dict[int, EpisodeResult] = {s: done[s] for s in seeds if done and s in done}
+    jobs = [(spec, scenario, s, options, name) for s in seeds if s not in results]
+    own_engine = engine is None
+    engine = engine or Engine(workers)
+    try:
+        for _, result in engine.run(run_episode, jobs):
+            results[result.layout_seed] = result
+            if on_result is not None:
+                on_result(result)
+    finally:
+        if own_engine:
+            engine.close()
+    return [results[s] for s in seeds]
 
 
 def _decimated_ne(trajectory_ned: np.ndarray) -> list[list[float]]:
@@ -276,11 +300,19 @@ def run_eval(
     options: EpisodeOptions = EpisodeOptions(),
     keep_trajectories: int = 0,
     name: str | None = None,
+    *,
+    engine: Engine | None = None,
+    done: Mapping[int, EpisodeResult] | None = None,
+    on_result: Callable[[EpisodeResult], None] | None = None,
 ) -> dict[str, Any]:
     """Run and summarize: ``{"scenario", "method", "episodes", "NE", "OS", "SR", "SPL",
-    "collisions", "episodes_with_collision", "crashes", "timeouts", "per_episode"}``."""
+    "collisions", "episodes_with_collision", "crashes", "timeouts", "per_episode"}``;
+    ``engine``, ``done`` and ``on_result`` as in `run_episodes`."""
     name = _label(method, name)
-    results = run_episodes(method, scenario, episodes, seed, workers, options, name)
+    results = run_episodes(
+        method, scenario, episodes, seed, workers, options, name,
+        engine=engine, done=done, on_result=on_result,
+    )  # fmt: skip
     summary = summarize(results, name, scenario, keep_trajectories)
     summary["stop_at_goal"] = options.stop_at_goal
     summary["vehicle"] = options.vehicle

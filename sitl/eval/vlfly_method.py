@@ -134,7 +134,7 @@ class VlflyPolicy:
 
     def __init__(
         self,
-        checkpoint: str | None = None,
+        checkpoint: str | os.PathLike[str] | None = None,
         camera: CameraConfig = DEFAULT_CAMERA,
         waypoint_spacing_m: float | None = None,
         threads: int = 1,
@@ -148,6 +148,8 @@ class VlflyPolicy:
         if unused:
             raise ValueError(f"VlflyPolicy: {unused} are set by evaluation itself")
         config = VintPlannerConfig(type="vint", **planner)  # validated, the profile's defaults
+        if isinstance(checkpoint, os.PathLike):  # a file shipped to a cluster node (sitl.engine)
+            checkpoint = os.fspath(checkpoint)
         if checkpoint is None:
             checkpoint = os.environ.get(CHECKPOINT_ENV)
         if checkpoint is None:
