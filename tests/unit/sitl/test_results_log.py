@@ -21,7 +21,8 @@ def test_each_unit_is_on_disk_as_soon_as_it_is_appended(tmp_path):
         # Not closed yet: another reader already sees the header and the unit.
         lines = path.read_text().splitlines()
         assert json.loads(lines[0]) == {"format": "vlfly-results/1", "run": RUN}
-        assert json.loads(lines[1]) == {"key": ["box", "expert", 100001], "value": {"success": True}}
+        unit = {"key": ["box", "expert", 100001], "value": {"success": True}}
+        assert json.loads(lines[1]) == unit
 
 
 def test_resume_reads_back_every_unit_and_appends_after_them(tmp_path):
@@ -62,7 +63,7 @@ def test_finished_results_are_never_overwritten_without_resume(tmp_path):
     path = tmp_path / "out.jsonl"
     with ResultsLog(path, RUN, resume=False) as log:
         log.append(("box", 1), {"n": 1})
-    with pytest.raises(ResumeError, match="1 finished results.*--resume"):
+    with pytest.raises(ResumeError, match=r"1 finished results.*--resume"):
         ResultsLog(path, RUN, resume=False)
     assert "box" in path.read_text()
 
