@@ -145,3 +145,22 @@ def test_one_instruction_episode_is_flown_end_to_end_and_recorded(tmp_path):
     assert main(["--instructions", "direct", "--flights", str(out), "--encoder", "none",
                  "--json", str(again)]) == 0  # fmt: skip
     assert json.loads(again.read_text())["rows"][0]["encoder"] == "none"
+
+
+def test_a_pool_flown_on_another_node_arrives_as_data_and_is_written_where_it_is_grounded(
+    tmp_path,
+):
+    """On a cluster the route pool is recorded on a worker node: it travels back in the
+    layout's result (`pool_archive`) and is unpacked where the driver grounds over it."""
+    from sitl.eval.instructions import _archive, _unpack_pool
+
+    remote = tmp_path / "node" / "box_7"
+    (remote / "coffee_cup").mkdir(parents=True)
+    (remote / "coffee_cup" / "goal.jpg").write_bytes(b"\xff\xd8jpeg")
+    (remote / "pool.json").write_text('{"routes": 1}')
+    layout = {"pool": str(tmp_path / "driver" / "box_7"), "pool_archive": _archive(remote)}
+    _unpack_pool(layout)
+    assert "pool_archive" not in layout  # the record keeps no bytes
+    here = Path(layout["pool"])
+    assert (here / "coffee_cup" / "goal.jpg").read_bytes() == b"\xff\xd8jpeg"
+    assert (here / "pool.json").read_text() == '{"routes": 1}'
