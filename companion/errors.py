@@ -122,6 +122,10 @@ class RecordingError(VlflyError):
     """Not a flight recording (or nothing in it could be read)."""
 
 
+class CameraUnavailable(VlflyError):
+    """The camera could not be opened (its port taken, its device missing)."""
+
+
 class CommandRejected(VlflyError):
     """An operator payload that is not a command to act on; `kind` counts it, `text` says why."""
 

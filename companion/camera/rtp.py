@@ -18,6 +18,7 @@ a stream without it (e.g. a real camera) gets capture time = decode time.
 from __future__ import annotations
 
 import contextlib
+import errno
 import re
 import socket
 import struct
@@ -33,6 +34,7 @@ import av.codec.context
 import numpy as np
 
 from companion.camera.base import FrameSource
+from companion.errors import CameraUnavailable
 
 # Must match sitl/video.py (kept here because companion never imports sitl).
 CAPTURE_TIME_SEI_UUID = uuid.UUID("5a0b3c1e-7f2d-4c6a-9e51-0d1f7a2b4c3d").bytes
@@ -207,7 +209,15 @@ def open_video_socket(bind_host: str, port: int, recv_buffer_bytes: int) -> sock
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     with contextlib.suppress(OSError):
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, recv_buffer_bytes)
-    sock.bind((bind_host, port))
+    try:
+        sock.bind((bind_host, port))
+    except OSError as exc:
+        sock.close()
+        busy = exc.errno == errno.EADDRINUSE
+        hint = " (is another vlfly or simulator still running?)" if busy else ""
+        raise CameraUnavailable(
+            f"cannot receive video on udp://{bind_host}:{port}: {exc.strerror}{hint}"
+        ) from exc
     sock.settimeout(0.2)
     return sock
 

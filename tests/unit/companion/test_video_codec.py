@@ -227,3 +227,17 @@ def test_streamer_drops_instead_of_blocking() -> None:
         pytest.raises(ValueError, match="expected"),
     ):
         small.send(np.zeros((10, 10, 3), np.uint8), 0.0)
+
+
+def test_a_video_port_in_use_is_a_clear_error_naming_it():
+    from companion.camera.rtp import open_video_socket
+    from companion.errors import CameraUnavailable
+
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    port = taken.getsockname()[1]
+    try:
+        with pytest.raises(CameraUnavailable, match=rf"udp://127.0.0.1:{port}: .*still running"):
+            open_video_socket("127.0.0.1", port, 1 << 16)
+    finally:
+        taken.close()
