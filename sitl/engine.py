@@ -71,10 +71,19 @@ class EngineStats:
         }
 
 
+#: sha256 -> the local path of a shipped file, per process (each job gets a fresh copy of the
+#: `ShippedFile`: this keeps it from hashing or fetching the file again for every episode).
+_RESOLVED: dict[str, str] = {}
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 class ShippedFile(os.PathLike):
     """A file of this machine made available on every node: a path-like object.
 
-    Where the original path exists (this machine, a local Ray, a shared disk) it is that path;
+    Where the original path holds the same bytes (this machine, a shared disk) it is that path;
     elsewhere the bytes are fetched from Ray's object store once per node and written under the
     temp folder, named by their sha256, so `torch.load(shipped)` or `Path(shipped)` just work.
     """
@@ -86,8 +95,15 @@ class ShippedFile(os.PathLike):
         self.size = size
 
     def __fspath__(self) -> str:
+        if self.sha256 in _RESOLVED:
+            return _RESOLVED[self.sha256]
         original = Path(self.original)
-        if original.is_file() and original.stat().st_size == self.size:
+        if (
+            original.is_file()
+            and original.stat().st_size == self.size
+            and _sha256(original) == self.sha256
+        ):
+            _RESOLVED[self.sha256] = self.original
             return self.original
         local = Path(tempfile.gettempdir()) / "vlfly-shipped" / self.sha256 / original.name
         if not local.is_file():
@@ -97,6 +113,7 @@ class ShippedFile(os.PathLike):
             partial = local.with_suffix(local.suffix + f".{os.getpid()}.part")
             partial.write_bytes(ray.get(self.ref))
             partial.replace(local)  # atomic: two actors of one node may race here
+        _RESOLVED[self.sha256] = str(local)
         return str(local)
 
     def __str__(self) -> str:

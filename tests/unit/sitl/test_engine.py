@@ -97,3 +97,15 @@ def test_a_local_engine_ships_a_path_as_itself(tmp_path):
 def test_workers_must_be_positive():
     with pytest.raises(ValueError, match="at least 1"):
         Engine(workers=0)
+
+
+def test_a_shipped_file_is_not_taken_from_a_same_named_file_with_other_bytes(ray_engine, tmp_path):
+    import ray
+
+    data = b"the driver's checkpoint"
+    other = tmp_path / "vint.pt"
+    other.write_bytes(b"another checkpoint!!!!!")  # the same size, other bytes, on this "node"
+    assert len(other.read_bytes()) == len(data)
+    shipped = ShippedFile(other, ray.put(data), hashlib.sha256(data).hexdigest(), len(data))
+    ((_, text),) = list(ray_engine.run(read_text, [(shipped,)]))
+    assert text == data.decode()
