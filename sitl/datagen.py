@@ -217,17 +217,25 @@ class FlownDemo:
 
 # Kept per worker process (one Ray actor, or this process), as one generate() loop kept them:
 # a world per scenario, the learner's loaded checkpoint.
-_ENVS: dict[tuple[str, DatagenConfig], NavigationEnv] = {}
+_ENVS: dict[tuple[str, CameraConfig, float, float], NavigationEnv] = {}
 _LEARNERS: dict[str, object] = {}
 
 
 def _env_for(scenario: str, cfg: DatagenConfig) -> NavigationEnv:
-    key = (scenario, cfg)
+    key = (scenario, cfg.camera, cfg.control_hz, cfg.max_episode_s)
     if key not in _ENVS:
         _ENVS[key] = NavigationEnv(
             scenario, cfg.camera, control_hz=cfg.control_hz, max_episode_s=cfg.max_episode_s
         )
     return _ENVS[key]
+
+
+def release_worker_state() -> None:
+    """Close the worlds this process keeps (a Ray actor's go with its process)."""
+    for env in _ENVS.values():
+        env.close()
+    _ENVS.clear()
+    _LEARNERS.clear()
 
 
 def _learner_for(cfg: DatagenConfig):
@@ -335,6 +343,8 @@ def generate(
                     write_files(out / demo.name, demo.files)
             flown[index] = demos
     finally:
+        if engine.inline:
+            release_worker_state()
         if own_engine:
             engine.close()
     demos = [d for index in range(len(jobs)) for d in flown[index]]

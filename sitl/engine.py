@@ -37,6 +37,9 @@ SHIPPED_EXCLUDES = [
 ]  # fmt: skip
 
 
+LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
 class EngineError(RuntimeError):
     """Ray is missing, or the cluster could not be joined."""
 
@@ -260,10 +263,21 @@ class Engine:
         return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
     def _ensure_ray(self) -> None:
-        if self.address is None and "ray" not in sys.modules:
-            # A one-machine Ray on loopback, as Ray runs on macOS and Windows; on Linux it
-            # would address its own processes at the machine's network address.
-            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+        # A one-machine Ray on loopback, as Ray runs on macOS and Windows (read once, when Ray
+        # is first imported); on Linux it would address its own processes at the machine's
+        # network address. Set only while this engine starts Ray: its processes inherit it,
+        # later `ray start` nodes that this process launches must not.
+        loopback = self.address is None and "ray" not in sys.modules
+        loopback = loopback and LOCAL_ONLY_ENV not in os.environ
+        if loopback:
+            os.environ[LOCAL_ONLY_ENV] = "0"
+        try:
+            self._start_ray()
+        finally:
+            if loopback:
+                os.environ.pop(LOCAL_ONLY_ENV, None)
+
+    def _start_ray(self) -> None:
         try:
             import ray
         except ImportError as exc:  # pragma: no cover - ray is in requirements.txt

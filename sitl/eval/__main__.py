@@ -266,8 +266,9 @@ def main(argv: list[str] | None = None) -> int:
                 s["wall_s"] = round(time.monotonic() - t0, 2)
                 s["engine"] = engine.stats.as_dict()
                 summaries.append(s)
-                print(f"{scenario}/{method}: {args.episodes} episodes in {s['wall_s']} s "
-                      f"({len(done)} from --resume)", file=sys.stderr)  # fmt: skip
+                resumed = f" ({len(done)} from --resume)" if done else ""
+                print(f"{scenario}/{method}: {args.episodes} episodes in {s['wall_s']} s"
+                      f"{resumed}", file=sys.stderr)  # fmt: skip
             if args.plots:
                 written = plot_comparison(summaries, scenario, args.plots, args.n_plots)
                 for summary in summaries:

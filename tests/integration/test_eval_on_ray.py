@@ -21,6 +21,8 @@ from pathlib import Path
 
 import pytest
 
+from sitl.engine import LOCAL_ONLY_ENV
+
 REPO = Path(__file__).resolve().parents[2]
 RAY = Path(sys.executable).with_name("ray")
 LOOPBACK = "127.0.0.2"
@@ -112,6 +114,7 @@ def cluster_env() -> dict[str, str]:
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "token",
            "RAY_AUTH_TOKEN": secrets.token_hex(32)}  # fmt: skip
     env.pop("RAY_ADDRESS", None)
+    env.pop(LOCAL_ONLY_ENV, None)  # a worker node refuses to start under it
     return env
 
 
