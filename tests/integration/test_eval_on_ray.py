@@ -68,18 +68,26 @@ def test_ray_flies_every_layout_as_one_process_does(tmp_path):
     assert engine["backend"] == "ray-local" and engine["workers"] == 2
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_a_run_cut_short_by_ctrl_c_and_resumed_gives_the_uninterrupted_table(tmp_path):
     args = ("--method", "expert", "--method", "straight", "--episodes", "40")
     whole = run_eval(*args, "--json", str(tmp_path / "whole.json"))
     cut = tmp_path / "cut.json"
+    # As from a terminal: SIGINT at its default (an xdist worker ignores it, and a child
+    # would inherit that and never see the Ctrl-C).
     proc = subprocess.Popen(eval_argv(*args, "--workers", "2", "--json", str(cut)), cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)  # fmt: skip
     lines = cut.with_suffix(".jsonl")
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         if lines.exists() and len(lines.read_text().splitlines()) > 15:
             break
         time.sleep(0.02)
+    assert proc.poll() is None, "the run ended before it could be cut short"
     proc.send_signal(signal.SIGINT)  # Ctrl-C
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-3000:]
