@@ -97,7 +97,7 @@ def record_main(argv: list[str]) -> int:
     return 0
 
 
-def _shipped(planner: dict[str, Any], engine: Engine) -> dict[str, Any]:
+def shipped_planner(planner: dict[str, Any], engine: Engine) -> dict[str, Any]:
     """The overrides as the workers get them: a checkpoint file travels to a cluster's nodes."""
     if "checkpoint" not in planner or not planner["checkpoint"]:
         return planner
@@ -234,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     progress = Progress(total, "vlfly eval", done=len(log.done) if log else 0)
     summaries = []
     try:
-        job_planner = _shipped(planner, engine)
+        job_planner = shipped_planner(planner, engine)
         for scenario in args.scenario:
             for method in args.method:
                 t0 = time.monotonic()

@@ -222,9 +222,9 @@ def fly_layouts(
     progress = Progress(len(units), "vlfly eval --instructions", done=len(done))
     engine = Engine(args.workers, args.address)
     try:
-        job_planner = planner
-        if planner.get("checkpoint"):
-            job_planner = {**planner, "checkpoint": engine.ship(planner["checkpoint"])}
+        from sitl.eval.__main__ import shipped_planner
+
+        job_planner = shipped_planner(planner, engine)
         jobs = [(sc, s, args.goals, str(workdir), job_planner, options, engine.remote_nodes)
                 for sc, s in units if (sc, s) not in done]  # fmt: skip
         for _, layout in engine.run(fly_layout, jobs):
